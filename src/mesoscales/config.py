@@ -1,0 +1,288 @@
+"""Configuration: frozen dataclasses loaded from TOML presets in ``inputs/`` and validated on load.
+
+Every parameter has a documented unit (SI) and an allowed range; a bad value raises
+:class:`ConfigError` with a one-line message naming the parameter and the range, before any
+LAMMPS instance is created.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover
+    import tomli as tomllib  # type: ignore[no-redef]
+
+
+E_MIN_PSD = 0.35
+"""Lowest void ratio accepted as a target: random packings of spheres of size ratio <= 10 do not go
+below e ~ 0.4 (solid fraction ~ 0.72), so a smaller target cannot be reached by compaction."""
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown or out of range."""
+
+
+def _check(name: str, value: float, lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = False) -> None:
+    ok_lo = value > lo if lo_open else value >= lo
+    ok_hi = value < hi if hi_open else value <= hi
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and ok_lo and ok_hi):
+        lb = "(" if lo_open else "["
+        rb = ")" if hi_open else "]"
+        raise ConfigError(f"{name} = {value!r} is out of range; allowed {lb}{lo:g}, {hi:g}{rb}")
+
+
+@dataclass(frozen=True)
+class SampleConfig:
+    """Particle size distribution and generation.
+
+    Radii are uniform by number in ``[r_min, size_ratio * r_min]``; ``r_mean`` is the target
+    number-mean radius [m] of the prepared sample (the radius expansion ends close to it; the
+    measured value is reported with every output).
+    """
+
+    n_particles: int = 10_000
+    r_mean: float = 1e-3
+    size_ratio: float = 10.0
+    density: float = 3000.0
+    seed: int = 1
+    initial_solid_fraction: float = 0.12
+
+    def validate(self) -> None:
+        _check("sample.n_particles", self.n_particles, 20, 5_000_000)
+        if int(self.n_particles) != self.n_particles:
+            raise ConfigError(f"sample.n_particles = {self.n_particles!r} must be an integer")
+        _check("sample.r_mean", self.r_mean, 0.0, 10.0, lo_open=True)
+        _check("sample.size_ratio", self.size_ratio, 1.0, 100.0)
+        _check("sample.density", self.density, 0.0, 1e5, lo_open=True)
+        _check("sample.seed", self.seed, 0, 2**32 - 1)
+        _check("sample.initial_solid_fraction", self.initial_solid_fraction, 0.01, 0.3)
+
+    @property
+    def r_min(self) -> float:
+        return 2.0 * self.r_mean / (1.0 + self.size_ratio)
+
+    @property
+    def r_max(self) -> float:
+        return self.size_ratio * self.r_min
+
+
+@dataclass(frozen=True)
+class MaterialConfig:
+    """Linear Cundall-Strack contact: k_n = 2 E r1 r2 / (r1 + r2), k_t = stiffness_ratio * k_n,
+    Coulomb friction ``friction_deg``; viscous normal damping given as a restitution coefficient;
+    Cundall local damping coefficient (0 disables); ``n_types`` log-spaced radius bins that carry
+    the per-pair stiffness (see :mod:`mesoscales.dem.contact`); the wall stiffness 2 E r uses
+    ``wall_types`` coarser groups of those bins (each wall group costs one wall fix per axis)."""
+
+    young_modulus: float = 356e6
+    stiffness_ratio: float = 0.42
+    friction_deg: float = 35.0
+    wall_friction_deg: float = 0.0
+    restitution: float = 0.5
+    cundall_damping: float = 0.2
+    n_types: int = 16
+    wall_types: int = 4
+
+    def validate(self) -> None:
+        _check("material.young_modulus", self.young_modulus, 0.0, 1e13, lo_open=True)
+        _check("material.stiffness_ratio", self.stiffness_ratio, 0.0, 10.0)
+        _check("material.friction_deg", self.friction_deg, 0.0, 89.0)
+        _check("material.wall_friction_deg", self.wall_friction_deg, 0.0, 0.0)
+        _check("material.restitution", self.restitution, 0.0, 1.0, lo_open=True)
+        _check("material.cundall_damping", self.cundall_damping, 0.0, 0.9)
+        _check("material.n_types", self.n_types, 1, 64)
+        _check("material.wall_types", self.wall_types, 1, self.n_types)
+        if self.n_types % self.wall_types:
+            raise ConfigError(f"material.wall_types = {self.wall_types} must divide material.n_types = {self.n_types}")
+
+
+@dataclass(frozen=True)
+class PreparationConfig:
+    """Radius expansion to ``growth_pressure``, then friction lowered stepwise (radii re-grown to
+    hold the pressure) until each target void ratio is reached within ``void_ratio_tol``."""
+
+    growth_pressure: float = 20e3
+    void_ratios: tuple[float, ...] = (0.8, 0.7, 0.6)
+    names: tuple[str, ...] = ("loose", "medium", "dense")
+    void_ratio_tol: float = 0.005
+    friction_factor: float = 0.7
+    pressure_tol: float = 0.03
+    unbalanced_tol: float = 0.02
+    max_stage_steps: int = 400_000
+
+    def validate(self) -> None:
+        _check("preparation.growth_pressure", self.growth_pressure, 0.0, 1e8, lo_open=True)
+        if len(self.void_ratios) != len(self.names) or not self.void_ratios:
+            raise ConfigError("preparation.void_ratios and preparation.names must have the same, non-zero length")
+        for k, e in enumerate(self.void_ratios):
+            # the densest random packings of any PSD with size ratio <= 10 have e ~ 0.4
+            _check(f"preparation.void_ratios[{k}]", e, E_MIN_PSD, 3.0)
+        if list(self.void_ratios) != sorted(self.void_ratios, reverse=True):
+            raise ConfigError("preparation.void_ratios must be strictly decreasing (loosest first)")
+        if len(set(self.void_ratios)) != len(self.void_ratios):
+            raise ConfigError("preparation.void_ratios must be strictly decreasing (loosest first)")
+        if len(set(self.names)) != len(self.names):
+            raise ConfigError("preparation.names must be unique")
+        _check("preparation.void_ratio_tol", self.void_ratio_tol, 1e-4, 0.1)
+        _check("preparation.friction_factor", self.friction_factor, 0.05, 0.95)
+        _check("preparation.pressure_tol", self.pressure_tol, 1e-3, 0.5)
+        _check("preparation.unbalanced_tol", self.unbalanced_tol, 1e-4, 0.5)
+        _check("preparation.max_stage_steps", self.max_stage_steps, 1000, 1e9)
+
+
+@dataclass(frozen=True)
+class TriaxialConfig:
+    """Isotropic consolidation to ``confining`` then drained triaxial compression along z at
+    ``strain_rate`` [1/s] to ``strain`` (|eps_zz|), lateral walls servo-held at ``confining``."""
+
+    confining: float = 1e5
+    strain: float = 0.2
+    strain_rate: float = 2.0
+    snapshot_every: float = 0.01
+    log_every: float = 0.001
+    servo_gain: float = 0.3
+    chunk_steps: int = 50
+    timestep_factor: float = 0.3
+    max_wall_rate: float = 20.0
+
+    def validate(self) -> None:
+        _check("triaxial.confining", self.confining, 0.0, 1e9, lo_open=True)
+        _check("triaxial.strain", self.strain, 0.0, 1.0, lo_open=True, hi_open=True)
+        _check("triaxial.strain_rate", self.strain_rate, 0.0, 1e3, lo_open=True)
+        _check("triaxial.snapshot_every", self.snapshot_every, 1e-4, 1.0)
+        _check("triaxial.log_every", self.log_every, 1e-5, self.snapshot_every)
+        _check("triaxial.servo_gain", self.servo_gain, 0.0, 1.0, lo_open=True)
+        _check("triaxial.chunk_steps", self.chunk_steps, 1, 100_000)
+        _check("triaxial.timestep_factor", self.timestep_factor, 0.0, 1.0, lo_open=True)
+        _check("triaxial.max_wall_rate", self.max_wall_rate, 0.0, 1e4, lo_open=True)
+
+
+@dataclass(frozen=True)
+class Config:
+    """The whole study configuration."""
+
+    sample: SampleConfig = field(default_factory=SampleConfig)
+    material: MaterialConfig = field(default_factory=MaterialConfig)
+    preparation: PreparationConfig = field(default_factory=PreparationConfig)
+    triaxial: TriaxialConfig = field(default_factory=TriaxialConfig)
+    name: str = "custom"
+
+    def validate(self) -> "Config":
+        self.sample.validate()
+        self.material.validate()
+        self.preparation.validate()
+        self.triaxial.validate()
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    def replace(self, **sections: Any) -> "Config":
+        return dataclasses.replace(self, **sections).validate()
+
+
+_SECTIONS = {
+    "sample": SampleConfig,
+    "material": MaterialConfig,
+    "preparation": PreparationConfig,
+    "triaxial": TriaxialConfig,
+}
+
+
+def _coerce(cls: type, section: str, key: str, value: Any) -> Any:
+    ftypes = {f.name: f for f in fields(cls)}
+    if key not in ftypes:
+        raise ConfigError(f"unknown key {section}.{key}; allowed: {', '.join(sorted(ftypes))}")
+    default = getattr(cls(), key)
+    if isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{section}.{key} must be a list")
+        return tuple(value)
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{section}.{key} = {value!r} must be true or false")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ConfigError(f"{section}.{key} = {value!r} must be an integer")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{section}.{key} = {value!r} must be a number")
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{section}.{key} = {value!r} must be a string")
+        return value
+    return value
+
+
+def from_dict(data: dict[str, Any], *, name: str = "custom") -> Config:
+    """Build and validate a :class:`Config` from nested dictionaries (TOML layout)."""
+    kwargs: dict[str, Any] = {}
+    for section, value in data.items():
+        if section == "name":
+            name = str(value)
+            continue
+        if section not in _SECTIONS:
+            raise ConfigError(f"unknown section [{section}]; allowed: {', '.join(_SECTIONS)}")
+        if not isinstance(value, dict):
+            raise ConfigError(f"[{section}] must be a table")
+        cls = _SECTIONS[section]
+        kwargs[section] = cls(**{k: _coerce(cls, section, k, v) for k, v in value.items()})
+    return Config(name=name, **kwargs).validate()
+
+
+def inputs_dir() -> Path:
+    """Directory holding the TOML presets (``$MESOSCALES_INPUTS`` or the repository's ``inputs/``)."""
+    env = os.environ.get("MESOSCALES_INPUTS")
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parents[2] / "inputs"
+
+
+def load(path_or_preset: str | os.PathLike[str], *, overrides: dict[str, Any] | None = None) -> Config:
+    """Load a TOML file or a preset name from ``inputs/`` and apply ``section.key=value`` overrides."""
+    p = Path(path_or_preset)
+    if not p.suffix:
+        p = inputs_dir() / f"{path_or_preset}.toml"
+        if not p.exists():
+            avail = sorted(q.stem for q in inputs_dir().glob("*.toml"))
+            raise ConfigError(f"unknown preset {str(path_or_preset)!r}; available: {', '.join(avail)}")
+    if not p.exists():
+        raise ConfigError(f"config file {str(p)!r} does not exist")
+    with open(p, "rb") as fh:
+        try:
+            data = tomllib.load(fh)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{p}: invalid TOML: {exc}") from None
+    for dotted, value in (overrides or {}).items():
+        section, _, key = dotted.partition(".")
+        if not key:
+            raise ConfigError(f"override {dotted!r} must be section.key=value")
+        data.setdefault(section, {})[key] = value
+    return from_dict(data, name=data.get("name", p.stem))
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse ``section.key=value`` (value in TOML syntax, bare strings allowed)."""
+    key, sep, raw = text.partition("=")
+    if not sep:
+        raise ConfigError(f"--set {text!r}: expected section.key=value")
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key.strip(), value

@@ -1,0 +1,74 @@
+"""The only place that imports the ``lammps`` Python module.
+
+The pinned wheel ``lammps==2024.8.29.3.0`` bundles its own MPICH (in ``lammps.libs``) and
+imports as is. The newer ``2025.7.22.x`` wheels link ``libmpi.so.12`` from the separate ``mpich``
+wheel, which the loader does not find in-process; :func:`_preload_mpi` makes either work by
+preloading it from ``sys.prefix/lib`` with RTLD_GLOBAL when it is there.
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+import sys
+from functools import lru_cache
+
+
+class LammpsUnavailable(RuntimeError):
+    """The LAMMPS Python module cannot be imported."""
+
+
+def _preload_mpi() -> None:
+    for lib in ("libmpi.so.12", "libmpi.so"):
+        path = os.path.join(sys.prefix, "lib", lib)
+        if os.path.exists(path):
+            try:
+                ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
+            except OSError:
+                pass
+            return
+
+
+@lru_cache(maxsize=1)
+def module():
+    """The imported ``lammps`` package."""
+    _preload_mpi()
+    try:
+        import lammps  # noqa: PLC0415
+    except ImportError as exc:  # pragma: no cover - exercised by CI's install
+        raise LammpsUnavailable(f"cannot import the LAMMPS Python module: {exc}; install with 'pip install lammps'") from exc
+    return lammps
+
+
+def open_lammps(*, log: str | None = None, extra_args: tuple[str, ...] = ()):
+    """A quiet LAMMPS instance (``-log none -screen none -nocite``)."""
+    lmp_mod = module()
+    args = ["-log", log or "none", "-screen", "none", "-nocite", *extra_args]
+    return lmp_mod.lammps(cmdargs=args)
+
+
+def constants():
+    """The style/type constants of the module as a simple namespace."""
+    m = module()
+    from types import SimpleNamespace
+
+    return SimpleNamespace(
+        STYLE_GLOBAL=m.LMP_STYLE_GLOBAL, STYLE_ATOM=m.LMP_STYLE_ATOM, STYLE_LOCAL=m.LMP_STYLE_LOCAL,
+        TYPE_SCALAR=m.LMP_TYPE_SCALAR, TYPE_VECTOR=m.LMP_TYPE_VECTOR, TYPE_ARRAY=m.LMP_TYPE_ARRAY,
+        SIZE_ROWS=m.LMP_SIZE_ROWS,
+    )
+
+
+@lru_cache(maxsize=1)
+def version() -> str:
+    """LAMMPS version as ``YYYYMMDD`` plus the wheel version."""
+    lmp = open_lammps()
+    try:
+        v = str(lmp.version())
+    finally:
+        lmp.close()
+    try:
+        from importlib.metadata import version as _pkgver
+
+        return f"{v} (wheel {_pkgver('lammps')})"
+    except Exception:  # pragma: no cover
+        return v

@@ -1,0 +1,359 @@
+"""A LAMMPS granular system between six frictionless planar walls, driven from Python in chunks.
+
+Walls are ``fix wall/gran ... xplane lo hi`` (one per axis and per radius type, so the wall
+stiffness 2 E r follows the particle's type), re-created at their new positions before each chunk
+of ``run M``: 1.6x cheaper than moving region walls (see ``shared/lammps_notes.md``). Per-face
+forces are summed from the fixes' ``contacts`` per-atom arrays (force on the particle, contact
+point), never from a block region.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import MaterialConfig
+from ..io import Packing
+from ..schema import WALL_NAMES
+from ..snapshots import Contacts
+from . import _lammps
+from .contact import assign_types, bin_edges, normal_stiffness, pair_coeff_commands, representative_radii
+
+
+class DEMError(RuntimeError):
+    """The DEM failed (lost particles, servo instability, unreachable target)."""
+
+
+@dataclass
+class WallState:
+    """Wall planes ``lo[a]``, ``hi[a]`` [m] for axes a = 0, 1, 2."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return self.hi - self.lo
+
+    @property
+    def box(self) -> np.ndarray:
+        return np.stack([self.lo, self.hi], axis=1)
+
+    def as_vector(self) -> np.ndarray:
+        """(xlo, xhi, ylo, yhi, zlo, zhi)."""
+        return self.box.ravel().copy()
+
+
+class Engine:
+    """One LAMMPS instance holding a packing between walls.
+
+    Parameters
+    ----------
+    packing : Packing
+        Spheres and wall box.
+    material : MaterialConfig
+    density : float
+        Particle density [kg/m3].
+    timestep_factor : float
+        dt = factor * sqrt(m_min / k_max(r_min)), k_max(r_min) = 2 E r_min (small sphere on a
+        large one or on a wall: the stiffest spring a smallest mass sees).
+    edges : ndarray, optional
+        Radius bin edges (defaults to log bins spanning the radii).
+    """
+
+    def __init__(self, packing: Packing, material: MaterialConfig, density: float, *, timestep_factor: float = 0.3,
+                 edges: np.ndarray | None = None, friction: float | None = None):
+        if packing.box is None:
+            raise DEMError("the packing needs a wall box")
+        self.mat = material
+        self.density = float(density)
+        self.n = packing.n
+        self.lmp = _lammps.open_lammps()
+        self.K = _lammps.constants()
+        self.edges = edges if edges is not None else bin_edges(packing.radii.min(), packing.radii.max(), material.n_types)
+        self.n_types = len(self.edges) - 1
+        self.scale = 1.0  # current radius / radius at construction (uniform radius changes)
+        self._coeff_scale = None
+        self.friction = math.tan(math.radians(material.friction_deg)) if friction is None else float(friction)
+        self.walls = WallState(packing.box[:, 0].astype(float).copy(), packing.box[:, 1].astype(float).copy())
+        self.time = 0.0
+        self.steps = 0
+        self._setup(packing, timestep_factor)
+
+    # ------------------------------------------------------------------ set-up
+    def _setup(self, packing: Packing, timestep_factor: float) -> None:
+        L = self.lmp
+        span = packing.box[:, 1] - packing.box[:, 0]
+        lo = packing.box[:, 0] - 0.5 * span
+        hi = packing.box[:, 1] + 0.5 * span
+        types = assign_types(packing.radii, self.edges)
+        cmds = [
+            "units si",
+            "atom_style sphere 1",
+            "dimension 3",
+            "boundary m m m",
+            "atom_modify map array",
+            "comm_modify vel yes",
+            f"region simbox block {lo[0]:.12g} {hi[0]:.12g} {lo[1]:.12g} {hi[1]:.12g} {lo[2]:.12g} {hi[2]:.12g}",
+            f"create_box {self.n_types} simbox",
+        ]
+        L.commands_list(cmds)
+        ids = np.arange(1, self.n + 1, dtype=np.int64)
+        L.create_atoms(self.n, ids.tolist(), types.tolist(), packing.positions.ravel().tolist())
+        if L.get_natoms() != self.n:
+            raise DEMError(f"LAMMPS created {L.get_natoms()} of {self.n} atoms")
+        self._set_per_atom_radius(packing.radii)
+        L.commands_list([
+            "pair_style granular",
+            *self._pair_coeffs(),
+            f"neighbor {0.2 * packing.radii.min():.6g} bin",
+            "neigh_modify delay 0 every 1 check yes",
+            "fix integrate all nve/sphere",
+        ])
+        # continuous radius growth: s = exp(g (time - tg)) re-based at every run set-up (scale yes)
+        L.commands_list([
+            "variable grate internal 0.0",
+            "variable tg internal 0.0",
+            "variable gscale equal exp(v_grate*(time-v_tg))",
+            "fix grow all adapt 1 atom diameter v_gscale scale yes reset no mass yes",
+        ])
+        self.growth_rate = 0.0
+        if self.mat.cundall_damping > 0:
+            L.command(f"fix cundall all damping/cundall {self.mat.cundall_damping:g} {self.mat.cundall_damping:g}")
+        self.n_wall = self.mat.wall_types
+        per = self.n_types // self.n_wall
+        for g in range(self.n_wall):
+            L.command(f"group wg{g + 1} type {g * per + 1}:{(g + 1) * per}")
+        L.commands_list([
+            "compute cpl all pair/local dist force fx fy fz p1 p2 p3 cutoff radius",
+            "compute cpp all property/local patom1 patom2 cutoff radius",
+            "compute ke all ke",
+            "thermo_style custom step atoms ke",
+        ])
+        r_min = float(packing.radii.min())
+        m_min = self.density * 4.0 / 3.0 * math.pi * r_min**3
+        k_max = max(2 * self.mat.young_modulus * r_min, float(self.wall_stiffness()[0]))
+        self.dt = timestep_factor * math.sqrt(m_min / k_max)
+        L.command(f"timestep {self.dt:.10g}")
+        self._wall_fixes: list[tuple[str, int]] = []
+        self._place_walls()
+        L.command("run 0 post no")
+
+    def _set_per_atom_radius(self, radii_by_id: np.ndarray) -> None:
+        ids = self.ids()
+        r = self.lmp.numpy.extract_atom("radius")
+        m = self.lmp.numpy.extract_atom("rmass")
+        rr = radii_by_id[ids - 1]
+        r[:] = rr
+        m[:] = self.density * 4.0 / 3.0 * math.pi * rr**3
+
+    def _pair_coeffs(self) -> list[str]:
+        rep = representative_radii(self.edges) * self.scale
+        self._coeff_scale = self.scale
+        return pair_coeff_commands(rep, young_modulus=self.mat.young_modulus, stiffness_ratio=self.mat.stiffness_ratio,
+                                   friction=self.friction, restitution=self.mat.restitution)
+
+    def wall_stiffness(self) -> np.ndarray:
+        """Wall stiffness 2 E r_g of each wall group (geometric centre of its radius range), shape (wall_types,) [N/m]."""
+        per = self.n_types // self.mat.wall_types
+        e = self.edges[::per]
+        rep = np.sqrt(e[:-1] * e[1:]) * self.scale
+        return normal_stiffness(rep, np.inf, self.mat.young_modulus)
+
+    def _place_walls(self) -> None:
+        L = self.lmp
+        for fid, _ in self._wall_fixes:
+            L.command(f"unfix {fid}")
+        self._wall_fixes = []
+        kw = self.wall_stiffness()
+        for a, ax in enumerate("xyz"):
+            for g in range(1, self.n_wall + 1):
+                fid = f"W{ax}{g}"
+                L.command(
+                    f"fix {fid} wg{g} wall/gran granular hooke {kw[g - 1]:.10g} {self.mat.restitution:.6g} "
+                    f"tangential linear_nohistory 0 0 damping coeff_restitution limit_damping "
+                    f"{ax}plane {self.walls.lo[a]:.15g} {self.walls.hi[a]:.15g} contacts"
+                )
+                self._wall_fixes.append((fid, a))
+        self._walls_dirty = False
+
+    # ------------------------------------------------------------------ controls
+    def set_friction(self, mu: float) -> None:
+        self.friction = float(mu)
+        self.lmp.commands_list(self._pair_coeffs())
+
+    def set_walls(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        self.walls = WallState(np.asarray(lo, float).copy(), np.asarray(hi, float).copy())
+        self._walls_dirty = True
+
+    def scale_radii(self, factor: float) -> None:
+        """Multiply every radius by ``factor`` (masses by factor^3, density kept); stiffnesses
+        follow (k_n proportional to r) once the scale drifted by 0.5 %."""
+        r = self.lmp.numpy.extract_atom("radius")
+        m = self.lmp.numpy.extract_atom("rmass")
+        r *= factor
+        m *= factor**3
+        self.scale *= factor
+        if abs(self.scale / self._coeff_scale - 1) > 5e-3:
+            self.lmp.commands_list(self._pair_coeffs())
+            self._walls_dirty = True
+
+    def set_growth_rate(self, rate: float) -> None:
+        """Relative radius growth rate d(ln r)/dt [1/s] applied continuously during the next runs."""
+        self.growth_rate = float(rate)
+
+    def run(self, steps: int) -> None:
+        """Advance ``steps`` time steps (set-up included: walls, radii or coefficients may have changed)."""
+        if steps <= 0:
+            return
+        if self.growth_rate != 0.0 and abs(self.scale * math.exp(self.growth_rate * steps * self.dt) / self._coeff_scale - 1) > 5e-3:
+            self.lmp.commands_list(self._pair_coeffs())
+            self._walls_dirty = True
+        if self._walls_dirty:
+            self._place_walls()
+        self.lmp.set_internal_variable("grate", self.growth_rate)
+        self.lmp.set_internal_variable("tg", self.lmp.get_thermo("time"))
+        self.lmp.command(f"run {int(steps)} post no")
+        self.scale *= math.exp(self.growth_rate * steps * self.dt)
+        self.time += steps * self.dt
+        self.steps += steps
+        if self.lmp.get_natoms() != self.n:
+            raise DEMError(f"lost particles: {self.n - self.lmp.get_natoms()} of {self.n} left the simulation box")
+
+    # ------------------------------------------------------------------ measurements
+    def ids(self) -> np.ndarray:
+        return self.lmp.numpy.extract_atom("id")[: self.nlocal()].astype(np.int64)
+
+    def nlocal(self) -> int:
+        return int(self.lmp.extract_global("nlocal"))
+
+    def per_atom(self, name: str) -> np.ndarray:
+        """Per-atom array sorted by id (copy), shape (n,) or (n, 3)."""
+        nl = self.nlocal()
+        arr = np.array(self.lmp.numpy.extract_atom(name)[:nl])
+        out = np.empty_like(arr)
+        out[self.ids() - 1] = arr
+        return out
+
+    def radii(self) -> np.ndarray:
+        return self.per_atom("radius")
+
+    def solid_volume(self) -> float:
+        nl = self.nlocal()
+        r = self.lmp.numpy.extract_atom("radius")[:nl]
+        return float((4.0 / 3.0 * math.pi * r**3).sum())
+
+    def kinetic_energy(self) -> float:
+        return float(self.lmp.numpy.extract_compute("ke", self.K.STYLE_GLOBAL, self.K.TYPE_SCALAR))
+
+    def wall_contacts_raw(self):
+        """Per wall fix: (axis, contacts array (nlocal, 8)) - flag, force on particle, point, radius."""
+        nl = self.nlocal()
+        out = []
+        for fid, a in self._wall_fixes:
+            arr = self.lmp.numpy.extract_fix(fid, self.K.STYLE_ATOM, self.K.TYPE_ARRAY)
+            out.append((a, np.asarray(arr)[:nl]))
+        return out
+
+    def wall_forces(self) -> tuple[np.ndarray, np.ndarray]:
+        """Outward normal force on each wall (xlo, xhi, ylo, yhi, zlo, zhi) [N] and the summed
+        contact stiffness on each wall [N/m]."""
+        x = self.lmp.numpy.extract_atom("x")[: self.nlocal()]
+        F = np.zeros(6)
+        K = np.zeros(6)
+        kw = self.wall_stiffness()
+        centre = 0.5 * (self.walls.lo + self.walls.hi)
+        for (fid, a), (_, arr) in zip(self._wall_fixes, self.wall_contacts_raw()):
+            on = arr[:, 0] != 0
+            if not on.any():
+                continue
+            t = int(fid[2:]) - 1
+            lo_side = x[on, a] < centre[a]
+            f = arr[on, 1 + a]
+            F[2 * a] += f[lo_side].sum()
+            F[2 * a + 1] -= f[~lo_side].sum()
+            K[2 * a] += kw[t] * lo_side.sum()
+            K[2 * a + 1] += kw[t] * (~lo_side).sum()
+        return F, K
+
+    def wall_stress(self) -> np.ndarray:
+        """Principal wall stresses (sigma_xx, sigma_yy, sigma_zz) [Pa], compression positive:
+        mean of the two opposite faces' forces over the current face area."""
+        F, _ = self.wall_forces()
+        Ls = self.walls.lengths
+        area = np.array([Ls[1] * Ls[2], Ls[0] * Ls[2], Ls[0] * Ls[1]])
+        return 0.5 * (F[0::2] + F[1::2]) / area
+
+    def pair_contacts(self) -> dict[str, np.ndarray]:
+        """Particle-particle contacts from ``compute pair/local``: ids, branch x_i - x_j, normal and tangential force on i."""
+        rows = self.lmp.extract_compute("cpl", self.K.STYLE_LOCAL, self.K.SIZE_ROWS)
+        A = I = None
+        if rows:
+            A = self.lmp.numpy.extract_compute("cpl", self.K.STYLE_LOCAL, self.K.TYPE_ARRAY)
+            I = self.lmp.numpy.extract_compute("cpp", self.K.STYLE_LOCAL, self.K.TYPE_ARRAY)
+        if A is None or I is None or np.size(A) == 0:
+            z = np.zeros((0, 3))
+            return {"id_i": np.zeros(0, np.int64), "id_j": np.zeros(0, np.int64), "dist": np.zeros(0), "fn": z, "ft": z, "fn_signed": np.zeros(0)}
+        A = np.array(A).reshape(-1, 8)
+        I = np.array(I).reshape(-1, 2).astype(np.int64)
+        return {"id_i": I[:, 0], "id_j": I[:, 1], "dist": A[:, 0], "fn_signed": A[:, 1], "fn": A[:, 2:5], "ft": A[:, 5:8]}
+
+    def contacts(self) -> Contacts:
+        """The full contact table (particles and walls), indices 0-based by id."""
+        pc = self.pair_contacts()
+        pos = self.per_atom("x")
+        rad = self.radii()
+        i = pc["id_i"] - 1
+        j = pc["id_j"] - 1
+        branch = pos[j] - pos[i]
+        dist = np.linalg.norm(branch, axis=1)
+        delta = rad[i] + rad[j] - dist
+        with np.errstate(invalid="ignore", divide="ignore"):
+            unit = branch / dist[:, None]
+        point = pos[i] + unit * (rad[i] - delta / 2)[:, None]
+        parts_i = [i]
+        parts_j = [j]
+        fn = [pc["fn"]]
+        ft = [pc["ft"]]
+        br = [branch]
+        pt = [point]
+        ids = self.ids()
+        x_local = self.lmp.numpy.extract_atom("x")[: self.nlocal()]
+        centre = 0.5 * (self.walls.lo + self.walls.hi)
+        for a, arr in self.wall_contacts_raw():
+            on = np.flatnonzero(arr[:, 0] != 0)
+            if on.size == 0:
+                continue
+            wall = np.where(x_local[on, a] < centre[a], 2 * a, 2 * a + 1)
+            ii = ids[on] - 1
+            cp = arr[on, 4:7]
+            parts_i.append(ii)
+            parts_j.append(-1 - wall)
+            fn.append(arr[on, 1:4])
+            ft.append(np.zeros((on.size, 3)))
+            br.append(2 * (cp - pos[ii]))
+            pt.append(cp)
+        return Contacts(np.concatenate(parts_i), np.concatenate(parts_j), np.concatenate(fn), np.concatenate(ft),
+                        np.concatenate(br), np.concatenate(pt))
+
+    def close(self) -> None:
+        if self.lmp is not None:
+            self.lmp.close()
+            self.lmp = None
+
+    def __enter__(self) -> "Engine":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def write_restart(self, path: str) -> None:
+        self.lmp.command(f"write_restart {path}")
+
+    def packing(self) -> Packing:
+        return Packing(self.per_atom("x"), self.radii(), self.walls.box.copy())
+
+
+def wall_names() -> tuple[str, ...]:
+    return WALL_NAMES

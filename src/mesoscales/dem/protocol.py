@@ -1,0 +1,404 @@
+"""The paper's protocol (design.md section 1): radius expansion to the growth pressure, friction
+lowered stepwise to reach target void ratios, isotropic consolidation, drained triaxial.
+
+All stages are chunked ``run M`` calls with a Python servo between chunks. Quasi-static control is
+logged along every stage: inertial number, kinetic/elastic energy ratio and unbalanced-force ratio.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time as _time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..config import Config
+from ..generate import cloud, core_void_ratio, radii_uniform, uniformity_coefficient, void_ratio
+from ..io import Packing
+from ..snapshots import Contacts, snapshot_dataset
+from .contact import normal_stiffness
+from .engine import DEMError, Engine
+
+log = logging.getLogger("mesoscales.dem")
+
+
+# ---------------------------------------------------------------------------------------------
+# diagnostics
+
+def unbalanced_ratio(contacts: Contacts, n: int) -> float:
+    """Mean |net contact force| per particle over the mean contact force magnitude.
+
+    The net force is summed from the contact table (Newton's third law for particle pairs), so
+    numerical damping does not enter it.
+    """
+    f = contacts.force
+    net = np.zeros((n, 3))
+    np.add.at(net, contacts.i, f)
+    pp = contacts.j >= 0
+    np.add.at(net, contacts.j[pp], -f[pp])
+    mag = np.linalg.norm(f, axis=1)
+    if mag.size == 0 or mag.mean() == 0:
+        return float("inf")
+    return float(np.linalg.norm(net, axis=1).mean() / mag.mean())
+
+
+def elastic_energy(contacts: Contacts, radii: np.ndarray, young_modulus: float, stiffness_ratio: float) -> float:
+    """Sum over contacts of F_n^2 / (2 k_n) + F_t^2 / (2 k_t) [J], exact stiffness law."""
+    rj = np.where(contacts.j >= 0, radii[np.maximum(contacts.j, 0)], np.inf)
+    kn = normal_stiffness(radii[contacts.i], rj, young_modulus)
+    fn2 = (contacts.normal_force**2).sum(1)
+    ft2 = (contacts.tangential_force**2).sum(1)
+    e = 0.5 * fn2 / kn
+    if stiffness_ratio > 0:
+        e = e + 0.5 * ft2 / (stiffness_ratio * kn)
+    return float(e.sum())
+
+
+def coordination(contacts: Contacts, n: int) -> tuple[float, float]:
+    """(Z, Z_m): 2 Nc / N over particle-particle contacts, and the same without rattlers (< 2 contacts)."""
+    pp = contacts.j >= 0
+    i, j = contacts.i[pp], contacts.j[pp]
+    deg = np.bincount(i, minlength=n) + np.bincount(j, minlength=n)
+    z = 2.0 * i.size / n
+    active = deg >= 2
+    zm = float(deg[active].sum() / active.sum()) if active.any() else 0.0
+    return z, zm
+
+
+@dataclass
+class Measure:
+    stress: np.ndarray
+    pressure: float
+    void_ratio: float
+    unbalanced: float
+    ke_ratio: float
+    z: float
+    zm: float
+    contacts: Contacts
+
+
+def measure(eng: Engine, cfg: Config, *, full: bool = True) -> Measure:
+    stress = eng.wall_stress()
+    v_box = float(np.prod(eng.walls.lengths))
+    e = v_box / eng.solid_volume() - 1.0
+    if not full:
+        return Measure(stress, float(stress.mean()), e, float("nan"), float("nan"), float("nan"), float("nan"), None)  # type: ignore[arg-type]
+    c = eng.contacts()
+    radii = eng.radii()
+    unb = unbalanced_ratio(c, eng.n)
+    el = elastic_energy(c, radii, cfg.material.young_modulus, cfg.material.stiffness_ratio)
+    ke = eng.kinetic_energy()
+    z, zm = coordination(c, eng.n)
+    pos = eng.per_atom("x")
+    out = ((pos < eng.walls.lo - radii[:, None]) | (pos > eng.walls.hi + radii[:, None])).any(1)
+    if out.any():
+        raise DEMError(f"lost particles: {int(out.sum())} sphere centres escaped through the walls")
+    return Measure(stress, float(stress.mean()), e, unb, ke / el if el > 0 else float("inf"), z, zm, c)
+
+
+# ---------------------------------------------------------------------------------------------
+# servos
+
+class WallServo:
+    """Stress servo of the walls, one PI controller per axis on the wall speed.
+
+    Each wall of axis a moves outward at v_a = v_P + v_I with
+    v_P = gain * (F_a - sigma_t A_a) / (K_a M dt) (stiffness-based, PFC-like: a chunk of M steps
+    closes ``gain`` of the force gap if the wall contacts alone resisted) and
+    dv_I/dt = v_P / T_i with T_i = ``integral_chunks`` chunks, which removes the steady lag when
+    the walls must keep moving (lateral walls of a triaxial test). F_a and K_a are the mean force
+    and the summed contact stiffness of the two faces. Speeds are capped at
+    ``max_rate`` * L_a / 2.
+    """
+
+    def __init__(self, axes: tuple[int, ...], target: np.ndarray, *, gain: float, max_rate: float,
+                 integral_chunks: float = 20.0):
+        self.axes = axes
+        self.target = np.asarray(target, float)
+        self.gain = gain
+        self.max_rate = max_rate
+        self.integral_chunks = integral_chunks
+        self.v_int = np.zeros(3)
+
+    def update(self, eng: Engine, steps: int) -> None:
+        """Set the walls of the controlled axes for the next chunk of ``steps`` steps."""
+        F, K = eng.wall_forces()
+        Ls = eng.walls.lengths
+        area = np.array([Ls[1] * Ls[2], Ls[0] * Ls[2], Ls[0] * Ls[1]])
+        lo, hi = eng.walls.lo.copy(), eng.walls.hi.copy()
+        tau = steps * eng.dt
+        for a in self.axes:
+            vcap = self.max_rate * Ls[a] / 2
+            fm = 0.5 * (F[2 * a] + F[2 * a + 1])
+            km = 0.5 * (K[2 * a] + K[2 * a + 1])
+            if km > 0:
+                vp = self.gain * (fm - self.target[a] * area[a]) / (km * tau)
+                self.v_int[a] = float(np.clip(self.v_int[a] + vp / self.integral_chunks, -vcap, vcap))
+                v = vp + self.v_int[a]
+            else:  # no wall contact: close in
+                v = -vcap
+            du = float(np.clip(v, -vcap, vcap)) * tau
+            lo[a] -= du
+            hi[a] += du
+        eng.set_walls(lo, hi)
+
+
+def growth_servo(eng: Engine, pressure: float, target: float, young_modulus: float, steps: int, *,
+                 gain: float = 0.6, dilute_step: float = 1e-5) -> None:
+    """Set the continuous radius growth rate of the next chunk to drive the mean wall pressure to ``target``.
+
+    Near jamming the relative growth over a chunk is gain (1 - p/p_t) p_t / E, about half the
+    relative overlap change that closes the pressure gap; in a dilute cloud (p < 5 % of the
+    target) the radii grow by ``dilute_step`` per time step.
+    """
+    if pressure < 0.05 * target:
+        ds = dilute_step * steps
+    else:
+        ds = float(np.clip(gain * (1 - pressure / target) * target / young_modulus, -dilute_step * steps, dilute_step * steps))
+    eng.set_growth_rate(math.log1p(ds) / (steps * eng.dt))
+
+
+# ---------------------------------------------------------------------------------------------
+# preparation
+
+@dataclass
+class PreparedState:
+    name: str
+    target: float
+    packing: Packing
+    friction: float
+    void_ratio: float
+    core_void_ratio: float
+    edges: np.ndarray
+
+
+@dataclass
+class PreparationResult:
+    states: list[PreparedState]
+    stages: list[dict] = field(default_factory=list)
+    uniformity_coefficient: float = float("nan")
+
+
+def _relax_growth(eng: Engine, cfg: Config, stages: list[dict], label: str) -> Measure:
+    """Servo radii to the growth pressure until pressure and unbalanced force are within tolerance."""
+    pc = cfg.preparation
+    M = cfg.triaxial.chunk_steps
+    check_every = 10
+    steps0 = eng.steps
+    k = 0
+    e_prev = float("inf")
+    while True:
+        m = measure(eng, cfg, full=(k % check_every == 0))
+        if k % check_every == 0:
+            ok_p = abs(m.pressure / pc.growth_pressure - 1) < pc.pressure_tol
+            # converged: pressure and unbalanced force within tolerance and e no longer moving
+            # (at least two checks, so that a friction change has time to act)
+            if k > 0 and ok_p and m.unbalanced < pc.unbalanced_tol and abs(m.void_ratio - e_prev) < 0.2 * pc.void_ratio_tol:
+                break
+            e_prev = m.void_ratio
+        if eng.steps - steps0 > pc.max_stage_steps:
+            raise DEMError(
+                f"preparation stage '{label}' did not reach equilibrium at {pc.growth_pressure:g} Pa within "
+                f"preparation.max_stage_steps = {pc.max_stage_steps} (p = {m.pressure:.4g} Pa, e = {m.void_ratio:.4f}); "
+                f"raise max_stage_steps or lower the tolerances")
+        growth_servo(eng, m.pressure, pc.growth_pressure, cfg.material.young_modulus, M)
+        eng.run(M)
+        k += 1
+    eng.set_growth_rate(0.0)
+    stages.append({"label": label, "friction": eng.friction, "void_ratio": m.void_ratio, "pressure": m.pressure,
+                   "steps": eng.steps - steps0, "unbalanced": m.unbalanced})
+    log.info("stage %s: mu=%.4g e=%.4f p=%.4g Pa steps=%d", label, eng.friction, m.void_ratio, m.pressure, eng.steps - steps0)
+    return m
+
+
+def initial_cloud(cfg: Config) -> Packing:
+    """The seeded cloud whose radius expansion ends near ``sample.r_mean``."""
+    s = cfg.sample
+    radii = radii_uniform(s.n_particles, s.r_min, s.r_max, seed=s.seed)
+    # start at the cloud's solid fraction, so that the expansion to phi ~ 0.55 ends near r_mean
+    s0 = (s.initial_solid_fraction / 0.55) ** (1 / 3)
+    return cloud(radii * s0, seed=s.seed + 1, solid_fraction=s.initial_solid_fraction)
+
+
+def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None) -> PreparationResult:
+    """Make the prepared states (one per target void ratio) at the growth pressure.
+
+    Raises
+    ------
+    DEMError
+        When a target cannot be reached: the growth already ends below the loosest target, or the
+        frictionless packing stays above the densest one (small samples: loose wall layers).
+    """
+    pc = cfg.preparation
+    packing = initial_cloud(cfg)
+    cu = uniformity_coefficient(packing.radii)
+    mu0 = math.tan(math.radians(cfg.material.friction_deg))
+    eng = Engine(packing, cfg.material, cfg.sample.density, timestep_factor=cfg.triaxial.timestep_factor, friction=mu0)
+    stages: list[dict] = []
+    states: list[PreparedState] = []
+    try:
+        m = _relax_growth(eng, cfg, stages, "growth")
+        if m.void_ratio < pc.void_ratios[0] - pc.void_ratio_tol:
+            raise DEMError(
+                f"the radius expansion at friction {cfg.material.friction_deg:g} deg already reached e = {m.void_ratio:.4f}, "
+                f"below the loosest target preparation.void_ratios[0] = {pc.void_ratios[0]:g}; lower that target")
+        mu = mu0
+        for name, target in zip(pc.names, pc.void_ratios):
+            factor = pc.friction_factor
+            tries = 0
+            while m.void_ratio > target + pc.void_ratio_tol:
+                if mu == 0.0:
+                    raise DEMError(
+                        f"target void ratio {target:g} ('{name}') not reachable with sample.n_particles = {cfg.sample.n_particles}: "
+                        f"frictionless compaction stopped at e = {m.void_ratio:.4f} (wall layers stay loose in small samples); "
+                        f"use more particles or a larger target")
+                saved = (eng.packing(), eng.edges * eng.scale, mu, m)
+                mu_new = mu * factor if mu * factor > 1e-3 else 0.0
+                eng.set_friction(mu_new)
+                m_new = _relax_growth(eng, cfg, stages, f"{name} mu={mu_new:.4g}")
+                if m_new.void_ratio < target - pc.void_ratio_tol and tries < 8:
+                    # overshot: go back and take a smaller friction step
+                    eng.close()
+                    pk, edges, mu, m = saved
+                    eng = Engine(pk, cfg.material, cfg.sample.density, timestep_factor=cfg.triaxial.timestep_factor,
+                                 edges=edges, friction=mu)
+                    factor = math.sqrt(factor)
+                    tries += 1
+                    continue
+                mu, m = mu_new, m_new
+            pk = eng.packing()
+            st = PreparedState(name, target, pk, mu, m.void_ratio, core_void_ratio(pk.positions, pk.radii, pk.box),
+                               eng.edges * eng.scale)
+            states.append(st)
+            if progress:
+                progress(f"prepared {name}: e = {st.void_ratio:.4f} (core {st.core_void_ratio:.4f}) at mu = {mu:.4g}")
+            log.info("prepared %s: e=%.4f core e=%.4f mu=%.4g", name, st.void_ratio, st.core_void_ratio, mu)
+    finally:
+        eng.close()
+    return PreparationResult(states, stages, cu)
+
+
+# ---------------------------------------------------------------------------------------------
+# consolidation and triaxial
+
+@dataclass
+class TriaxialResult:
+    snapshots: list  # list of single-snapshot xr.Dataset
+    records: dict[str, np.ndarray]
+    consolidated_void_ratio: float
+    wall_time: float
+    steps: int
+
+
+def consolidate(eng: Engine, cfg: Config) -> Measure:
+    """Isotropic consolidation: all six walls servo-controlled to ``triaxial.confining`` at the
+    material friction, until each axis is within ``preparation.pressure_tol`` and the unbalanced
+    force ratio within ``preparation.unbalanced_tol``."""
+    tc, pc = cfg.triaxial, cfg.preparation
+    target = np.full(3, tc.confining)
+    M = tc.chunk_steps
+    steps0 = eng.steps
+    k = 0
+    servo = WallServo((0, 1, 2), target, gain=tc.servo_gain, max_rate=tc.max_wall_rate)
+    while True:
+        full = k % 10 == 0
+        m = measure(eng, cfg, full=full)
+        if full and np.all(np.abs(m.stress / tc.confining - 1) < pc.pressure_tol) and m.unbalanced < pc.unbalanced_tol:
+            return m
+        if eng.steps - steps0 > pc.max_stage_steps:
+            raise DEMError(
+                f"isotropic consolidation to {tc.confining:g} Pa did not converge within preparation.max_stage_steps = "
+                f"{pc.max_stage_steps} (stresses {np.round(m.stress).tolist()} Pa); the servo may be unstable: "
+                f"lower triaxial.servo_gain ({tc.servo_gain:g})")
+        servo.update(eng, M)
+        eng.run(M)
+        k += 1
+
+
+def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, edges: np.ndarray | None = None,
+             progress: Callable[[float], None] | None = None, restart_dir: str | None = None) -> TriaxialResult:
+    """Consolidate ``packing`` isotropically, then shear it (drained triaxial along z).
+
+    Returns the snapshots (every ``triaxial.snapshot_every`` of |eps_zz|, 0 included) and the
+    macroscopic records (every ``triaxial.log_every``).
+    """
+    tc = cfg.triaxial
+    t_start = _time.perf_counter()
+    mu = math.tan(math.radians(cfg.material.friction_deg)) if friction is None else friction
+    eng = Engine(packing, cfg.material, cfg.sample.density, timestep_factor=tc.timestep_factor, edges=edges, friction=mu)
+    try:
+        m = consolidate(eng, cfg)
+        e_cons = m.void_ratio
+        L0 = eng.walls.lengths.copy()
+        t0 = eng.time
+        d_mean = 2 * float(eng.radii().mean())
+        rho = cfg.sample.density
+        recs: dict[str, list[float]] = {k: [] for k in (
+            "axial_strain", "time", "stress_xx", "stress_yy", "stress_zz", "mean_stress", "deviatoric_stress",
+            "strain_xx", "strain_yy", "strain_zz", "volumetric_strain", "void_ratio", "coordination_number",
+            "mechanical_coordination_number", "inertial_number", "kinetic_elastic_ratio", "unbalanced_force_ratio",
+            "lateral_stress_error")}
+        snaps = []
+        n_snap = int(round(tc.strain / tc.snapshot_every))
+        snap_targets = [round(k * tc.snapshot_every, 10) for k in range(n_snap + 1)]
+        n_log = int(round(tc.strain / tc.log_every))
+        log_targets = [k * tc.log_every for k in range(n_log + 1)]
+        vz = tc.strain_rate * L0[2] / 2  # each z wall moves inwards at this speed
+        next_snap = 0
+        next_log = 0
+        M = tc.chunk_steps
+        servo = WallServo((0, 1), np.full(3, tc.confining), gain=tc.servo_gain, max_rate=tc.max_wall_rate)
+        while True:
+            eps_z = (L0[2] - eng.walls.lengths[2]) / L0[2]
+            at_log = next_log < len(log_targets) and eps_z >= log_targets[next_log] - 1e-12
+            at_snap = next_snap < len(snap_targets) and eps_z >= snap_targets[next_snap] - 1e-12
+            if at_log or at_snap:
+                m = measure(eng, cfg, full=True)
+                s = m.stress
+                p = float(s.mean())
+                q = float(np.sqrt(0.5 * ((s[0] - s[1]) ** 2 + (s[1] - s[2]) ** 2 + (s[2] - s[0]) ** 2)))
+                eps = (eng.walls.lengths - L0) / L0
+                vals = {
+                    "axial_strain": eps_z, "time": eng.time - t0, "stress_xx": s[0], "stress_yy": s[1], "stress_zz": s[2],
+                    "mean_stress": p, "deviatoric_stress": q, "strain_xx": eps[0], "strain_yy": eps[1], "strain_zz": eps[2],
+                    "volumetric_strain": float(eps.sum()), "void_ratio": m.void_ratio, "coordination_number": m.z,
+                    "mechanical_coordination_number": m.zm,
+                    "inertial_number": tc.strain_rate * d_mean * math.sqrt(rho / max(p, 1e-300)),
+                    "kinetic_elastic_ratio": m.ke_ratio, "unbalanced_force_ratio": m.unbalanced,
+                    "lateral_stress_error": float(0.5 * (s[0] + s[1]) / tc.confining - 1),
+                }
+                for key, v in vals.items():
+                    recs[key].append(float(v))
+                while next_log < len(log_targets) and eps_z >= log_targets[next_log] - 1e-12:
+                    next_log += 1
+                if at_snap:
+                    F, _ = eng.wall_forces()
+                    pk = eng.packing()
+                    snaps.append(snapshot_dataset(
+                        position=pk.positions, velocity=eng.per_atom("v"), radius=pk.radii,
+                        particle_id=np.arange(1, eng.n + 1), wall_position=eng.walls.as_vector(), wall_force=F,
+                        contacts=m.contacts, strain=snap_targets[next_snap], axial_strain=eps_z, time=eng.time - t0,
+                        box_void_ratio=m.void_ratio, core_void_ratio=core_void_ratio(pk.positions, pk.radii, pk.box)))
+                    if restart_dir is not None:
+                        eng.write_restart(f"{restart_dir}/strain_{snap_targets[next_snap]:.4f}.restart")
+                    next_snap += 1
+                    if progress:
+                        progress(eps_z)
+            if next_snap >= len(snap_targets):
+                break
+            # steps to the next snapshot target (land on it), at most M
+            remaining = snap_targets[next_snap] - eps_z
+            steps = int(min(M, max(1, math.ceil(remaining * L0[2] / (2 * vz * eng.dt) - 1e-9))))
+            lo, hi = eng.walls.lo.copy(), eng.walls.hi.copy()
+            servo.update(eng, steps)
+            lo_new, hi_new = eng.walls.lo.copy(), eng.walls.hi.copy()
+            lo_new[2] = lo[2] + vz * steps * eng.dt
+            hi_new[2] = hi[2] - vz * steps * eng.dt
+            eng.set_walls(lo_new, hi_new)
+            eng.run(steps)
+        rec = {k: np.asarray(v) for k, v in recs.items()}
+        return TriaxialResult(snaps, rec, e_cons, _time.perf_counter() - t_start, eng.steps)
+    finally:
+        eng.close()

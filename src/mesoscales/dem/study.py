@@ -1,0 +1,140 @@
+"""File-level DEM steps: preparation and triaxial tests written as validated netCDF products.
+
+Layout of a results directory::
+
+    preparation.nc              the preparation record (targets, void ratios reached, c_u)
+    prepared_<sample>.txt       prepared packings in the plain-text interchange format
+    snapshots_<sample>.nc       snapshots of one sample (dims sample=1, strain, particle, ...)
+    macro_<sample>.nc           macroscopic response of one sample (dims sample=1, record)
+    restart/<sample>/*.restart  LAMMPS restart files at every snapshot
+
+Each file is written atomically, so a file that exists is complete; a step whose outputs exist
+(and whose config matches) is skipped.
+"""
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import xarray as xr
+
+from ..config import Config
+from ..io import Packing, provenance, read_packing_text, write_dataset, write_packing_text
+from ..snapshots import concat_strains
+from . import _lammps
+from .protocol import prepare, triaxial
+
+log = logging.getLogger("mesoscales.dem")
+
+
+def _attrs(cfg: Config, **extra) -> dict[str, str]:
+    return provenance(cfg, lammps_version=_lammps.version(), **extra)
+
+
+def _config_matches(path: Path, cfg: Config) -> bool:
+    try:
+        with xr.open_dataset(path) as ds:
+            return json.loads(ds.attrs.get("config", "{}")) == json.loads(cfg.to_json())
+    except Exception:
+        return False
+
+
+def run_preparation(cfg: Config, out: str | Path, *, progress: Callable[[str], None] | None = None,
+                    force: bool = False) -> dict[str, Path]:
+    """Prepare the samples of ``cfg`` and write ``preparation.nc`` and ``prepared_<name>.txt``.
+
+    Returns the paths of the prepared packings by sample name. Skipped when the outputs exist with
+    the same config.
+    """
+    out = Path(out)
+    names = list(cfg.preparation.names)
+    paths = {n: out / f"prepared_{n}.txt" for n in names}
+    prep_nc = out / "preparation.nc"
+    if not force and prep_nc.exists() and all(p.exists() for p in paths.values()) and _config_matches(prep_nc, cfg):
+        log.info("preparation: outputs exist, skipped")
+        return paths
+    res = prepare(cfg, progress=progress)
+    for st in res.states:
+        write_packing_text(paths[st.name], st.packing,
+                           header=f"mesoscales prepared sample '{st.name}': e = {st.void_ratio:.5f} at "
+                                  f"{cfg.preparation.growth_pressure:g} Pa, friction {st.friction:.5g}\nx y z r [m]")
+    stages = res.stages
+    ds = xr.Dataset(
+        {
+            "target_void_ratio": ("sample", [s.target for s in res.states]),
+            "void_ratio": ("sample", [s.void_ratio for s in res.states]),
+            "core_void_ratio": ("sample", [s.core_void_ratio for s in res.states]),
+            "friction_at_target": ("sample", [s.friction for s in res.states]),
+            "stage_friction": ("stage", [s["friction"] for s in stages]),
+            "stage_void_ratio": ("stage", [s["void_ratio"] for s in stages]),
+            "stage_pressure": ("stage", [s["pressure"] for s in stages]),
+            "stage_steps": ("stage", np.array([s["steps"] for s in stages], dtype=np.int64)),
+            "uniformity_coefficient": ((), res.uniformity_coefficient),
+            "r_mean": ((), float(np.mean(res.states[0].packing.radii))),
+        },
+        coords={"sample": names},
+        attrs=_attrs(cfg),
+    )
+    ds.attrs["product"] = "preparation"
+    write_dataset(ds, prep_nc)
+    return paths
+
+
+def run_triaxial(packing: Packing, cfg: Config, out: str | Path, name: str, *,
+                 progress: Callable[[float], None] | None = None, force: bool = False) -> tuple[Path, Path]:
+    """Consolidate and shear one packing; write ``snapshots_<name>.nc`` and ``macro_<name>.nc``."""
+    out = Path(out)
+    snap_p, macro_p = out / f"snapshots_{name}.nc", out / f"macro_{name}.nc"
+    if not force and snap_p.exists() and macro_p.exists() and _config_matches(macro_p, cfg):
+        log.info("triaxial %s: outputs exist, skipped", name)
+        return snap_p, macro_p
+    rdir = out / "restart" / name
+    rdir.mkdir(parents=True, exist_ok=True)
+    res = triaxial(packing, cfg, progress=progress, restart_dir=str(rdir))
+    attrs = _attrs(cfg, sample_name=name, consolidated_void_ratio=res.consolidated_void_ratio,
+                   dem_wall_time_s=res.wall_time, dem_steps=res.steps)
+    snaps = concat_strains(res.snapshots).expand_dims(sample=[name])
+    for v in ("particle_id", "contact_i", "contact_j", "contact_normal_force", "contact_tangential_force",
+              "contact_branch", "contact_point"):
+        snaps[v] = snaps[v].isel(sample=0, drop=True)
+    snaps.attrs = dict(attrs, product="snapshots")
+    write_dataset(snaps, snap_p)
+    rec = res.records
+    n = len(rec["axial_strain"])
+    macro = xr.Dataset({k: (("sample", "record"), v[None]) for k, v in rec.items()},
+                       coords={"sample": [name], "record": np.arange(n)}, attrs=dict(attrs, product="macro"))
+    write_dataset(macro, macro_p)
+    return snap_p, macro_p
+
+
+def run_dem(cfg: Config, out: str | Path, *, progress: Callable[[str], None] | None = None) -> list[str]:
+    """Preparation and the triaxial test of every sample; returns the sample names."""
+    paths = run_preparation(cfg, out, progress=progress)
+    for name, p in paths.items():
+        if progress:
+            progress(f"triaxial {name}")
+        run_triaxial(read_packing_text(p), cfg, out, name)
+    return list(paths)
+
+
+def open_snapshots(out: str | Path, samples: list[str] | None = None) -> xr.Dataset:
+    """All samples' snapshots of a results directory as one Dataset (dims sample, strain, ...)."""
+    from ..snapshots import concat_samples
+
+    out = Path(out)
+    files = sorted(out.glob("snapshots_*.nc")) if samples is None else [out / f"snapshots_{s}.nc" for s in samples]
+    parts = [xr.load_dataset(f) for f in files]
+    names = [str(p["sample"].values[0]) for p in parts]
+    if len(parts) == 1:
+        return parts[0]
+    return concat_samples(parts, names)
+
+
+def open_macro(out: str | Path) -> xr.Dataset:
+    """All samples' macroscopic responses (dims sample, record; shorter records padded with NaN)."""
+    files = sorted(Path(out).glob("macro_*.nc"))
+    parts = [xr.load_dataset(f) for f in files]
+    return xr.concat(parts, dim="sample", join="outer", combine_attrs="drop_conflicts")

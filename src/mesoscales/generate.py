@@ -1,0 +1,128 @@
+"""Sample generation: radii uniform by number and a random non-overlapping cloud in a cube."""
+from __future__ import annotations
+
+import numpy as np
+
+from .io import Packing
+
+
+def radii_uniform(n: int, r_min: float, r_max: float, *, seed: int) -> np.ndarray:
+    """Radii uniform by number in ``[r_min, r_max]``.
+
+    Returns
+    -------
+    ndarray of shape (n,) [m]
+    """
+    rng = np.random.default_rng(seed)
+    return rng.uniform(r_min, r_max, size=n)
+
+
+def uniformity_coefficient(radii: np.ndarray) -> float:
+    """c_u = D60 / D10 of the grading curve by mass (passing mass fraction vs diameter)."""
+    r = np.sort(np.asarray(radii, float))
+    m = r**3
+    passing = np.cumsum(m) / m.sum()
+    d60 = np.interp(0.6, passing, 2 * r)
+    d10 = np.interp(0.1, passing, 2 * r)
+    return float(d60 / d10)
+
+
+def cloud(radii: np.ndarray, *, seed: int, solid_fraction: float = 0.12) -> Packing:
+    """A random non-overlapping cloud of the given spheres in a cube bounded by walls.
+
+    The spheres are dealt at random to the cells of a cubic grid whose spacing is the largest
+    diameter; each is placed uniformly at random within the free play of its cell, so no two
+    overlap and none touches a wall. The grid has at least as many cells as spheres; when
+    ``solid_fraction`` asks for a larger box than the grid gives, the grid spacing grows.
+
+    Parameters
+    ----------
+    radii : ndarray of shape (n,)
+    seed : int
+    solid_fraction : float
+        Solid volume fraction of the cloud (the radius expansion starts from here). Capped by
+        what a grid with cell size 2 r_max allows.
+
+    Returns
+    -------
+    Packing with ``box`` the six wall planes.
+    """
+    rng = np.random.default_rng(seed)
+    n = radii.shape[0]
+    v_solid = (4.0 / 3.0 * np.pi * radii**3).sum()
+    side_target = (v_solid / solid_fraction) ** (1 / 3)
+    m = int(np.ceil(n ** (1 / 3)))
+    spacing = max(2.0 * radii.max() * 1.0001, side_target / m)
+    cells = rng.permutation(m**3)[:n]
+    idx = np.stack(np.unravel_index(cells, (m, m, m)), axis=1)
+    slack = (spacing / 2 - radii)[:, None]
+    offset = rng.uniform(-1.0, 1.0, size=(n, 3)) * slack
+    pos = (idx + 0.5) * spacing + offset
+    side = m * spacing
+    pos -= side / 2
+    box = np.array([[-side / 2, side / 2]] * 3)
+    return Packing(pos, np.asarray(radii, float).copy(), box)
+
+
+def void_ratio(radii: np.ndarray, box: np.ndarray) -> float:
+    """Box void ratio e = V_box / V_solid - 1 (overlaps neglected)."""
+    v_box = float(np.prod(box[:, 1] - box[:, 0]))
+    v_s = float((4.0 / 3.0 * np.pi * radii**3).sum())
+    return v_box / v_s - 1.0
+
+
+_BALL_POINTS: np.ndarray | None = None
+
+
+def _unit_ball_points(m: int = 32) -> np.ndarray:
+    """Cell centres of an m^3 grid over [-1, 1]^3 that fall in the unit ball (about 17,000 for m = 32)."""
+    global _BALL_POINTS
+    if _BALL_POINTS is None:
+        g = (np.arange(m) + 0.5) / m * 2 - 1
+        p = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+        _BALL_POINTS = p[(p**2).sum(1) <= 1.0]
+    return _BALL_POINTS
+
+
+def _cap_fraction(d: np.ndarray) -> np.ndarray:
+    """Volume fraction of a unit sphere beyond a plane at signed distance d from its centre (|d| <= 1)."""
+    h = 1.0 - d
+    return h * h * (3.0 - h) / 4.0
+
+
+def sphere_volume_in_box(positions: np.ndarray, radii: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Volume of each sphere inside the box [lo, hi] [m3], shape (n,).
+
+    Exact for spheres wholly inside or outside and for spheres cut by a single face (spherical
+    cap); spheres cut by two or more faces (near the box edges) are integrated on a regular grid of
+    ~17,000 points in the unit ball (32 per diameter; error of one such fraction ~ 2 %).
+    """
+    v = 4.0 / 3.0 * np.pi * radii**3
+    r = radii[:, None]
+    below = (lo - positions) / r  # > -1: the lo face cuts (or the sphere is beyond it)
+    above = (positions - hi) / r
+    cuts_lo = np.abs(below) < 1
+    cuts_hi = np.abs(above) < 1
+    outside = (below >= 1).any(1) | (above >= 1).any(1)
+    ncut = cuts_lo.sum(1) + cuts_hi.sum(1)
+    frac = np.where(outside, 0.0, 1.0)
+    one = ~outside & (ncut == 1)
+    d = np.where(cuts_lo, -below, np.where(cuts_hi, -above, 0.0))[one]  # signed distance centre -> face, inside > 0
+    frac[one] = 1.0 - _cap_fraction(d[(cuts_lo | cuts_hi)[one]])
+    multi = np.flatnonzero(~outside & (ncut > 1))
+    pts = _unit_ball_points()
+    for start in range(0, multi.size, 128):
+        idx = multi[start:start + 128]
+        p = positions[idx, None, :] + radii[idx, None, None] * pts[None]
+        frac[idx] = ((p >= lo) & (p <= hi)).all(2).mean(1)
+    return v * frac
+
+
+def core_void_ratio(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, *, fraction: float = 0.8) -> float:
+    """Void ratio of the centred core box (``fraction`` of each edge), counting the part of each
+    sphere inside the core (see :func:`sphere_volume_in_box`)."""
+    c = box.mean(1)
+    half = (box[:, 1] - box[:, 0]) * fraction / 2
+    v_s = float(sphere_volume_in_box(positions, radii, c - half, c + half).sum())
+    v_core = float(np.prod(2 * half))
+    return v_core / v_s - 1.0 if v_s > 0 else float("inf")

@@ -1,0 +1,278 @@
+"""Reading and writing: plain-text packings and contacts (the interchange formats for other DEM
+codes), atomic netCDF writes with provenance, and snapshot look-ups."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from . import __version__, schema
+
+
+class InputError(ValueError):
+    """A user-supplied file or argument is malformed; the message is one line naming the place."""
+
+
+@dataclass(frozen=True)
+class Packing:
+    """A sphere packing.
+
+    Attributes
+    ----------
+    positions : ndarray of shape (n_particle, 3)
+        Centres [m].
+    radii : ndarray of shape (n_particle,)
+        Radii [m].
+    box : ndarray of shape (3, 2) or None
+        Wall planes ``[[xlo, xhi], [ylo, yhi], [zlo, zhi]]`` [m], if known.
+    """
+
+    positions: np.ndarray
+    radii: np.ndarray
+    box: np.ndarray | None = None
+
+    @property
+    def n(self) -> int:
+        return int(self.radii.shape[0])
+
+    @property
+    def r_mean(self) -> float:
+        return float(self.radii.mean())
+
+    def bounding_box(self) -> np.ndarray:
+        """The wall box if known, else the bounding box of the spheres."""
+        if self.box is not None:
+            return self.box
+        lo = (self.positions - self.radii[:, None]).min(0)
+        hi = (self.positions + self.radii[:, None]).max(0)
+        return np.stack([lo, hi], axis=1)
+
+
+def validate_packing(positions: np.ndarray, radii: np.ndarray, box: np.ndarray | None, *, source: str = "packing",
+                     min_spheres: int = 4, row_offset: list[int] | None = None) -> None:
+    """Raise :class:`InputError` naming the first bad row."""
+    def row(k: int) -> str:
+        return f"line {row_offset[k]}" if row_offset is not None else f"row {k}"
+
+    n = radii.shape[0]
+    if n < min_spheres:
+        raise InputError(f"{source}: {n} spheres, at least {min_spheres} are needed")
+    bad = ~np.isfinite(positions).all(1) | ~np.isfinite(radii)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{source}: {row(k)}: non-finite value (NaN or inf)")
+    bad = radii <= 0
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{source}: {row(k)}: radius {radii[k]!r} must be > 0")
+    if box is not None:
+        if not (np.isfinite(box).all() and (box[:, 1] > box[:, 0]).all()):
+            raise InputError(f"{source}: box {box.ravel().tolist()} must be finite with lo < hi on every axis")
+        out = ((positions < box[:, 0]) | (positions > box[:, 1])).any(1)
+        if out.any():
+            k = int(np.flatnonzero(out)[0])
+            raise InputError(f"{source}: {row(k)}: sphere centre {positions[k].tolist()} lies outside the box")
+
+
+def read_packing_text(path: str | os.PathLike[str]) -> Packing:
+    """Read the plain-text packing format: one sphere per row ``x y z r`` (SI, whitespace or comma
+    separated), ``#`` comments, optional line ``# box xlo xhi ylo yhi zlo zhi``."""
+    path = Path(path)
+    rows: list[list[float]] = []
+    lines: list[int] = []
+    box = None
+    with open(path) as fh:
+        for lineno, line in enumerate(fh, 1):
+            text = line.strip()
+            if not text:
+                continue
+            if text.startswith("#"):
+                words = text[1:].replace(",", " ").split()
+                if words and words[0].lower() == "box":
+                    try:
+                        vals = [float(w) for w in words[1:]]
+                    except ValueError:
+                        raise InputError(f"{path}: line {lineno}: box line needs 6 numbers") from None
+                    if len(vals) != 6:
+                        raise InputError(f"{path}: line {lineno}: box line needs 6 numbers, got {len(vals)}")
+                    box = np.array(vals, dtype=float).reshape(3, 2)
+                continue
+            text = text.split("#", 1)[0]
+            words = text.replace(",", " ").split()
+            if len(words) != 4:
+                raise InputError(f"{path}: line {lineno}: expected 4 columns x y z r, got {len(words)}")
+            try:
+                rows.append([float(w) for w in words])
+            except ValueError:
+                raise InputError(f"{path}: line {lineno}: not a number in {text!r}") from None
+            lines.append(lineno)
+    arr = np.array(rows, dtype=float).reshape(-1, 4)
+    validate_packing(arr[:, :3], arr[:, 3], box, source=str(path), row_offset=lines)
+    return Packing(arr[:, :3].copy(), arr[:, 3].copy(), box)
+
+
+def write_packing_text(path: str | os.PathLike[str], packing: Packing, *, header: str = "") -> None:
+    """Write a packing in the plain-text format (atomically)."""
+    lines = [f"# {h}" for h in header.splitlines()] if header else []
+    if packing.box is not None:
+        lines.append("# box " + " ".join(f"{v:.17g}" for v in packing.box.ravel()))
+    body = "\n".join(f"{x:.17g} {y:.17g} {z:.17g} {r:.17g}" for (x, y, z), r in zip(packing.positions, packing.radii))
+    atomic_write_text(path, "\n".join(lines + [body]) + "\n")
+
+
+def read_packing(path: str | os.PathLike[str], *, sample: str | None = None, strain: float | None = None) -> Packing:
+    """Read a packing from a plain-text file or from a snapshot netCDF written by this project.
+
+    For a snapshot file with several samples/strains, ``sample`` and ``strain`` select one
+    (default: the first sample, the first strain).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file")
+    if path.suffix in (".nc", ".nc4", ".netcdf"):
+        with xr.open_dataset(path) as ds:
+            snap = select_snapshot(ds, sample=sample, strain=strain)
+            pos = snap["position"].values
+            rad = snap["radius"].values
+            wp = snap["wall_position"].values.reshape(3, 2)
+        validate_packing(pos, rad, wp, source=str(path))
+        return Packing(pos, rad, wp)
+    return read_packing_text(path)
+
+
+def select_snapshot(ds: xr.Dataset, *, sample: str | None = None, strain: float | None = None) -> xr.Dataset:
+    """One snapshot (no ``sample``/``strain`` dims) of a snapshot dataset, with its contacts."""
+    from .snapshots import select
+
+    return select(ds, sample=sample, strain=strain)
+
+
+def read_contacts_text(path: str | os.PathLike[str], packing: Packing) -> dict[str, np.ndarray]:
+    """Read the plain-text contact format: one contact per row ``i j fx fy fz [cx cy cz]``.
+
+    ``i``, ``j`` are 0-based rows of the packing, ``f`` the force on i exerted by j, ``c`` the
+    contact point (default: on the line of centres inside the overlap, at distance r_i - delta/2
+    from i). ``j = -1 .. -6`` are the walls xlo, xhi, ylo, yhi, zlo, zhi (contact point required).
+
+    Returns
+    -------
+    dict with ``i``, ``j`` (n_contact,), ``force``, ``point`` (n_contact, 3).
+    """
+    path = Path(path)
+    rows: list[list[float]] = []
+    lines: list[int] = []
+    ncol = None
+    with open(path) as fh:
+        for lineno, line in enumerate(fh, 1):
+            text = line.split("#", 1)[0].strip()
+            if not text:
+                continue
+            words = text.replace(",", " ").split()
+            if len(words) not in (5, 8):
+                raise InputError(f"{path}: line {lineno}: expected 5 or 8 columns i j fx fy fz [cx cy cz], got {len(words)}")
+            try:
+                vals = [float(w) for w in words]
+            except ValueError:
+                raise InputError(f"{path}: line {lineno}: not a number in {text!r}") from None
+            if vals[0] != int(vals[0]) or vals[1] != int(vals[1]):
+                raise InputError(f"{path}: line {lineno}: i and j must be integers")
+            vals += [np.nan] * (8 - len(vals))
+            rows.append(vals)
+            lines.append(lineno)
+    arr = np.array(rows, dtype=float).reshape(-1, 8)
+    i = arr[:, 0].astype(np.int64)
+    j = arr[:, 1].astype(np.int64)
+    n = packing.n
+    bad = (i < 0) | (i >= n)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{path}: line {lines[k]}: particle index i = {i[k]} outside 0..{n - 1}")
+    bad = (j >= n) | (j < -6) | (j == i)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{path}: line {lines[k]}: index j = {j[k]} must be 0..{n - 1} (not i) or -1..-6 for a wall")
+    bad = ~np.isfinite(arr[:, 2:5]).all(1)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{path}: line {lines[k]}: non-finite force")
+    point = arr[:, 5:8].copy()
+    missing = ~np.isfinite(point).all(1)
+    bad = missing & (j < 0)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{path}: line {lines[k]}: a wall contact needs its contact point cx cy cz")
+    if missing.any():
+        m = np.flatnonzero(missing)
+        xi, xj = packing.positions[i[m]], packing.positions[j[m]]
+        d = xj - xi
+        dist = np.linalg.norm(d, axis=1)
+        delta = packing.radii[i[m]] + packing.radii[j[m]] - dist
+        point[m] = xi + d / dist[:, None] * (packing.radii[i[m]] - delta / 2)[:, None]
+    return {"i": i, "j": j, "force": arr[:, 2:5].copy(), "point": point}
+
+
+# ---------------------------------------------------------------------------------------------
+# netCDF with provenance, written atomically
+
+def provenance(config: Any = None, *, lammps_version: str | None = None, **extra: Any) -> dict[str, str]:
+    """Global attributes every output carries: package and LAMMPS versions and the config (JSON)."""
+    if hasattr(config, "to_json"):
+        cfg = config.to_json()
+    elif config is None:
+        cfg = "{}"
+    else:
+        cfg = json.dumps(config, sort_keys=True, default=str)
+    attrs = {
+        "mesoscales_version": __version__,
+        "config": cfg,
+        "Conventions": "CF-1.8",
+    }
+    if lammps_version is not None:
+        attrs["lammps_version"] = str(lammps_version)
+    attrs.update({k: (v if isinstance(v, str) else json.dumps(v, default=str)) for k, v in extra.items()})
+    return attrs
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def write_dataset(ds: xr.Dataset, path: str | os.PathLike[str], *, product: str | None = None) -> Path:
+    """Validate ``ds`` against the schema and write it to netCDF atomically (temp file + rename)."""
+    product = product or ds.attrs.get("product")
+    if product is None:
+        raise schema.SchemaError("dataset has no 'product' attribute")
+    schema.annotate(ds, product)
+    schema.validate(ds, product)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        encoding = {}
+        for name, var in ds.variables.items():
+            if var.dtype.kind in "f" and var.size > 1000:
+                encoding[name] = {"zlib": True, "complevel": 1}
+        ds.to_netcdf(tmp, engine="netcdf4", encoding=encoding)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path

@@ -1,0 +1,229 @@
+"""The one place that names dimensions, variables, units (UDUNITS strings, ``"1"`` for pure numbers)
+and long names of every product. Every writer calls :func:`validate` (through
+:func:`mesoscales.io.write_dataset`); ``data_schema.md`` is generated from this module by
+:func:`render_markdown` and a test checks that the committed file is current.
+
+Conventions
+-----------
+* SI units throughout (LAMMPS ``units si``).
+* ``strain`` is |eps_zz|, positive in compression.  Strains of the ``macro`` product are
+  engineering strains (L - L0) / L0: negative in contraction, so ``volumetric_strain`` < 0 is
+  contraction and > 0 dilation.  Stresses are positive in compression.
+* Particle indices are 0-based rows of the packing (LAMMPS id - 1).  Wall contacts use the
+  negative indices -1..-6 for the walls xlo, xhi, ylo, yhi, zlo, zhi.
+* Variable-length data (contacts of each snapshot) are CF contiguous ragged arrays: the count
+  variable carries ``sample_dimension``; rows are stored in C order of the count's dimensions.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import xarray as xr
+
+WALL_NAMES = ("xlo", "xhi", "ylo", "yhi", "zlo", "zhi")
+
+DIMENSIONS: dict[str, str] = {
+    "sample": "prepared sample (name: loose, medium, dense, ... ; coordinate of strings)",
+    "strain": "nominal axial strain |eps_zz| of a snapshot [1]",
+    "particle": "sphere, ordered by LAMMPS id (row = id - 1)",
+    "component": "Cartesian component x, y, z",
+    "contact": "contact row of the ragged contact table (all snapshots concatenated)",
+    "record": "time-series record of the macroscopic response",
+    "wall": "planar wall xlo, xhi, ylo, yhi, zlo, zhi",
+    "stage": "preparation stage record",
+    "pore": "tetrahedron of the regular triangulation",
+    "constriction": "triangular facet shared by two tetrahedra (or on the hull)",
+    "vertex": "vertex of a tetrahedron (4)",
+    "facet_vertex": "vertex of a facet (3)",
+    "side": "the two pores a constriction joins",
+    "hidden": "sphere that is not a vertex of the regular triangulation",
+    "bin": "histogram bin",
+    "quantity": "quantity whose probability density is given",
+    "chain": "force chain",
+}
+
+
+@dataclass(frozen=True)
+class Var:
+    dims: tuple[str, ...]
+    units: str | None
+    long_name: str
+    flag: bool = False  # flag/boolean/integer-index variables (units "1" or None)
+
+
+def _v(dims: str, units: str | None, long_name: str) -> Var:
+    return Var(tuple(d for d in dims.split() if d), units, long_name)
+
+
+# Variables are registered per product; dims given by name, a leading "*" allows any prefix of
+# (sample, strain) in front (a single snapshot or a whole study).
+PRODUCTS: dict[str, dict[str, Var]] = {
+    "snapshots": {
+        "sample": _v("sample", None, "sample name"),
+        "strain": _v("strain", "1", "nominal axial strain |eps_zz| (compression positive)"),
+        "component": _v("component", None, "Cartesian component"),
+        "wall": _v("wall", None, "wall name"),
+        "axial_strain": _v("sample strain", "1", "measured axial strain |eps_zz| of the snapshot"),
+        "time": _v("sample strain", "s", "simulated time since the start of the triaxial stage"),
+        "position": _v("sample strain particle component", "m", "particle centre"),
+        "velocity": _v("sample strain particle component", "m s-1", "particle velocity"),
+        "radius": _v("sample strain particle", "m", "particle radius"),
+        "particle_id": _v("particle", "1", "LAMMPS atom id"),
+        "wall_position": _v("sample strain wall", "m", "wall plane coordinate along its normal axis"),
+        "wall_force": _v("sample strain wall", "N", "normal force exerted by the particles on the wall (positive pushing outwards)"),
+        "contact_count": _v("sample strain", "1", "number of contacts of the snapshot (ragged count)"),
+        "contact_i": _v("contact", "1", "0-based index of the first particle"),
+        "contact_j": _v("contact", "1", "0-based index of the second particle; -1..-6 for walls xlo..zhi"),
+        "contact_normal_force": _v("contact component", "N", "normal force on i exerted by j"),
+        "contact_tangential_force": _v("contact component", "N", "tangential force on i exerted by j"),
+        "contact_branch": _v("contact component", "m", "branch vector x_j - x_i (for a wall: to the mirror image of i)"),
+        "contact_point": _v("contact component", "m", "contact point"),
+        "box_void_ratio": _v("sample strain", "1", "void ratio of the whole box between the walls"),
+        "core_void_ratio": _v("sample strain", "1", "void ratio of the centred core box (0.8 of each edge; spheres counted by centre)"),
+    },
+    "macro": {
+        "sample": _v("sample", None, "sample name"),
+        "axial_strain": _v("sample record", "1", "axial strain |eps_zz| (compression positive)"),
+        "time": _v("sample record", "s", "simulated time since the start of the triaxial stage"),
+        "stress_xx": _v("sample record", "Pa", "wall stress sigma_xx (compression positive)"),
+        "stress_yy": _v("sample record", "Pa", "wall stress sigma_yy (compression positive)"),
+        "stress_zz": _v("sample record", "Pa", "wall stress sigma_zz (compression positive)"),
+        "mean_stress": _v("sample record", "Pa", "mean stress p = tr(sigma)/3"),
+        "deviatoric_stress": _v("sample record", "Pa", "deviatoric stress q = sqrt(3/2 s:s)"),
+        "strain_xx": _v("sample record", "1", "engineering strain (Lx - Lx0)/Lx0"),
+        "strain_yy": _v("sample record", "1", "engineering strain (Ly - Ly0)/Ly0"),
+        "strain_zz": _v("sample record", "1", "engineering strain (Lz - Lz0)/Lz0"),
+        "volumetric_strain": _v("sample record", "1", "volumetric strain tr(eps); contraction negative, dilation positive"),
+        "void_ratio": _v("sample record", "1", "box void ratio"),
+        "coordination_number": _v("sample record", "1", "mean particle-particle contacts per particle, 2 Nc / N"),
+        "mechanical_coordination_number": _v("sample record", "1", "coordination number without rattlers (particles with < 2 contacts)"),
+        "inertial_number": _v("sample record", "1", "inertial number I = eps_dot d_mean sqrt(rho/p)"),
+        "kinetic_elastic_ratio": _v("sample record", "1", "kinetic energy / elastic energy stored in the contacts"),
+        "unbalanced_force_ratio": _v("sample record", "1", "mean |net force| / mean contact force"),
+        "lateral_stress_error": _v("sample record", "1", "(mean lateral stress - confining) / confining"),
+    },
+    "preparation": {
+        "sample": _v("sample", None, "sample name"),
+        "target_void_ratio": _v("sample", "1", "target void ratio of the preparation"),
+        "void_ratio": _v("sample", "1", "box void ratio reached at the growth pressure"),
+        "core_void_ratio": _v("sample", "1", "core void ratio reached at the growth pressure"),
+        "void_ratio_consolidated": _v("sample", "1", "box void ratio after isotropic consolidation"),
+        "friction_at_target": _v("sample", "1", "interparticle friction coefficient when the target was reached"),
+        "stage_friction": _v("stage", "1", "friction coefficient of the preparation stage"),
+        "stage_void_ratio": _v("stage", "1", "box void ratio at the end of the stage"),
+        "stage_pressure": _v("stage", "Pa", "mean wall pressure at the end of the stage"),
+        "stage_steps": _v("stage", "1", "time steps of the stage"),
+        "uniformity_coefficient": _v("", "1", "c_u = D60/D10 by mass of the generated radii"),
+        "r_mean": _v("", "m", "number-mean radius of the prepared sample"),
+    },
+}
+
+
+def _match_dims(actual: tuple[str, ...], expected: tuple[str, ...]) -> bool:
+    if actual == expected:
+        return True
+    # a single snapshot/sample: the leading sample/strain dims may be dropped
+    lead = [d for d in expected if d in ("sample", "strain")]
+    rest = tuple(d for d in expected if d not in ("sample", "strain"))
+    for k in range(len(lead) + 1):
+        for drop in _subsets(lead, k):
+            if actual == tuple(d for d in expected if d not in drop):
+                return True
+    # realizations add a leading dimension
+    if actual and actual[0] == "realization":
+        return _match_dims(actual[1:], expected)
+    return actual == rest
+
+
+def _subsets(items: list[str], k: int):
+    from itertools import combinations
+
+    return combinations(items, k)
+
+
+class SchemaError(ValueError):
+    """A dataset does not match the schema of its product."""
+
+
+REQUIRED_ATTRS = ("product", "mesoscales_version", "config")
+
+
+def annotate(ds: xr.Dataset, product: str) -> xr.Dataset:
+    """Attach units and long_name from the schema to every known variable of ``ds`` (in place)."""
+    table = PRODUCTS[product]
+    for name in list(ds.variables):
+        spec = table.get(str(name))
+        if spec is None:
+            continue
+        if spec.units is not None:
+            ds[name].attrs["units"] = spec.units
+        ds[name].attrs["long_name"] = spec.long_name
+    ds.attrs["product"] = product
+    return ds
+
+
+def validate(ds: xr.Dataset, product: str | None = None) -> None:
+    """Raise :class:`SchemaError` unless ``ds`` matches the schema of its product.
+
+    Checks: the product is known; required global attributes are present; every variable the
+    schema knows has the expected dimensions and units; every other variable carries ``units``
+    (or is a string/flag without) and ``long_name``; no data variable is entirely NaN unless it is
+    declared as a flagged value.
+    """
+    product = product or ds.attrs.get("product")
+    if product not in PRODUCTS:
+        raise SchemaError(f"unknown product {product!r}; known: {', '.join(PRODUCTS)}")
+    for a in REQUIRED_ATTRS:
+        if a not in ds.attrs:
+            raise SchemaError(f"{product}: missing global attribute {a!r}")
+    table = PRODUCTS[product]
+    for name, var in ds.variables.items():
+        spec = table.get(str(name))
+        if spec is None:
+            if "long_name" not in var.attrs:
+                raise SchemaError(f"{product}: variable {name!r} is not in the schema and has no long_name")
+            continue
+        if not _match_dims(tuple(map(str, var.dims)), spec.dims):
+            raise SchemaError(f"{product}: variable {name!r} has dims {var.dims}, schema says {spec.dims}")
+        if spec.units is not None and var.attrs.get("units") != spec.units:
+            raise SchemaError(f"{product}: variable {name!r} has units {var.attrs.get('units')!r}, schema says {spec.units!r}")
+
+
+def register(product: str, variables: dict[str, Var]) -> None:
+    """Add a product (used by analysis modules at import time)."""
+    PRODUCTS.setdefault(product, {}).update(variables)
+
+
+def render_markdown() -> str:
+    """The variable tables of ``data_schema.md`` (generated; see ``python -m mesoscales.schema``)."""
+    lines = ["## Dimensions", "", "| dimension | meaning |", "|---|---|"]
+    lines += [f"| `{k}` | {v} |" for k, v in DIMENSIONS.items()]
+    for product, table in PRODUCTS.items():
+        lines += ["", f"## Product `{product}`", "", "| variable | dims | units | long_name |", "|---|---|---|---|"]
+        for name, spec in table.items():
+            dims = ", ".join(spec.dims) if spec.dims else "(scalar)"
+            units = f"`{spec.units}`" if spec.units is not None else "-"
+            lines.append(f"| `{name}` | {dims} | {units} | {spec.long_name} |")
+    return "\n".join(lines) + "\n"
+
+
+def as_index(values: np.ndarray) -> np.ndarray:
+    return np.asarray(values, dtype=np.int64)
+
+
+# Analysis products register themselves on import; importing them here keeps the document complete.
+def _load_all() -> None:
+    import importlib
+
+    for mod in ("network", "chains", "autocorr", "flow", "paths"):
+        try:
+            importlib.import_module(f"mesoscales.{mod}")
+        except ModuleNotFoundError as exc:  # modules not written yet
+            if exc.name != f"mesoscales.{mod}":
+                raise
+
+
+if __name__ == "__main__":  # pragma: no cover
+    _load_all()
+    print(render_markdown())

@@ -1,0 +1,176 @@
+"""Snapshot datasets: particles and contacts of a sample at saved strains.
+
+A snapshot dataset has coordinates ``sample`` and ``strain`` (either may be absent for a single
+sample or a single snapshot); particle data have dims ``(sample, strain, particle[, component])``;
+contacts are a CF contiguous ragged array along ``contact`` whose per-snapshot counts are
+``contact_count(sample, strain)`` (rows in C order of ``(sample, strain)``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import xarray as xr
+
+from . import schema
+
+CONTACT_VARS = ("contact_i", "contact_j", "contact_normal_force", "contact_tangential_force",
+                "contact_branch", "contact_point")
+
+
+@dataclass(frozen=True)
+class Contacts:
+    """The contact table of one snapshot.
+
+    Attributes
+    ----------
+    i, j : ndarray of shape (n_contact,)
+        0-based particle indices; ``j`` in -1..-6 for the walls xlo..zhi.
+    normal_force, tangential_force : ndarray of shape (n_contact, 3)
+        Force on i exerted by j [N].
+    branch : ndarray of shape (n_contact, 3)
+        x_j - x_i [m] (for a wall: twice the vector from x_i to the contact point).
+    point : ndarray of shape (n_contact, 3)
+        Contact point [m].
+    """
+
+    i: np.ndarray
+    j: np.ndarray
+    normal_force: np.ndarray
+    tangential_force: np.ndarray
+    branch: np.ndarray
+    point: np.ndarray
+
+    @property
+    def force(self) -> np.ndarray:
+        return self.normal_force + self.tangential_force
+
+    @property
+    def n(self) -> int:
+        return int(self.i.shape[0])
+
+    def particle_pairs(self) -> "Contacts":
+        """Only particle-particle contacts (walls dropped)."""
+        m = self.j >= 0
+        return Contacts(*(getattr(self, f)[m] for f in ("i", "j", "normal_force", "tangential_force", "branch", "point")))
+
+
+def snapshot_dataset(*, position: np.ndarray, velocity: np.ndarray, radius: np.ndarray, particle_id: np.ndarray,
+                     wall_position: np.ndarray, wall_force: np.ndarray, contacts: Contacts, strain: float,
+                     axial_strain: float, time: float, box_void_ratio: float, core_void_ratio: float) -> xr.Dataset:
+    """One snapshot as a Dataset with a length-1 ``strain`` dimension (concatenate with :func:`concat_strains`)."""
+    n = radius.shape[0]
+    ds = xr.Dataset(
+        {
+            "position": (("strain", "particle", "component"), position[None]),
+            "velocity": (("strain", "particle", "component"), velocity[None]),
+            "radius": (("strain", "particle"), radius[None]),
+            "particle_id": (("particle",), particle_id.astype(np.int64)),
+            "wall_position": (("strain", "wall"), np.asarray(wall_position, float).reshape(1, 6)),
+            "wall_force": (("strain", "wall"), np.asarray(wall_force, float).reshape(1, 6)),
+            "axial_strain": (("strain",), [axial_strain]),
+            "time": (("strain",), [time]),
+            "box_void_ratio": (("strain",), [box_void_ratio]),
+            "core_void_ratio": (("strain",), [core_void_ratio]),
+            "contact_count": (("strain",), np.array([contacts.n], dtype=np.int64)),
+            "contact_i": (("contact",), contacts.i.astype(np.int64)),
+            "contact_j": (("contact",), contacts.j.astype(np.int64)),
+            "contact_normal_force": (("contact", "component"), contacts.normal_force),
+            "contact_tangential_force": (("contact", "component"), contacts.tangential_force),
+            "contact_branch": (("contact", "component"), contacts.branch),
+            "contact_point": (("contact", "component"), contacts.point),
+        },
+        coords={"strain": [strain], "component": ["x", "y", "z"], "wall": list(schema.WALL_NAMES)},
+    )
+    ds["contact_count"].attrs["sample_dimension"] = "contact"
+    assert ds.sizes["particle"] == n
+    return ds
+
+
+def _concat(parts: list[xr.Dataset], dim: str) -> xr.Dataset:
+    ragged = [p[list(CONTACT_VARS)] for p in parts]
+    rest = [p.drop_vars(list(CONTACT_VARS)) for p in parts]
+    out = xr.concat(rest, dim=dim, data_vars="minimal", coords="minimal", compat="override",
+                    combine_attrs="override")
+    # variables that have no `dim` (particle_id) stay as in the first part
+    cont = xr.concat(ragged, dim="contact")
+    out = xr.merge([out, cont], combine_attrs="override")
+    out["contact_count"].attrs["sample_dimension"] = "contact"
+    return out
+
+
+def concat_strains(parts: list[xr.Dataset]) -> xr.Dataset:
+    """Concatenate single-snapshot datasets of one sample along ``strain``."""
+    return _concat(parts, "strain")
+
+
+def concat_samples(parts: list[xr.Dataset], names: list[str]) -> xr.Dataset:
+    """Concatenate per-sample datasets (same strains) along a new ``sample`` coordinate."""
+    parts = [p.expand_dims(sample=[nm]) if "sample" not in p.dims else p for p, nm in zip(parts, names)]
+    # contact variables must not gain the sample dim
+    fixed = []
+    for p in parts:
+        for v in CONTACT_VARS:
+            if "sample" in p[v].dims:
+                p[v] = p[v].isel(sample=0, drop=True)
+        if "sample" in p["particle_id"].dims:
+            p["particle_id"] = p["particle_id"].isel(sample=0, drop=True)
+        fixed.append(p)
+    return _concat(fixed, "sample")
+
+
+def contact_offsets(ds: xr.Dataset) -> xr.DataArray:
+    """Start row of each snapshot's contacts, same dims as ``contact_count``."""
+    counts = ds["contact_count"]
+    flat = counts.values.ravel()
+    starts = np.concatenate([[0], np.cumsum(flat)[:-1]]).reshape(counts.shape)
+    return xr.DataArray(starts, dims=counts.dims, coords=counts.coords)
+
+
+def select(ds: xr.Dataset, *, sample: str | None = None, strain: float | None = None) -> xr.Dataset:
+    """One snapshot (no ``sample``/``strain`` dims) with only its own contacts.
+
+    ``strain`` is matched to the nearest saved strain (within 1e-6); ``None`` takes the first.
+    """
+    offsets = contact_offsets(ds)
+    sel: dict[str, int] = {}
+    if "sample" in ds["contact_count"].dims:
+        names = [str(s) for s in ds["sample"].values]
+        if sample is None:
+            sel["sample"] = 0
+        elif sample in names:
+            sel["sample"] = names.index(sample)
+        else:
+            raise KeyError(f"sample {sample!r} not in {names}")
+    if "strain" in ds["contact_count"].dims:
+        strains = ds["strain"].values
+        if strain is None:
+            sel["strain"] = 0
+        else:
+            k = int(np.argmin(np.abs(strains - strain)))
+            if abs(strains[k] - strain) > 1e-6:
+                raise KeyError(f"strain {strain!r} not among the saved strains {strains.tolist()}")
+            sel["strain"] = k
+    start = int(offsets.isel(sel).values)
+    count = int(ds["contact_count"].isel(sel).values)
+    part = ds.drop_vars(list(CONTACT_VARS)).isel(sel)
+    cont = ds[list(CONTACT_VARS)].isel(contact=slice(start, start + count))
+    out = xr.merge([part, cont], combine_attrs="override")
+    return out
+
+
+def contacts_of(snap: xr.Dataset) -> Contacts:
+    """The :class:`Contacts` of a single snapshot returned by :func:`select`."""
+    return Contacts(
+        i=snap["contact_i"].values.astype(np.int64),
+        j=snap["contact_j"].values.astype(np.int64),
+        normal_force=snap["contact_normal_force"].values,
+        tangential_force=snap["contact_tangential_force"].values,
+        branch=snap["contact_branch"].values,
+        point=snap["contact_point"].values,
+    )
+
+
+def contact_table(ds: xr.Dataset, *, sample: str | None = None, strain: float | None = None) -> Contacts:
+    """Shortcut: the contact table of one snapshot of a (multi-snapshot) dataset."""
+    return contacts_of(select(ds, sample=sample, strain=strain))

@@ -1,0 +1,52 @@
+"""Configuration: presets load, bad values give one clear error naming the parameter and range."""
+import pytest
+
+from mesoscales.config import ConfigError, from_dict, inputs_dir, load, parse_override
+
+
+@pytest.mark.parametrize("preset", ["ci", "quick", "paper"])
+def test_presets_load(preset):
+    cfg = load(preset)
+    assert cfg.name == preset
+    assert cfg.sample.r_min * cfg.sample.size_ratio == pytest.approx(cfg.sample.r_max)
+    # r_mean = (r_min + r_max) / 2 for radii uniform by number
+    assert (cfg.sample.r_min + cfg.sample.r_max) / 2 == pytest.approx(cfg.sample.r_mean)
+
+
+@pytest.mark.parametrize(
+    "data, words",
+    [
+        ({"sample": {"r_mean": -1e-3}}, ["sample.r_mean", "out of range"]),
+        ({"preparation": {"void_ratios": [0.8, 0.7, 0.1]}}, ["preparation.void_ratios[2]", "0.35"]),
+        ({"triaxial": {"strain": 1.5}}, ["triaxial.strain", "(0, 1)"]),
+        ({"sample": {"colour": 3}}, ["unknown key sample.colour"]),
+        ({"nonsense": {}}, ["unknown section [nonsense]"]),
+        ({"sample": {"n_particles": "many"}}, ["sample.n_particles", "integer"]),
+        ({"preparation": {"void_ratios": [0.7, 0.8], "names": ["a", "b"]}}, ["strictly decreasing"]),
+    ],
+)
+def test_bad_config_one_line(data, words):
+    with pytest.raises(ConfigError) as exc:
+        from_dict(data)
+    msg = str(exc.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg
+
+
+def test_overrides_and_unknown_preset(tmp_path):
+    cfg = load("ci", overrides=dict([parse_override("triaxial.strain=0.05")]))
+    assert cfg.triaxial.strain == 0.05
+    with pytest.raises(ConfigError, match="unknown preset"):
+        load("no-such-preset")
+    with pytest.raises(ConfigError, match="section.key=value"):
+        parse_override("strain0.1")
+    assert (inputs_dir() / "ci.toml").exists()
+
+
+def test_config_json_roundtrip():
+    import json
+
+    cfg = load("ci")
+    again = from_dict({k: v for k, v in json.loads(cfg.to_json()).items() if k != "name"}, name=cfg.name)
+    assert again == cfg

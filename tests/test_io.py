@@ -1,0 +1,74 @@
+"""Plain-text interchange formats: round trip and one-line errors naming the row; atomic writes."""
+import numpy as np
+import pytest
+import xarray as xr
+
+from mesoscales.io import InputError, Packing, read_contacts_text, read_packing, read_packing_text, write_dataset, write_packing_text
+from mesoscales import schema
+
+
+def _write(tmp_path, text, name="p.txt"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_packing_roundtrip(tmp_path):
+    rng = np.random.default_rng(0)
+    pk = Packing(rng.uniform(-1, 1, (10, 3)), rng.uniform(0.1, 0.2, 10), np.array([[-2, 2], [-2, 2], [-3, 3.0]]))
+    write_packing_text(tmp_path / "a.txt", pk, header="test")
+    back = read_packing(tmp_path / "a.txt")
+    assert np.array_equal(back.positions, pk.positions) and np.array_equal(back.radii, pk.radii)
+    assert np.array_equal(back.box, pk.box)
+
+
+def test_packing_comma_and_comments(tmp_path):
+    p = _write(tmp_path, "# box 0 1 0 1 0 1\n0.5,0.5,0.5,0.1  # one\n0.2 0.2 0.2 0.1\n0.8 0.8 0.8 0.1\n0.2 0.8 0.5 0.1\n")
+    pk = read_packing_text(p)
+    assert pk.n == 4 and pk.box.shape == (3, 2)
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("0 0 0 1\n1 1 1 -1\n2 2 2 1\n3 3 3 1\n", ["line 2", "radius"]),
+        ("0 0 0 1\n1 1 1 0\n2 2 2 1\n3 3 3 1\n", ["line 2", "radius"]),
+        ("0 0 0 1\n1 nan 1 1\n2 2 2 1\n3 3 3 1\n", ["line 2", "non-finite"]),
+        ("0 0 0 1\n1 1 1 1\n", ["2 spheres", "at least 4"]),
+        ("# box 0 1 0 1 0 1\n0.5 0.5 0.5 0.1\n0.5 0.5 0.5 0.1\n0.5 0.5 0.5 0.1\n5 0.5 0.5 0.1\n", ["line 5", "outside the box"]),
+        ("0 0 0\n", ["line 1", "4 columns"]),
+        ("0 0 0 x\n", ["line 1", "not a number"]),
+    ],
+)
+def test_packing_errors(tmp_path, text, words):
+    with pytest.raises(InputError) as exc:
+        read_packing_text(_write(tmp_path, text))
+    msg = str(exc.value)
+    assert "\n" not in msg and all(w in msg for w in words)
+
+
+def test_contacts_default_point_and_errors(tmp_path):
+    pk = Packing(np.array([[0, 0, 0], [1.9, 0, 0], [5, 0, 0], [7, 0, 0.0]]), np.array([1.0, 1, 1, 1]),
+                 np.array([[-1, 8], [-2, 2], [-2, 2.0]]))
+    c = read_contacts_text(_write(tmp_path, "0 1 -10 0 0\n2 -1 1 0 0 4 0 0\n"), pk)
+    # overlap 0.1: point at r_i - delta/2 = 0.95 from i along the line of centres
+    assert np.allclose(c["point"][0], [0.95, 0, 0])
+    assert c["j"][1] == -1
+    for text, w in [("0 9 1 0 0\n", "index j"), ("7 1 1 0 0\n", "index i"), ("0 1 nan 0 0\n", "non-finite"),
+                    ("0 -1 1 0 0\n", "contact point"), ("0 1 1\n", "5 or 8 columns"), ("0.5 1 1 0 0\n", "integers")]:
+        with pytest.raises(InputError, match=w):
+            read_contacts_text(_write(tmp_path, text, "c.txt"), pk)
+
+
+def test_write_dataset_atomic_and_validated(tmp_path):
+    ds = xr.Dataset({"void_ratio": ("sample", [0.8])}, coords={"sample": ["loose"]},
+                    attrs={"product": "preparation", "mesoscales_version": "x", "config": "{}"})
+    path = write_dataset(ds, tmp_path / "p.nc")
+    with xr.open_dataset(path) as back:
+        assert back["void_ratio"].attrs["units"] == "1"
+    bad = ds.copy()
+    bad["void_ratio"] = (("stage",), [0.8])
+    with pytest.raises(schema.SchemaError):
+        write_dataset(bad, tmp_path / "q.nc")
+    assert not (tmp_path / "q.nc").exists()
+    assert not list(tmp_path.glob(".*tmp"))
