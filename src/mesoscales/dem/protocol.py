@@ -146,14 +146,15 @@ class WallServo:
 
 
 def growth_servo(eng: Engine, pressure: float, target: float, young_modulus: float, steps: int, *,
-                 gain: float = 0.6, dilute_step: float = 1e-5) -> None:
+                 gain: float = 0.6, dilute_step: float = 1e-5, collisional: bool = False) -> None:
     """Set the continuous radius growth rate of the next chunk to drive the mean wall pressure to ``target``.
 
     Near jamming the relative growth over a chunk is gain (1 - p/p_t) p_t / E, about half the
     relative overlap change that closes the pressure gap; in a dilute cloud (p < 5 % of the
-    target) the radii grow by ``dilute_step`` per time step.
+    target, or a collisional state whose kinetic energy exceeds the elastic energy) the radii
+    grow by ``dilute_step`` per time step.
     """
-    if pressure < 0.05 * target:
+    if pressure < 0.05 * target or (collisional and pressure < target):
         ds = dilute_step * steps
     else:
         ds = float(np.clip(gain * (1 - pressure / target) * target / young_modulus, -dilute_step * steps, dilute_step * steps))
@@ -181,36 +182,45 @@ class PreparationResult:
     uniformity_coefficient: float = float("nan")
 
 
-def _relax_growth(eng: Engine, cfg: Config, stages: list[dict], label: str) -> Measure:
-    """Servo radii to the growth pressure until pressure and unbalanced force are within tolerance."""
+def _relax_growth(eng: Engine, cfg: Config, stages: list[dict], label: str, *, stop_below: float = -1.0) -> tuple[Measure, bool]:
+    """Servo radii to the growth pressure until pressure and unbalanced force are within tolerance.
+
+    Returns the last measure and whether the stage was cut short because the void ratio fell to
+    ``stop_below`` (checked every chunk) before equilibrium.
+    """
     pc = cfg.preparation
     M = cfg.triaxial.chunk_steps
     check_every = 10
     steps0 = eng.steps
     k = 0
     e_prev = float("inf")
+    collisional = False
     while True:
         m = measure(eng, cfg, full=(k % check_every == 0))
         if k % check_every == 0:
+            collisional = m.ke_ratio > 1.0
             ok_p = abs(m.pressure / pc.growth_pressure - 1) < pc.pressure_tol
             # converged: pressure and unbalanced force within tolerance and e no longer moving
             # (at least two checks, so that a friction change has time to act)
             if k > 0 and ok_p and m.unbalanced < pc.unbalanced_tol and abs(m.void_ratio - e_prev) < 0.2 * pc.void_ratio_tol:
                 break
             e_prev = m.void_ratio
+        if m.void_ratio <= stop_below:
+            eng.set_growth_rate(0.0)
+            return m, True
         if eng.steps - steps0 > pc.max_stage_steps:
             raise DEMError(
                 f"preparation stage '{label}' did not reach equilibrium at {pc.growth_pressure:g} Pa within "
                 f"preparation.max_stage_steps = {pc.max_stage_steps} (p = {m.pressure:.4g} Pa, e = {m.void_ratio:.4f}); "
                 f"raise max_stage_steps or lower the tolerances")
-        growth_servo(eng, m.pressure, pc.growth_pressure, cfg.material.young_modulus, M)
+        growth_servo(eng, m.pressure, pc.growth_pressure, cfg.material.young_modulus, M, collisional=collisional)
         eng.run(M)
         k += 1
     eng.set_growth_rate(0.0)
     stages.append({"label": label, "friction": eng.friction, "void_ratio": m.void_ratio, "pressure": m.pressure,
                    "steps": eng.steps - steps0, "unbalanced": m.unbalanced})
     log.info("stage %s: mu=%.4g e=%.4f p=%.4g Pa steps=%d", label, eng.friction, m.void_ratio, m.pressure, eng.steps - steps0)
-    return m
+    return m, False
 
 
 def initial_cloud(cfg: Config) -> Packing:
@@ -239,16 +249,17 @@ def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None) -> Pr
     stages: list[dict] = []
     states: list[PreparedState] = []
     try:
-        m = _relax_growth(eng, cfg, stages, "growth")
+        m, _ = _relax_growth(eng, cfg, stages, "growth")
         if m.void_ratio < pc.void_ratios[0] - pc.void_ratio_tol:
             raise DEMError(
                 f"the radius expansion at friction {cfg.material.friction_deg:g} deg already reached e = {m.void_ratio:.4f}, "
                 f"below the loosest target preparation.void_ratios[0] = {pc.void_ratios[0]:g}; lower that target")
         mu = mu0
+        tol = pc.void_ratio_tol
         for name, target in zip(pc.names, pc.void_ratios):
             factor = pc.friction_factor
             tries = 0
-            while m.void_ratio > target + pc.void_ratio_tol:
+            while m.void_ratio > target + tol:
                 if mu == 0.0:
                     raise DEMError(
                         f"target void ratio {target:g} ('{name}') not reachable with sample.n_particles = {cfg.sample.n_particles}: "
@@ -257,17 +268,29 @@ def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None) -> Pr
                 saved = (eng.packing(), eng.edges * eng.scale, mu, m)
                 mu_new = mu * factor if mu * factor > 1e-3 else 0.0
                 eng.set_friction(mu_new)
-                m_new = _relax_growth(eng, cfg, stages, f"{name} mu={mu_new:.4g}")
-                if m_new.void_ratio < target - pc.void_ratio_tol and tries < 8:
-                    # overshot: go back and take a smaller friction step
-                    eng.close()
-                    pk, edges, mu, m = saved
-                    eng = Engine(pk, cfg.material, cfg.sample.density, timestep_factor=cfg.triaxial.timestep_factor,
-                                 edges=edges, friction=mu)
-                    factor = math.sqrt(factor)
-                    tries += 1
-                    continue
-                mu, m = mu_new, m_new
+                m, cut = _relax_growth(eng, cfg, stages, f"{name} mu={mu_new:.4g}", stop_below=target + 0.5 * tol)
+                if cut:
+                    # the target is being crossed: freeze the structure at the material friction
+                    eng.set_friction(mu0)
+                    m, _ = _relax_growth(eng, cfg, stages, f"{name} frozen at mu={mu0:.4g}")
+                    if m.void_ratio < target - tol:
+                        if tries >= 6:
+                            raise DEMError(
+                                f"target void ratio {target:g} ('{name}') overshot {tries} times (last e = {m.void_ratio:.4f}, "
+                                f"tolerance {tol:g}); raise preparation.void_ratio_tol or preparation.friction_factor")
+                        eng.close()
+                        pk, edges, mu, m = saved
+                        eng = Engine(pk, cfg.material, cfg.sample.density, timestep_factor=cfg.triaxial.timestep_factor,
+                                     edges=edges, friction=mu)
+                        factor = math.sqrt(factor)
+                        tries += 1
+                        continue
+                    # within tolerance (or still above: carry on lowering from the lowered friction)
+                    if m.void_ratio <= target + tol:
+                        mu = mu_new
+                        break
+                    eng.set_friction(mu_new)
+                mu = mu_new
             pk = eng.packing()
             st = PreparedState(name, target, pk, mu, m.void_ratio, core_void_ratio(pk.positions, pk.radii, pk.box),
                                eng.edges * eng.scale)
@@ -275,6 +298,7 @@ def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None) -> Pr
             if progress:
                 progress(f"prepared {name}: e = {st.void_ratio:.4f} (core {st.core_void_ratio:.4f}) at mu = {mu:.4g}")
             log.info("prepared %s: e=%.4f core e=%.4f mu=%.4g", name, st.void_ratio, st.core_void_ratio, mu)
+            eng.set_friction(mu)
     finally:
         eng.close()
     return PreparationResult(states, stages, cu)

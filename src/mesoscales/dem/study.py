@@ -120,12 +120,23 @@ def run_dem(cfg: Config, out: str | Path, *, progress: Callable[[str], None] | N
     return list(paths)
 
 
+def _ordered(out: Path, prefix: str) -> list[Path]:
+    """Per-sample files in the preparation's order (loose first), then any others by name."""
+    files = sorted(out.glob(f"{prefix}_*.nc"))
+    order: list[str] = []
+    if (out / "preparation.nc").exists():
+        with xr.open_dataset(out / "preparation.nc") as prep:
+            order = [str(s) for s in prep["sample"].values]
+    rank = {n: k for k, n in enumerate(order)}
+    return sorted(files, key=lambda f: (rank.get(f.stem[len(prefix) + 1:], len(rank)), f.name))
+
+
 def open_snapshots(out: str | Path, samples: list[str] | None = None) -> xr.Dataset:
     """All samples' snapshots of a results directory as one Dataset (dims sample, strain, ...)."""
     from ..snapshots import concat_samples
 
     out = Path(out)
-    files = sorted(out.glob("snapshots_*.nc")) if samples is None else [out / f"snapshots_{s}.nc" for s in samples]
+    files = _ordered(out, "snapshots") if samples is None else [out / f"snapshots_{s}.nc" for s in samples]
     parts = [xr.load_dataset(f) for f in files]
     names = [str(p["sample"].values[0]) for p in parts]
     if len(parts) == 1:
@@ -135,6 +146,6 @@ def open_snapshots(out: str | Path, samples: list[str] | None = None) -> xr.Data
 
 def open_macro(out: str | Path) -> xr.Dataset:
     """All samples' macroscopic responses (dims sample, record; shorter records padded with NaN)."""
-    files = sorted(Path(out).glob("macro_*.nc"))
+    files = _ordered(Path(out), "macro")
     parts = [xr.load_dataset(f) for f in files]
     return xr.concat(parts, dim="sample", join="outer", combine_attrs="drop_conflicts")

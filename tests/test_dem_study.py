@@ -1,0 +1,155 @@
+"""A reduced study (the `ci` preset, 300 spheres) through the DEM, checked against the physics the
+paper reports (Fig. 3) and against independent identities (Love-Weber vs wall stress).
+
+The DEM runs once per session (~5 min on one core); every test below reads its files.
+"""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from mesoscales import schema
+from mesoscales.config import load
+
+
+@pytest.fixture(scope="session")
+def ci_study(tmp_path_factory, lammps_available):
+    from mesoscales.dem.study import run_dem
+
+    out = tmp_path_factory.mktemp("ci_study")
+    cfg = load("ci")
+    run_dem(cfg, out)
+    return out, cfg
+
+
+@pytest.fixture(scope="session")
+def macro(ci_study):
+    from mesoscales.dem.study import open_macro
+
+    return open_macro(ci_study[0])
+
+
+def test_products_validate_and_carry_provenance(ci_study):
+    out, cfg = ci_study
+    for f in sorted(out.glob("*.nc")):
+        with xr.open_dataset(f) as ds:
+            schema.validate(ds)
+            assert json.loads(ds.attrs["config"]) == json.loads(cfg.to_json())
+            assert ds.attrs["lammps_version"].startswith("2024")
+    assert len(list((out / "restart").glob("*/*.restart"))) == 3 * (round(cfg.triaxial.strain / cfg.triaxial.snapshot_every) + 1)
+
+
+def test_target_void_ratios_reached(ci_study):
+    out, cfg = ci_study
+    with xr.open_dataset(out / "preparation.nc") as prep:
+        e = prep["void_ratio"].values
+        assert np.all(np.abs(e - np.array(cfg.preparation.void_ratios)) <= cfg.preparation.void_ratio_tol)
+        # the core of a walled sample is denser than the box (loose wall layers)
+        assert np.all(prep["core_void_ratio"].values < e)
+        assert 1.4 < float(prep["uniformity_coefficient"]) < 1.7
+
+
+def test_lateral_stress_held(macro):
+    """PI servo: the lateral stress is held at 100 kPa on average within 2 % (rms below 12 % for
+    300 spheres, where single contacts slip and the wall force jumps)."""
+    err = macro["lateral_stress_error"].values
+    err = err[np.isfinite(err)]
+    assert abs(err.mean()) < 0.02
+    assert np.sqrt((err**2).mean()) < 0.12
+
+
+def _smooth(v, k=9):
+    return np.convolve(v, np.ones(k) / k, mode="valid")
+
+
+def test_dense_stronger_and_more_dilative_than_loose(macro):
+    q = {s: _smooth(macro["deviatoric_stress"].sel(sample=s).dropna("record").values) for s in ("loose", "dense")}
+    ev = {s: macro["volumetric_strain"].sel(sample=s).dropna("record").values for s in ("loose", "dense")}
+    assert q["dense"].max() > q["loose"].max()
+    ev_l, ev_d = ev["loose"][-5:].mean(), ev["dense"][-5:].mean()
+    assert ev_d - ev_l > 0.2 * abs(ev_l)
+
+
+def test_quasi_static(macro):
+    assert np.nanmax(macro["inertial_number"].values) < 5e-3
+    assert np.nanmedian(macro["kinetic_elastic_ratio"].values) < 0.05
+
+
+def test_love_weber_equals_wall_stress(ci_study):
+    """At the consolidated state, the mean stress of the contacts (Love-Weber, walls included)
+    -1/V sum f (x) l equals the wall stress within a few % (out-of-balance and overlap terms)."""
+    from mesoscales.dem.study import open_snapshots
+    from mesoscales.snapshots import contacts_of, select
+
+    snaps = open_snapshots(ci_study[0])
+    for s in ("loose", "dense"):
+        snap = select(snaps, sample=s, strain=0.0)
+        c = contacts_of(snap)
+        pos = snap["position"].values
+        wp = snap["wall_position"].values.reshape(3, 2)
+        V = np.prod(wp[:, 1] - wp[:, 0])
+        f = c.force
+        lever = np.where((c.j >= 0)[:, None], c.branch, c.point - pos[c.i])
+        sigma = -np.einsum("ci,cj->ij", f, lever) / V
+        F = snap["wall_force"].values
+        L = wp[:, 1] - wp[:, 0]
+        area = np.array([L[1] * L[2], L[0] * L[2], L[0] * L[1]])
+        wall = 0.5 * (F[0::2] + F[1::2]) / area
+        assert np.diag(sigma) == pytest.approx(wall, rel=0.05)
+        assert np.abs(sigma - sigma.T).max() < 0.05 * np.abs(np.diag(sigma)).max()
+
+
+def test_snapshot_contacts_consistent(ci_study):
+    """Extraction check: contact points lie between the centres, normal forces are repulsive
+    (limit_damping), and the contact list has every snapshot's rows."""
+    from mesoscales.dem.study import open_snapshots
+    from mesoscales.snapshots import contacts_of, select
+
+    snaps = open_snapshots(ci_study[0])
+    assert list(snaps["sample"].values) == ["loose", "medium", "dense"]
+    snap = select(snaps, sample="medium", strain=0.1)
+    c = contacts_of(snap).particle_pairs()
+    pos, rad = snap["position"].values, snap["radius"].values
+    d = np.linalg.norm(c.branch, axis=1)
+    assert np.allclose(c.branch, pos[c.j] - pos[c.i])
+    assert np.all(d < rad[c.i] + rad[c.j] + 1e-12)
+    assert np.all((c.normal_force * c.branch).sum(1) <= 0)  # force on i points away from j
+    assert int(snaps["contact_count"].sum()) == snaps.sizes["contact"]
+
+
+def test_fig3_from_files(ci_study, tmp_path):
+    png = tmp_path / "fig3.png"
+    r = subprocess.run([sys.executable, "-m", "mesoscales.cli", "fig3", str(ci_study[0]), "--out", str(png)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert png.stat().st_size > 10_000
+
+
+def test_triaxial_of_an_external_packing(ci_study, tmp_path):
+    """`mesoscales triaxial` on a plain-text packing (as from another DEM code) gives the same products."""
+    src = ci_study[0] / "prepared_dense.txt"
+    out = tmp_path / "ext"
+    r = subprocess.run([sys.executable, "-m", "mesoscales.cli", "triaxial", str(src), "--out", str(out), "--preset", "ci",
+                        "--strain", "0.02", "--name", "external"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    with xr.open_dataset(out / "macro_external.nc") as m:
+        schema.validate(m)
+        assert m["axial_strain"].values[-1] == pytest.approx(0.02, abs=1e-3)
+    with xr.open_dataset(out / "snapshots_external.nc") as s:
+        assert s.sizes["strain"] == 2
+
+
+def test_cli_bad_input_one_line(tmp_path):
+    bad = tmp_path / "bad.txt"
+    bad.write_text("# box 0 1 0 1 0 1\n0.5 0.5 0.5 -0.1\n0.2 0.2 0.2 0.1\n0.3 0.3 0.3 0.1\n0.7 0.7 0.7 0.1\n")
+    r = subprocess.run([sys.executable, "-m", "mesoscales.cli", "triaxial", str(bad), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and "line 2" in r.stderr and "radius" in r.stderr
+    assert not (tmp_path / "o").exists()
+    r = subprocess.run([sys.executable, "-m", "mesoscales.cli", "dem", "--preset", "ci", "--set", "triaxial.strain=1.5",
+                        "--out", str(tmp_path / "o")], capture_output=True, text=True)
+    assert r.returncode == 2 and "triaxial.strain" in r.stderr and r.stderr.count("\n") == 1

@@ -1,0 +1,41 @@
+"""Snapshot datasets: ragged contacts round-trip through netCDF and select back per (sample, strain)."""
+import numpy as np
+import pytest
+import xarray as xr
+
+from mesoscales.io import provenance, write_dataset
+from mesoscales.snapshots import Contacts, concat_samples, concat_strains, contact_table, select, snapshot_dataset
+
+
+def _snap(rng, n, nc, strain):
+    c = Contacts(rng.integers(0, n, nc), rng.integers(-6, n, nc), rng.normal(size=(nc, 3)), rng.normal(size=(nc, 3)),
+                 rng.normal(size=(nc, 3)), rng.normal(size=(nc, 3)))
+    return snapshot_dataset(position=rng.normal(size=(n, 3)), velocity=rng.normal(size=(n, 3)), radius=rng.uniform(1, 2, n),
+                            particle_id=np.arange(1, n + 1), wall_position=np.arange(6.0), wall_force=np.ones(6), contacts=c,
+                            strain=strain, axial_strain=strain, time=strain, box_void_ratio=0.7, core_void_ratio=0.6), c
+
+
+def test_ragged_roundtrip(tmp_path):
+    rng = np.random.default_rng(0)
+    per_sample, truth = [], {}
+    for s, counts in (("loose", (5, 0, 7)), ("dense", (3, 4, 1))):
+        parts = []
+        for strain, nc in zip((0.0, 0.01, 0.02), counts):
+            ds, c = _snap(rng, 10, nc, strain)
+            parts.append(ds)
+            truth[(s, strain)] = c
+        per_sample.append(concat_strains(parts))
+    ds = concat_samples(per_sample, ["loose", "dense"])
+    ds.attrs.update(provenance({"test": 1}), product="snapshots")
+    path = write_dataset(ds, tmp_path / "snap.nc")
+    back = xr.load_dataset(path)
+    assert back["contact_count"].attrs["sample_dimension"] == "contact"
+    assert back.sizes["contact"] == 20
+    for (s, strain), c in truth.items():
+        got = contact_table(back, sample=s, strain=strain)
+        assert np.array_equal(got.i, c.i) and np.array_equal(got.j, c.j)
+        assert np.allclose(got.normal_force, c.normal_force) and np.allclose(got.point, c.point)
+    one = select(back, sample="dense", strain=0.01)
+    assert one["position"].dims == ("particle", "component")
+    with pytest.raises(KeyError):
+        select(back, sample="dense", strain=0.5)
