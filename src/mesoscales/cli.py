@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 import logging
+
+import numpy as np
 import sys
 from pathlib import Path
 
@@ -65,6 +67,83 @@ def cmd_fig3(args):
     print(f"wrote {out}")
 
 
+def _load_snapshots(packing: str, contacts: str | None):
+    """Snapshots from a project .nc file, or one snapshot from a text packing + text contacts."""
+    import xarray as xr
+
+    from .io import read_contacts_text, read_packing_text
+    from .snapshots import from_arrays
+
+    p = Path(packing)
+    if not p.exists():
+        raise InputError(f"{p}: no such file")
+    if p.suffix == ".nc":
+        ds = xr.load_dataset(p)
+        if "contact_count" not in ds:
+            raise InputError(f"{p}: not a snapshot file (no contact_count variable)")
+        return ds
+    pk = read_packing_text(p)
+    if contacts is None:
+        raise InputError(f"{p}: a text packing needs a CONTACTS file (i j fx fy fz [cx cy cz])")
+    c = read_contacts_text(contacts, pk)
+    return from_arrays(pk.positions, pk.radii, pk.bounding_box(), c["i"], c["j"], c["force"], c["point"])
+
+
+def cmd_chains(args):
+    from . import plotting
+    from .chains import chains_dataset, links_of
+    from .io import provenance, write_dataset
+    from .vtk import write_polydata
+
+    if not 0 < args.angle < 90:
+        raise InputError(f"--angle {args.angle} must be in (0, 90) degrees")
+    if args.min_length < 2:
+        raise InputError(f"--min-length {args.min_length} must be >= 2")
+    snaps = _load_snapshots(args.packing, args.contacts)
+    ds = chains_dataset(snaps, angle_deg=args.angle, min_length=args.min_length, branching=args.branching)
+    ds.attrs.update(provenance({"angle_deg": args.angle, "min_length": args.min_length, "branching": args.branching,
+                                "source": str(args.packing)}), product="chains")
+    write_dataset(ds, args.out)
+    print(f"wrote {args.out}")
+    for s in ds["sample"].values:
+        print(f"{s}: chained fraction " + ", ".join(f"{v:.3f}" for v in ds["chained_fraction"].sel(sample=s).values))
+    if args.vtk:
+        vdir = Path(args.vtk)
+        from .snapshots import select
+
+        for s in ds["sample"].values:
+            for e in ds["strain"].values:
+                li, lj = links_of(ds, str(s), float(e))
+                snap = select(snaps, sample=str(s) if "sample" in snaps.dims else None,
+                              strain=float(e) if "strain" in snaps.dims else None)
+                cid = ds["chain_id"].sel(sample=s, strain=e).values
+                write_polydata(vdir / f"chains_{s}_{e:.3f}.vtk", snap["position"].values, lines=np.stack([li, lj], 1),
+                               point_data={"radius": snap["radius"].values, "chain_id": cid,
+                                           "principal_stress": ds["principal_stress"].sel(sample=s, strain=e).values})
+        print(f"wrote VTK files to {vdir}")
+    if args.figures:
+        fdir = Path(args.figures)
+        fdir.mkdir(parents=True, exist_ok=True)
+        macro = None
+        if args.macro:
+            import xarray as xr
+
+            macro = xr.load_dataset(args.macro) if Path(args.macro).is_file() else None
+            if macro is None:
+                from .dem.study import open_macro
+
+                macro = open_macro(args.macro)
+        plotting.fig5(ds, macro, fdir / "fig5_chain_statistics.png")
+        plotting.fig6(ds, fdir / "fig6_chained_radius_pdf.png")
+        if ds.sizes["strain"] > 1:
+            fig, ax = plotting.plt.subplots(figsize=(5, 4))
+            plotting.plot_lifespan(ds, ax=ax)
+            plotting._save(fig, fdir / "fig7_lifespan.png")
+        s = str(ds["sample"].values[-1])
+        plotting.fig4(snaps, ds, s, fdir / f"fig4_chains_{s}.png") if "sample" in snaps.dims else None
+        print(f"wrote figures to {fdir}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mesoscales", description=__doc__)
     ap.add_argument("-v", "--verbose", action="store_true", help="log progress of every stage")
@@ -95,6 +174,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("results")
     p.add_argument("--out", help="PNG path (default: RESULTS/fig3_stress_strain.png)")
     p.set_defaults(func=cmd_fig3)
+
+    p = sub.add_parser("chains", help="force chains (Peters et al. 2005) of snapshots or of any DEM code's contacts")
+    p.add_argument("packing", help="snapshot .nc of this project, or a plain-text packing 'x y z r'")
+    p.add_argument("contacts", nargs="?", help="plain-text contacts 'i j fx fy fz [cx cy cz]' (with a text packing)")
+    p.add_argument("--out", required=True, help="output netCDF (chains product)")
+    p.add_argument("--angle", type=float, default=45.0, help="alignment angle [deg] (default 45)")
+    p.add_argument("--min-length", type=int, default=3, help="minimum particles per chain (default 3)")
+    p.add_argument("--branching", action="store_true", help="keep every aligned link (no quasi-linear rule)")
+    p.add_argument("--vtk", help="directory for VTK files of the chains (ParaView, OVITO)")
+    p.add_argument("--figures", help="directory for Figs. 4-7")
+    p.add_argument("--macro", help="macro .nc file or results directory, for q in Fig. 5")
+    p.set_defaults(func=cmd_chains)
 
     return ap
 

@@ -88,7 +88,7 @@ class MaterialConfig:
     restitution: float = 0.5
     cundall_damping: float = 0.2
     n_types: int = 16
-    wall_types: int = 4
+    wall_types: int = 2
 
     def validate(self) -> None:
         _check("material.young_modulus", self.young_modulus, 0.0, 1e13, lo_open=True)
@@ -147,7 +147,8 @@ class TriaxialConfig:
     strain_rate: float = 2.0
     snapshot_every: float = 0.01
     log_every: float = 0.001
-    servo_gain: float = 0.3
+    servo_gain: float = 1.0
+    servo_integral_chunks: float = 5.0
     chunk_steps: int = 50
     timestep_factor: float = 0.3
     max_wall_rate: float = 20.0
@@ -158,7 +159,8 @@ class TriaxialConfig:
         _check("triaxial.strain_rate", self.strain_rate, 0.0, 1e3, lo_open=True)
         _check("triaxial.snapshot_every", self.snapshot_every, 1e-4, 1.0)
         _check("triaxial.log_every", self.log_every, 1e-5, self.snapshot_every)
-        _check("triaxial.servo_gain", self.servo_gain, 0.0, 1.0, lo_open=True)
+        _check("triaxial.servo_gain", self.servo_gain, 0.0, 2.0, lo_open=True)
+        _check("triaxial.servo_integral_chunks", self.servo_integral_chunks, 1.0, 1e6)
         _check("triaxial.chunk_steps", self.chunk_steps, 1, 100_000)
         _check("triaxial.timestep_factor", self.timestep_factor, 0.0, 1.0, lo_open=True)
         _check("triaxial.max_wall_rate", self.max_wall_rate, 0.0, 1e4, lo_open=True)

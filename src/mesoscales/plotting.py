@@ -63,3 +63,139 @@ def _confining(ds: xr.Dataset) -> str:
         return f"{c['triaxial']['confining'] / 1e3:g} kPa, N = {c['sample']['n_particles']}"
     except Exception:
         return ""
+
+
+# ---------------------------------------------------------------------------------------------
+# force chains (Figs. 4-7)
+
+def _r_mean(ds: xr.Dataset) -> float:
+    return float(ds["radius"].isel(strain=0).mean())
+
+
+def plot_chain_statistic(chains: xr.Dataset, var: str, *, macro: xr.Dataset | None = None, ax=None):
+    """One panel of Fig. 5: ``var`` vs |eps_zz| per sample, with q (dotted, right axis) if ``macro`` is given."""
+    ax = ax or plt.gca()
+    labels = {"chained_fraction": "chained particles [%]", "chain_count": "number of chains",
+              "mean_chain_length": "mean chain length [particles]"}
+    for k, s in enumerate(chains["sample"].values):
+        y = chains[var].sel(sample=s).values * (100 if var == "chained_fraction" else 1)
+        ax.plot(chains["strain"].values * 100, y, "o-", ms=3, color=_color(str(s), k), label=str(s))
+    ax.set_xlabel(r"$|\varepsilon_{zz}|$ [%]")
+    ax.set_ylabel(labels.get(var, var))
+    ax.grid(alpha=0.3)
+    if macro is not None:
+        ax2 = ax.twinx()
+        for k, s in enumerate(macro["sample"].values):
+            d = macro.sel(sample=s)
+            ax2.plot(d["axial_strain"] * 100, d["deviatoric_stress"] / 1e3, ":", color=_color(str(s), k), lw=1)
+        ax2.set_ylabel("q [kPa] (dotted)")
+    return ax
+
+
+def fig5(chains: xr.Dataset, macro: xr.Dataset | None, path=None):
+    fig, axs = plt.subplots(1, 3, figsize=(14, 4))
+    for ax, v in zip(axs, ("chained_fraction", "chain_count", "mean_chain_length")):
+        plot_chain_statistic(chains, v, macro=macro, ax=ax)
+    axs[0].legend()
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_chained_radius_pdf(chains: xr.Dataset, sample: str, *, bins: int = 12, ax=None):
+    """Fig. 6 panel: PDF of the radius (in r_mean) of chained grains, mean +- std over strains,
+    against the PDF of all grains (dashed)."""
+    ax = ax or plt.gca()
+    d = chains.sel(sample=sample)
+    rm = _r_mean(d)
+    r = d["radius"].values / rm
+    edges = np.linspace(r.min(), r.max(), bins + 1)
+    mids = 0.5 * (edges[1:] + edges[:-1])
+    pdfs = np.array([np.histogram(r[t][d["chained"].values[t] == 1], edges, density=True)[0] for t in range(r.shape[0])])
+    allp = np.histogram(r[0], edges, density=True)[0]
+    ax.errorbar(mids, pdfs.mean(0), yerr=pdfs.std(0), fmt="o-", ms=3, capsize=2, label=f"chained ({sample})")
+    ax.plot(mids, allp, "k--", label="all grains")
+    ax.set_xlabel(r"$r / r_{mean}$")
+    ax.set_ylabel("probability density")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return ax
+
+
+def fig6(chains: xr.Dataset, path=None):
+    s = list(chains["sample"].values)
+    fig, axs = plt.subplots(1, len(s), figsize=(4.5 * len(s), 3.8), squeeze=False)
+    for ax, name in zip(axs[0], s):
+        plot_chained_radius_pdf(chains, str(name), ax=ax)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def plot_lifespan(chains: xr.Dataset, *, bins: int = 8, ax=None):
+    """Fig. 7: mean lifespan [% strain] of the grains chained at the first strain vs r / r_mean, per sample."""
+    ax = ax or plt.gca()
+    for k, s in enumerate(chains["sample"].values):
+        d = chains.sel(sample=s)
+        r = d["radius"].values[0] / _r_mean(d)
+        life = d["lifespan"].values
+        ok = np.isfinite(life)
+        edges = np.linspace(r.min(), r.max(), bins + 1)
+        which = np.clip(np.digitize(r[ok], edges) - 1, 0, bins - 1)
+        cnt = np.bincount(which, minlength=bins)
+        mean = np.bincount(which, weights=life[ok], minlength=bins) / np.maximum(cnt, 1)
+        mids = 0.5 * (edges[1:] + edges[:-1])
+        m = cnt > 0
+        ax.plot(mids[m], mean[m] * 100, "o-", ms=3, color=_color(str(s), k), label=str(s))
+    res = chains.attrs.get("lifespan_resolution")
+    ax.set_xlabel(r"$r / r_{mean}$")
+    ax.set_ylabel("mean lifespan [% strain]")
+    if res:
+        ax.set_title(f"resolution {float(res) * 100:g} % (snapshot spacing)", fontsize=9)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    return ax
+
+
+def plot_chains_3d(positions: np.ndarray, link_i: np.ndarray, link_j: np.ndarray, chain_id: np.ndarray, *, ax=None, title=""):
+    """Fig. 4 panel: the chain links as segments in 3-D, coloured by chain."""
+    if ax is None:
+        ax = plt.figure().add_subplot(projection="3d")
+    from matplotlib.collections import LineCollection  # noqa: F401
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    segs = np.stack([positions[link_i], positions[link_j]], axis=1)
+    cmap = plt.get_cmap("tab20")
+    colors = cmap((chain_id[link_i] % 20) / 19.0) if link_i.size else None
+    ax.add_collection3d(Line3DCollection(segs, colors=colors, linewidths=1.5))
+    lo, hi = positions.min(0), positions.max(0)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.set_zlabel("z")
+    ax.set_title(title)
+    return ax
+
+
+def fig4(snaps: xr.Dataset, chains: xr.Dataset, sample: str, path=None):
+    """Fig. 4: the chains of ``sample`` at the first and last strain."""
+    from .chains import links_of
+    from .snapshots import select
+
+    fig = plt.figure(figsize=(10, 5))
+    strains = chains["strain"].values
+    for k, e in enumerate((strains[0], strains[-1])):
+        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
+        snap = select(snaps, sample=sample, strain=float(e))
+        li, lj = links_of(chains, sample, float(e))
+        cid = chains["chain_id"].sel(sample=sample).isel(strain=int(np.argmin(np.abs(strains - e)))).values
+        plot_chains_3d(snap["position"].values, li, lj, cid, ax=ax, title=f"{sample}, |eps_zz| = {e * 100:.0f} %")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _save(fig, path):
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig

@@ -133,11 +133,14 @@ class Engine:
         ])
         r_min = float(packing.radii.min())
         m_min = self.density * 4.0 / 3.0 * math.pi * r_min**3
-        k_max = max(2 * self.mat.young_modulus * r_min, float(self.wall_stiffness()[0]))
-        self.dt = timestep_factor * math.sqrt(m_min / k_max)
+        # the stiffest particle-particle spring on a smallest mass (wall groups may be up to
+        # sqrt(10^(1/wall_types)) stiffer; factor 0.3 leaves a margin of ~5 to the critical step)
+        self.dt = timestep_factor * math.sqrt(m_min / (2 * self.mat.young_modulus * r_min))
         L.command(f"timestep {self.dt:.10g}")
         self._wall_fixes: list[tuple[str, int]] = []
+        self._define_walls()
         self._place_walls()
+        self._needs_setup = True
         L.command("run 0 post no")
 
     def _set_per_atom_radius(self, radii_by_id: np.ndarray) -> None:
@@ -151,6 +154,7 @@ class Engine:
     def _pair_coeffs(self) -> list[str]:
         rep = representative_radii(self.edges) * self.scale
         self._coeff_scale = self.scale
+        self._needs_setup = True
         return pair_coeff_commands(rep, young_modulus=self.mat.young_modulus, stiffness_ratio=self.mat.stiffness_ratio,
                                    friction=self.friction, restitution=self.mat.restitution)
 
@@ -161,22 +165,42 @@ class Engine:
         rep = np.sqrt(e[:-1] * e[1:]) * self.scale
         return normal_stiffness(rep, np.inf, self.mat.young_modulus)
 
+    def _define_walls(self) -> None:
+        """Six moving plane regions, each displaced by D_f = p0_f + u_f (time - t0) - p_init_f, with
+        p0, u, t0 internal variables set from Python before each chunk (continuous motion, no
+        fix re-creation: re-creating ``fix wall/gran ... contacts`` leaks memory in LAMMPS)."""
+        L = self.lmp
+        self._wall_init = self.walls.as_vector()
+        L.command("variable wt0 internal 0.0")
+        for f, name in enumerate(("xlo", "xhi", "ylo", "yhi", "zlo", "zhi")):
+            a, side = divmod(f, 2)
+            L.commands_list([f"variable p0_{name} internal {self._wall_init[f]:.17g}", f"variable u_{name} internal 0.0",
+                             f"variable D_{name} equal v_p0_{name}+v_u_{name}*(time-v_wt0)-{self._wall_init[f]:.17g}"])
+            point = ["0", "0", "0"]
+            point[a] = f"{self._wall_init[f]:.17g}"
+            normal = ["0", "0", "0"]
+            normal[a] = "1" if side == 0 else "-1"
+            move = ["NULL", "NULL", "NULL"]
+            move[a] = f"v_D_{name}"
+            L.command(f"region R{name} plane {' '.join(point)} {' '.join(normal)} move {' '.join(move)} units box")
+
     def _place_walls(self) -> None:
+        """(Re-)create the wall fixes: one per face and wall group (stiffness 2 E r_g)."""
         L = self.lmp
         for fid, _ in self._wall_fixes:
             L.command(f"unfix {fid}")
         self._wall_fixes = []
         kw = self.wall_stiffness()
-        for a, ax in enumerate("xyz"):
+        self._wall_k = kw.copy()
+        for f, name in enumerate(("xlo", "xhi", "ylo", "yhi", "zlo", "zhi")):
             for g in range(1, self.n_wall + 1):
-                fid = f"W{ax}{g}"
+                fid = f"W{name}{g}"
                 L.command(
-                    f"fix {fid} wg{g} wall/gran granular hooke {kw[g - 1]:.10g} {self.mat.restitution:.6g} "
-                    f"tangential linear_nohistory 0 0 damping coeff_restitution limit_damping "
-                    f"{ax}plane {self.walls.lo[a]:.15g} {self.walls.hi[a]:.15g} contacts"
-                )
-                self._wall_fixes.append((fid, a))
-        self._walls_dirty = False
+                    f"fix {fid} wg{g} wall/gran/region granular hooke {kw[g - 1]:.10g} {self.mat.restitution:.6g} "
+                    f"tangential linear_nohistory 0 0 damping coeff_restitution limit_damping region R{name} contacts")
+                self._wall_fixes.append((fid, f))
+        self._wall_scale = self.scale
+        self._needs_setup = True
 
     # ------------------------------------------------------------------ controls
     def set_friction(self, mu: float) -> None:
@@ -184,42 +208,49 @@ class Engine:
         self.lmp.commands_list(self._pair_coeffs())
 
     def set_walls(self, lo: np.ndarray, hi: np.ndarray) -> None:
-        self.walls = WallState(np.asarray(lo, float).copy(), np.asarray(hi, float).copy())
-        self._walls_dirty = True
+        """Wall positions at the end of the next :meth:`run`; the walls move there at constant speed."""
+        self._target = WallState(np.asarray(lo, float).copy(), np.asarray(hi, float).copy())
 
-    def scale_radii(self, factor: float) -> None:
-        """Multiply every radius by ``factor`` (masses by factor^3, density kept); stiffnesses
-        follow (k_n proportional to r) once the scale drifted by 0.5 %."""
-        r = self.lmp.numpy.extract_atom("radius")
-        m = self.lmp.numpy.extract_atom("rmass")
-        r *= factor
-        m *= factor**3
-        self.scale *= factor
+    def _refresh_stiffness(self) -> None:
+        """Follow uniform radius changes: k_n is proportional to r (update after a 0.5 % drift)."""
         if abs(self.scale / self._coeff_scale - 1) > 5e-3:
             self.lmp.commands_list(self._pair_coeffs())
-            self._walls_dirty = True
+        if abs(self.scale / self._wall_scale - 1) > 2e-2:
+            self._place_walls()
 
     def set_growth_rate(self, rate: float) -> None:
         """Relative radius growth rate d(ln r)/dt [1/s] applied continuously during the next runs."""
         self.growth_rate = float(rate)
+        self._needs_setup = True
 
     def run(self, steps: int) -> None:
-        """Advance ``steps`` time steps (set-up included: walls, radii or coefficients may have changed)."""
+        """Advance ``steps`` time steps, moving the walls linearly to the positions last given to
+        :meth:`set_walls` and growing the radii at the current growth rate. The LAMMPS set-up
+        (``pre yes``) runs only when coefficients, fixes or radii changed."""
         if steps <= 0:
             return
-        if self.growth_rate != 0.0 and abs(self.scale * math.exp(self.growth_rate * steps * self.dt) / self._coeff_scale - 1) > 5e-3:
-            self.lmp.commands_list(self._pair_coeffs())
-            self._walls_dirty = True
-        if self._walls_dirty:
-            self._place_walls()
-        self.lmp.set_internal_variable("grate", self.growth_rate)
-        self.lmp.set_internal_variable("tg", self.lmp.get_thermo("time"))
-        self.lmp.command(f"run {int(steps)} post no")
+        L = self.lmp
+        self._refresh_stiffness()
+        target = getattr(self, "_target", None) or self.walls
+        now = float(L.get_thermo("time"))
+        cur = self.walls.as_vector()
+        vel = (target.as_vector() - cur) / (steps * self.dt)
+        L.set_internal_variable("wt0", now)
+        for f, name in enumerate(("xlo", "xhi", "ylo", "yhi", "zlo", "zhi")):
+            L.set_internal_variable(f"p0_{name}", float(cur[f]))
+            L.set_internal_variable(f"u_{name}", float(vel[f]))
+        L.set_internal_variable("grate", self.growth_rate)
+        L.set_internal_variable("tg", now)
+        pre = "yes" if (self._needs_setup or self.growth_rate != 0.0) else "no"
+        L.command(f"run {int(steps)} pre {pre} post no")
+        self._needs_setup = False
+        self.walls = WallState(target.lo.copy(), target.hi.copy())
+        self._target = None
         self.scale *= math.exp(self.growth_rate * steps * self.dt)
         self.time += steps * self.dt
         self.steps += steps
-        if self.lmp.get_natoms() != self.n:
-            raise DEMError(f"lost particles: {self.n - self.lmp.get_natoms()} of {self.n} left the simulation box")
+        if L.get_natoms() != self.n:
+            raise DEMError(f"lost particles: {self.n - L.get_natoms()} of {self.n} left the simulation box")
 
     # ------------------------------------------------------------------ measurements
     def ids(self) -> np.ndarray:
@@ -248,7 +279,7 @@ class Engine:
         return float(self.lmp.numpy.extract_compute("ke", self.K.STYLE_GLOBAL, self.K.TYPE_SCALAR))
 
     def wall_contacts_raw(self):
-        """Per wall fix: (axis, contacts array (nlocal, 8)) - flag, force on particle, point, radius."""
+        """Per wall fix: (face 0..5, contacts array (nlocal, 8)) - flag, force on particle, point, radius."""
         nl = self.nlocal()
         out = []
         for fid, a in self._wall_fixes:
@@ -259,22 +290,16 @@ class Engine:
     def wall_forces(self) -> tuple[np.ndarray, np.ndarray]:
         """Outward normal force on each wall (xlo, xhi, ylo, yhi, zlo, zhi) [N] and the summed
         contact stiffness on each wall [N/m]."""
-        x = self.lmp.numpy.extract_atom("x")[: self.nlocal()]
         F = np.zeros(6)
         K = np.zeros(6)
-        kw = self.wall_stiffness()
-        centre = 0.5 * (self.walls.lo + self.walls.hi)
-        for (fid, a), (_, arr) in zip(self._wall_fixes, self.wall_contacts_raw()):
+        for (fid, f), (_, arr) in zip(self._wall_fixes, self.wall_contacts_raw()):
             on = arr[:, 0] != 0
             if not on.any():
                 continue
-            t = int(fid[2:]) - 1
-            lo_side = x[on, a] < centre[a]
-            f = arr[on, 1 + a]
-            F[2 * a] += f[lo_side].sum()
-            F[2 * a + 1] -= f[~lo_side].sum()
-            K[2 * a] += kw[t] * lo_side.sum()
-            K[2 * a + 1] += kw[t] * (~lo_side).sum()
+            a, side = divmod(f, 2)
+            g = int(fid[4:]) - 1
+            F[f] += (1 if side == 0 else -1) * arr[on, 1 + a].sum()
+            K[f] += self._wall_k[g] * on.sum()
         return F, K
 
     def wall_stress(self) -> np.ndarray:
@@ -319,13 +344,11 @@ class Engine:
         br = [branch]
         pt = [point]
         ids = self.ids()
-        x_local = self.lmp.numpy.extract_atom("x")[: self.nlocal()]
-        centre = 0.5 * (self.walls.lo + self.walls.hi)
-        for a, arr in self.wall_contacts_raw():
+        for f, arr in self.wall_contacts_raw():
             on = np.flatnonzero(arr[:, 0] != 0)
             if on.size == 0:
                 continue
-            wall = np.where(x_local[on, a] < centre[a], 2 * a, 2 * a + 1)
+            wall = np.full(on.size, f)
             ii = ids[on] - 1
             cp = arr[on, 4:7]
             parts_i.append(ii)

@@ -114,7 +114,7 @@ class WallServo:
     """
 
     def __init__(self, axes: tuple[int, ...], target: np.ndarray, *, gain: float, max_rate: float,
-                 integral_chunks: float = 20.0):
+                 integral_chunks: float = 5.0):
         self.axes = axes
         self.target = np.asarray(target, float)
         self.gain = gain
@@ -325,7 +325,8 @@ def consolidate(eng: Engine, cfg: Config) -> Measure:
     M = tc.chunk_steps
     steps0 = eng.steps
     k = 0
-    servo = WallServo((0, 1, 2), target, gain=tc.servo_gain, max_rate=tc.max_wall_rate)
+    servo = WallServo((0, 1, 2), target, gain=tc.servo_gain, max_rate=tc.max_wall_rate,
+                      integral_chunks=tc.servo_integral_chunks)
     while True:
         full = k % 10 == 0
         m = measure(eng, cfg, full=full)
@@ -373,7 +374,8 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
         next_snap = 0
         next_log = 0
         M = tc.chunk_steps
-        servo = WallServo((0, 1), np.full(3, tc.confining), gain=tc.servo_gain, max_rate=tc.max_wall_rate)
+        servo = WallServo((0, 1), np.full(3, tc.confining), gain=tc.servo_gain, max_rate=tc.max_wall_rate,
+                          integral_chunks=tc.servo_integral_chunks)
         while True:
             eps_z = (L0[2] - eng.walls.lengths[2]) / L0[2]
             at_log = next_log < len(log_targets) and eps_z >= log_targets[next_log] - 1e-12

@@ -1,0 +1,321 @@
+"""Autocorrelation of a phase made of spheres, its exponential fit, integral range and REV
+(paper section 3.2, design.md section 3).
+
+* :func:`rasterize` - indicator of a union of spheres on a voxel grid (loop over radius classes,
+  vectorised over spheres and voxels; no Python loop per voxel or per sphere).
+* :func:`axis_two_point` - two-point probability C(h) along x, y, z with the non-periodic (masked,
+  zero-padded) estimator C(h) = sum I M I M(x+h) / sum M M(x+h); :func:`full_two_point` the same
+  on the whole 3-D lag space; ``periodic=True`` gives the circular (plain FFT) estimator.
+* :func:`fit_exponential` - C~(h) = exp(-h/L) on a stated window, L' = 2 pi^(1/3) L.
+* :func:`rev_box` - REV for a target variance D^2 of the volume fraction: V = phi (1 - phi) A3 / D^2.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import xarray as xr
+from scipy import fft as sfft
+from scipy.optimize import curve_fit
+
+from . import schema
+from .schema import Var
+
+AXES = ("x", "y", "z")
+
+schema.register("autocorr", {
+    "phase": Var(("phase",), None, "phase (chained, non_chained, or all)"),
+    "axis": Var(("axis",), None, "lag direction"),
+    "lag": Var(("lag",), "m", "lag distance h"),
+    "lag_normalized": Var(("lag",), "1", "lag h / r_mean"),
+    "sample": Var(("sample",), None, "sample name"),
+    "strain": Var(("strain",), "1", "nominal axial strain |eps_zz|"),
+    "autocorrelation": Var(("sample", "strain", "phase", "axis", "lag"), "1", "normalised autocorrelation (C(h) - phi^2)/(phi - phi^2)"),
+    "two_point_probability": Var(("sample", "strain", "phase", "axis", "lag"), "1", "two-point probability C(h) = P(x and x+h in the phase)"),
+    "volume_fraction": Var(("sample", "strain", "phase"), "1", "volume fraction phi of the phase in the core box"),
+    "correlation_length": Var(("sample", "strain", "phase", "axis"), "m", "fitted length L_i of exp(-h/L_i)"),
+    "autocorrelation_length": Var(("sample", "strain", "phase", "axis"), "m", "L'_i = 2 pi^(1/3) L_i"),
+    "autocorrelation_length_normalized": Var(("sample", "strain", "phase", "axis"), "1", "L'_i / r_mean"),
+    "integral_range": Var(("sample", "strain", "phase"), "m3", "integral range A3 = 8 pi Lx Ly Lz of the fitted model"),
+    "integral_range_direct": Var(("sample", "strain", "phase"), "m3", "integral range by direct integration of the 3-D C~(h) (NaN if not computed)"),
+    "rev_size": Var(("sample", "strain", "phase", "axis"), "m", "REV box edge for the target variance (eq. 6)"),
+    "fit_window": Var(("sample", "strain", "phase", "axis"), "m", "upper end of the fit window [0, h_fit]"),
+    "fit_residual": Var(("sample", "strain", "phase", "axis"), "1", "rms residual of the exponential fit in its window"),
+    "fit_ok": Var(("sample", "strain", "phase", "axis"), None, "1 if the fit converged with a small residual, else 0"),
+    "first_negative_lag": Var(("sample", "strain", "phase", "axis"), "m", "first lag where C~ < 0 (the maximum lag + 1 voxel if none)"),
+    "goes_negative": Var(("sample", "strain", "phase", "axis"), None, "1 if C~ turns negative within the maximum lag"),
+})
+
+
+# ---------------------------------------------------------------------------------------------
+# rasterisation
+
+def grid_shape(lo: np.ndarray, hi: np.ndarray, voxel: float) -> tuple[int, int, int]:
+    n = np.floor((np.asarray(hi) - np.asarray(lo)) / voxel + 1e-9).astype(int)
+    if (n < 1).any():
+        raise ValueError(f"voxel = {voxel!r} larger than the box {np.asarray(hi) - np.asarray(lo)}")
+    return tuple(int(v) for v in n)  # type: ignore[return-value]
+
+
+def rasterize(positions: np.ndarray, radii: np.ndarray, lo: np.ndarray, voxel: float, shape: tuple[int, int, int],
+              *, max_chunk: int = 4_000_000) -> np.ndarray:
+    """Indicator of the union of spheres, sampled at voxel centres lo + (k + 1/2) voxel.
+
+    Parameters
+    ----------
+    positions : ndarray of shape (n, 3) [m]
+    radii : ndarray of shape (n,) [m]
+    lo : ndarray of shape (3,)
+        Grid origin (corner) [m].
+    voxel : float
+        Voxel edge [m].
+    shape : tuple of 3 ints
+
+    Returns
+    -------
+    ndarray of bool, shape ``shape``
+    """
+    grid = np.zeros(shape, bool)
+    if radii.size == 0:
+        return grid
+    lo = np.asarray(lo, float)
+    shp = np.array(shape)
+    half = np.ceil(radii / voxel).astype(int) + 1
+    for w in np.unique(half):
+        sel = np.flatnonzero(half == w)
+        o = np.arange(-w, w + 1)
+        off = np.stack(np.meshgrid(o, o, o, indexing="ij"), -1).reshape(-1, 3)
+        per = max(1, max_chunk // off.shape[0])
+        for s in range(0, sel.size, per):
+            idx = sel[s:s + per]
+            c = (positions[idx] - lo) / voxel - 0.5  # centre in index units
+            k0 = np.rint(c).astype(int)
+            k = k0[:, None, :] + off[None]
+            d2 = ((k - c[:, None, :]) ** 2).sum(-1)
+            inside = d2 <= (radii[idx] / voxel)[:, None] ** 2
+            inside &= ((k >= 0) & (k < shp)).all(-1)
+            kk = k[inside]
+            grid[kk[:, 0], kk[:, 1], kk[:, 2]] = True
+    return grid
+
+
+# ---------------------------------------------------------------------------------------------
+# two-point probability
+
+def _corr_along(a: np.ndarray, axis: int, max_lag: int, periodic: bool, *, slab_bytes: int = 256 << 20) -> np.ndarray:
+    """sum over the grid of a(x) a(x + h e_axis) for h = 0..max_lag (a float array).
+
+    Lines along ``axis`` are transformed in slabs so that the padded transform stays under
+    ``slab_bytes``.
+    """
+    a = np.moveaxis(a, axis, -1)
+    n = a.shape[-1]
+    m = n if periodic else sfft.next_fast_len(n + max_lag + 1, real=True)
+    rows = a.reshape(-1, n)
+    per = max(1, slab_bytes // (16 * m))
+    total = np.zeros(max_lag + 1)
+    for s in range(0, rows.shape[0], per):
+        f = sfft.rfft(rows[s:s + per], n=m, axis=-1, workers=-1)
+        c = sfft.irfft(f * np.conj(f), n=m, axis=-1, workers=-1)
+        total += c[:, : max_lag + 1].sum(0)
+    return total
+
+
+def axis_two_point(indicator: np.ndarray, max_lag: int, *, mask: np.ndarray | None = None,
+                   periodic: bool = False) -> np.ndarray:
+    """Two-point probability C(h) along the three axes, h = 0..max_lag voxels.
+
+    Non-periodic (default): zero padding and division by the overlap count of the mask,
+    C(h) = sum I M I M(x+h) / sum M M(x+h). ``periodic=True``: circular correlation over the
+    whole grid divided by the voxel count (a plain FFT).
+
+    Returns
+    -------
+    ndarray of shape (3, max_lag + 1)
+    """
+    a = indicator.astype(np.float32)
+    msk = np.ones_like(a) if mask is None else mask.astype(np.float32)
+    a = a * msk
+    out = np.empty((3, max_lag + 1))
+    for ax in range(3):
+        lag = min(max_lag, indicator.shape[ax] - 1)
+        num = _corr_along(a, ax, lag, periodic)
+        den = _corr_along(msk, ax, lag, periodic)
+        out[ax, : lag + 1] = num / den
+        out[ax, lag + 1:] = np.nan
+    return out
+
+
+def full_two_point(indicator: np.ndarray, *, mask: np.ndarray | None = None) -> np.ndarray:
+    """Non-periodic two-point probability on the whole 3-D lag space, shape (2 nx - 1, 2 ny - 1, 2 nz - 1)
+    with zero lag at the centre (memory ~ 8 x the padded grid: use a coarse grid)."""
+    a = indicator.astype(np.float64)
+    msk = np.ones_like(a) if mask is None else mask.astype(np.float64)
+    a = a * msk
+    shp = [sfft.next_fast_len(2 * n - 1, real=True) for n in a.shape]
+    fa = sfft.rfftn(a, shp, workers=-1)
+    num = sfft.irfftn(fa * np.conj(fa), shp, workers=-1)
+    fm = sfft.rfftn(msk, shp, workers=-1)
+    den = sfft.irfftn(fm * np.conj(fm), shp, workers=-1)
+    n = a.shape
+    idx = [np.r_[np.arange(-(k - 1), 0) % s, np.arange(k)] for k, s in zip(n, shp)]
+    num = num[np.ix_(*idx)]
+    den = den[np.ix_(*idx)]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = np.where(den > 0.5, num / np.maximum(den, 1e-300), np.nan)
+    return c
+
+
+def normalise(c: np.ndarray, phi: float) -> np.ndarray:
+    """C~ = (C - phi^2) / (phi - phi^2)."""
+    return (c - phi**2) / (phi - phi**2)
+
+
+# ---------------------------------------------------------------------------------------------
+# fit, integral range, REV
+
+def fit_exponential(h: np.ndarray, ct: np.ndarray, *, floor: float = 0.1, max_residual: float = 0.05) -> dict[str, float]:
+    """Fit C~(h) = exp(-h/L) on the window [0, h_fit], h_fit = the first lag where C~ < ``floor``
+    (or the largest lag).
+
+    Returns
+    -------
+    dict with ``L``, ``L_prime`` = 2 pi^(1/3) L, ``window`` (h_fit), ``residual`` (rms in the
+    window), ``ok`` (converged and residual < ``max_residual``), ``first_negative`` (first lag
+    with C~ < 0, or h[-1] + dh if none) and ``goes_negative``.
+    """
+    h = np.asarray(h, float)
+    ct = np.asarray(ct, float)
+    good = np.isfinite(ct)
+    h, ct = h[good], ct[good]
+    dh = h[1] - h[0] if h.size > 1 else 1.0
+    below = np.flatnonzero(ct < floor)
+    end = int(below[0]) if below.size else h.size - 1
+    end = max(end, min(2, h.size - 1))
+    neg = np.flatnonzero(ct < 0)
+    first_neg = float(h[neg[0]]) if neg.size else float(h[-1] + dh)
+    hw, cw = h[: end + 1], ct[: end + 1]
+    out = {"window": float(hw[-1]), "first_negative": first_neg, "goes_negative": bool(neg.size)}
+    try:
+        # start from the lag where C~ crosses 1/e
+        guess = float(np.interp(-1.0, -np.log(np.clip(cw, 1e-12, None)), hw)) if cw.size > 1 else dh
+        (L,), _ = curve_fit(lambda x, L: np.exp(-x / L), hw, cw, p0=[max(guess, 0.1 * dh)], bounds=(1e-12 * dh, np.inf))
+        res = float(np.sqrt(np.mean((np.exp(-hw / L) - cw) ** 2)))
+        ok = bool(np.isfinite(L) and res < max_residual)
+    except (RuntimeError, ValueError):
+        L, res, ok = float("nan"), float("nan"), False
+    out.update(L=float(L), L_prime=2 * math.pi ** (1 / 3) * float(L), residual=res, ok=ok)
+    return out
+
+
+def integral_range_model(L: np.ndarray) -> float:
+    """A3 = 8 pi Lx Ly Lz of the anisotropic exponential model (= L'x L'y L'z)."""
+    return float(8 * math.pi * np.prod(L))
+
+
+def integral_range_direct(ct3: np.ndarray, voxel: float) -> float:
+    """A3 = integral of C~(h) over the lag space (lags where it is defined)."""
+    return float(np.nansum(ct3) * voxel**3)
+
+
+def rev_box(phi: float, L_prime: np.ndarray, *, variance: float = 1e-4) -> np.ndarray:
+    """REV box edges for a target variance ``variance`` of the volume fraction (eq. 6):
+    V = phi (1 - phi) A3 / D^2 with A3 = L'x L'y L'z, edges proportional to L'."""
+    L_prime = np.asarray(L_prime, float)
+    a3 = float(np.prod(L_prime))
+    V = phi * (1 - phi) * a3 / variance
+    return L_prime * (V / a3) ** (1 / 3)
+
+
+# ---------------------------------------------------------------------------------------------
+# one snapshot
+
+def core_box(box: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    if not 0 < fraction <= 1:
+        raise ValueError(f"core fraction = {fraction!r} must be in (0, 1]")
+    c = box.mean(1)
+    half = (box[:, 1] - box[:, 0]) * fraction / 2
+    return c - half, c + half
+
+
+def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, phases: dict[str, np.ndarray], *,
+                   voxel: float | None = None, core: float = 0.8, max_lag: float | None = None,
+                   r_mean: float | None = None, variance: float = 1e-4, full3d_voxel: float | None = None) -> xr.Dataset:
+    """Autocorrelation analysis of each phase (a boolean mask over the particles) in the core box.
+
+    Parameters
+    ----------
+    voxel : float, optional
+        Voxel edge [m]; default r_min / 2 (see ``benchmarks/autocorr_voxel.py`` for the
+        convergence study behind it).
+    max_lag : float, optional
+        Largest lag [m]; default 15 r_mean.
+    full3d_voxel : float, optional
+        If given, also compute the 3-D C~(h) on a grid of this voxel and integrate it for the
+        direct integral range.
+    """
+    r_mean = float(radii.mean()) if r_mean is None else r_mean
+    voxel = float(radii.min()) / 2 if voxel is None else float(voxel)
+    if not voxel > 0:
+        raise ValueError(f"voxel = {voxel!r} must be > 0")
+    max_lag = 15 * r_mean if max_lag is None else float(max_lag)
+    lo, hi = core_box(box, core)
+    shape = grid_shape(lo, hi, voxel)
+    nlag = int(min(round(max_lag / voxel), max(shape) - 1))
+    h = np.arange(nlag + 1) * voxel
+    names = list(phases)
+    P = len(names)
+    C = np.full((P, 3, nlag + 1), np.nan)
+    CT = np.full_like(C, np.nan)
+    phi = np.zeros(P)
+    L = np.full((P, 3), np.nan)
+    win = np.full((P, 3), np.nan)
+    res = np.full((P, 3), np.nan)
+    ok = np.zeros((P, 3), np.int8)
+    fneg = np.full((P, 3), np.nan)
+    gneg = np.zeros((P, 3), np.int8)
+    a3d = np.full(P, np.nan)
+    for p, name in enumerate(names):
+        sel = np.asarray(phases[name], bool)
+        ind = rasterize(positions[sel], radii[sel], lo, voxel, shape)
+        phi[p] = float(ind.mean())
+        if not 0 < phi[p] < 1:
+            continue  # empty or full phase: nothing to correlate (fit_ok stays 0)
+        c = axis_two_point(ind, nlag)
+        C[p] = c
+        CT[p] = normalise(c, phi[p])
+        for a in range(3):
+            f = fit_exponential(h, CT[p, a])
+            L[p, a], win[p, a], res[p, a], ok[p, a] = f["L"], f["window"], f["residual"], f["ok"]
+            fneg[p, a], gneg[p, a] = f["first_negative"], f["goes_negative"]
+        if full3d_voxel is not None:
+            shp3 = grid_shape(lo, hi, full3d_voxel)
+            ind3 = rasterize(positions[sel], radii[sel], lo, full3d_voxel, shp3)
+            ph3 = float(ind3.mean())
+            a3d[p] = integral_range_direct(normalise(full_two_point(ind3), ph3), full3d_voxel)
+    Lp = 2 * math.pi ** (1 / 3) * L
+    a3 = np.array([integral_range_model(L[p]) for p in range(P)])
+    rev = np.array([rev_box(phi[p], Lp[p], variance=variance) for p in range(P)])
+    ds = xr.Dataset(
+        {
+            "autocorrelation": (("phase", "axis", "lag"), CT),
+            "two_point_probability": (("phase", "axis", "lag"), C),
+            "volume_fraction": (("phase",), phi),
+            "correlation_length": (("phase", "axis"), L),
+            "autocorrelation_length": (("phase", "axis"), Lp),
+            "autocorrelation_length_normalized": (("phase", "axis"), Lp / r_mean),
+            "integral_range": (("phase",), a3),
+            "integral_range_direct": (("phase",), a3d),
+            "rev_size": (("phase", "axis"), rev),
+            "fit_window": (("phase", "axis"), win),
+            "fit_residual": (("phase", "axis"), res),
+            "fit_ok": (("phase", "axis"), ok),
+            "first_negative_lag": (("phase", "axis"), fneg),
+            "goes_negative": (("phase", "axis"), gneg),
+        },
+        coords={"phase": names, "axis": list(AXES), "lag": h, "lag_normalized": ("lag", h / r_mean)},
+        attrs={"voxel": voxel, "core_fraction": core, "r_mean": r_mean, "target_variance": variance,
+               "fit_rule": "exp(-h/L) least squares on [0, first lag with C~ < 0.1]; fit_ok needs rms residual < 0.05",
+               "estimator": "non-periodic: zero padding, divided by the overlap count of the core mask"},
+    )
+    return ds

@@ -1,0 +1,140 @@
+"""Autocorrelation: estimator against closed forms (Boolean model, single sphere, lattice), the
+non-periodic vs circular estimator, the fit and the REV formula (paper's own example)."""
+import math
+
+import numpy as np
+import pytest
+
+from mesoscales.autocorr import (analyse_phases, axis_two_point, fit_exponential, full_two_point, integral_range_direct,
+                                 normalise, rasterize, rev_box)
+
+
+def lens_volume(h, R):
+    """Intersection volume of two spheres of radius R at distance h."""
+    h = np.asarray(h, float)
+    return np.where(h < 2 * R, np.pi * (4 * R + h) * (2 * R - h) ** 2 / 12, 0.0)
+
+
+def test_rasterize_volume_and_clipping():
+    g = rasterize(np.array([[5.0, 5.0, 5.0], [0.0, 5.0, 5.0]]), np.array([3.0, 2.0]), np.zeros(3), 0.1, (100, 100, 100))
+    # sphere 1 whole + half of sphere 2 (cut by the grid face x = 0)
+    expected = 4 / 3 * np.pi * (27 + 8 / 2) / 0.1**3
+    assert g.sum() == pytest.approx(expected, rel=3e-3)
+
+
+def test_single_sphere_two_point_equals_lens_volume():
+    """Non-periodic estimator on one sphere inside the grid: sum I I(x+h) = lens volume, and the
+    overlap count of a full mask is (n - h) n^2 voxels."""
+    n, R, vx = 80, 12.0, 1.0
+    g = rasterize(np.array([[40.0, 40, 40]]), np.array([R]), np.zeros(3), vx, (n, n, n))
+    h = np.arange(30)
+    c = axis_two_point(g, 29)
+    expected = lens_volume(h, R) / ((n - h) * n * n)
+    # voxelisation error grows where the lens gets thin (h -> 2R): compare up to h = 1.5 R
+    assert c[0, :19] == pytest.approx(expected[:19], rel=0.03)
+    assert c[0, 0] == pytest.approx(g.mean())  # C(0) = phi
+
+
+def test_boolean_model_covariance():
+    """Poisson spheres (radius R, intensity lambda): C(h) = 1 - 2q + q^2 exp(lambda V_lens(h)),
+    q = exp(-lambda V_s). Tolerance: 4 standard errors of 4 independent realisations plus 1 %
+    voxel discretisation (R = 6 voxels); C(0) = phi and C(h) -> phi^2 at large h."""
+    R, n, lam_vol = 6.0, 96, 0.5  # lambda V_s = 0.5: phi = 1 - e^-0.5 = 0.39
+    Vs = 4 / 3 * np.pi * R**3
+    lam = lam_vol / Vs
+    pad = 2 * R
+    L = n + 2 * pad
+    curves = []
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        k = rng.poisson(lam * L**3)
+        pos = rng.uniform(-pad, n + pad, (k, 3))
+        g = rasterize(pos, np.full(k, R), np.zeros(3), 1.0, (n, n, n))
+        curves.append(axis_two_point(g, 40).mean(0))
+    curves = np.array(curves)
+    h = np.arange(41)
+    q = math.exp(-lam_vol)
+    expected = 1 - 2 * q + q * q * np.exp(lam * lens_volume(h, R))
+    se = curves.std(0, ddof=1) / 2
+    assert np.all(np.abs(curves.mean(0) - expected) < 4 * se + 0.01 * expected)
+    assert curves[:, 0].mean() == pytest.approx(1 - q, rel=0.02)
+    assert curves[:, -1].mean() == pytest.approx((1 - q) ** 2, rel=0.05)
+
+
+def test_periodic_lattice_shape():
+    """Spheres on a cubic lattice of spacing a: C~ returns to ~1 at h = a along every axis."""
+    a, R, n = 16, 5.0, 96
+    g0 = (np.arange(n // a) + 0.5) * a
+    pos = np.stack(np.meshgrid(g0, g0, g0, indexing="ij"), -1).reshape(-1, 3)
+    g = rasterize(pos, np.full(len(pos), R), np.zeros(3), 1.0, (n, n, n))
+    c = normalise(axis_two_point(g, 2 * a), g.mean())
+    assert np.allclose(c[:, a], 1.0, atol=0.02) and np.allclose(c[:, 2 * a], 1.0, atol=0.02)
+    assert np.all(c[:, a // 2] < 0)
+
+
+def test_non_periodic_differs_from_plain_fft_on_a_non_periodic_field():
+    """A half-filled grid (I = 1 for x < n/2): the true C(h) along x is (n/2 - h)/(n - h); the circular
+    estimator wraps around and gives (n/2 - h)/n for h < n/2 - wrong near the edge of validity."""
+    n = 64
+    g = np.zeros((n, 8, 8), bool)
+    g[: n // 2] = True
+    h = np.arange(20)
+    c = axis_two_point(g, 19)[0]
+    assert c == pytest.approx((n / 2 - h) / (n - h))
+    cp = axis_two_point(g, 19, periodic=True)[0]
+    assert cp == pytest.approx((n / 2 - h) / n)
+    assert np.abs(c - cp).max() / c[-1] > 0.25  # 30 % off at h = 19
+
+
+def test_fit_exponential_recovers_length_and_flags_bad_fits():
+    h = np.arange(0, 30) * 0.5
+    f = fit_exponential(h, np.exp(-h / 2.3))
+    assert f["L"] == pytest.approx(2.3, rel=1e-6) and f["ok"]
+    assert f["L_prime"] == pytest.approx(2 * np.pi ** (1 / 3) * 2.3)
+    assert not f["goes_negative"]
+    bad = fit_exponential(h, np.cos(h))  # oscillating: poor exponential fit
+    assert bad["goes_negative"] and bad["first_negative"] == pytest.approx(2.0)
+    assert not bad["ok"] or bad["residual"] > 0.05
+
+
+def test_rev_box_paper_example():
+    """Paper check (design.md section 3): phi = 0.3, D^2 = 1e-4, L' = (3, 3, 4) r_mean gives V ~ 2100 A3,
+    a box of about (38, 38, 50) r_mean."""
+    box = rev_box(0.3, np.array([3.0, 3.0, 4.0]), variance=1e-4)
+    assert np.prod(box) / 36 == pytest.approx(0.21 / 1e-4)
+    assert box == pytest.approx([38.4, 38.4, 51.2], abs=0.2)
+
+
+def test_integral_range_direct_vs_model():
+    """For an exponential C~ on a fine 3-D lag grid the direct integral approaches 8 pi L^3."""
+    L, vx = 3.0, 0.25
+    x = np.arange(-80, 81) * vx
+    r = np.sqrt(x[:, None, None] ** 2 + x[None, :, None] ** 2 + x[None, None, :] ** 2)
+    assert integral_range_direct(np.exp(-r / L), vx) == pytest.approx(8 * np.pi * L**3, rel=0.02)
+
+
+def test_full_two_point_matches_axis_estimator():
+    rng = np.random.default_rng(3)
+    g = rng.uniform(size=(20, 18, 16)) < 0.3
+    c3 = full_two_point(g)
+    ca = axis_two_point(g, 10)
+    cz = np.array([19, 17, 15])
+    assert c3[cz[0]:cz[0] + 11, cz[1], cz[2]] == pytest.approx(ca[0])
+    assert c3[cz[0], cz[1], cz[2]:cz[2] + 11] == pytest.approx(ca[2])
+
+
+def test_analyse_phases_boolean_packing():
+    """On a Boolean model the fitted length is that of the exact covariance (fit of the same curve)."""
+    rng = np.random.default_rng(0)
+    R = 1.0
+    pos = rng.uniform(-2, 32, (int(0.4 / (4 / 3 * np.pi) * 34**3), 3))
+    rad = np.full(len(pos), R)
+    box = np.array([[0, 30.0]] * 3)
+    ds = analyse_phases(pos, rad, box, {"all": np.ones(len(pos), bool)}, voxel=0.2, core=1.0, max_lag=8.0)
+    q = math.exp(-len(pos) / 34**3 * 4 / 3 * np.pi)
+    h = ds["lag"].values
+    exact = normalise(1 - 2 * q + q * q * np.exp(len(pos) / 34**3 * lens_volume(h, R)), 1 - q)
+    ref = fit_exponential(h, exact)
+    assert float(ds["volume_fraction"].sel(phase="all")) == pytest.approx(1 - q, rel=0.03)
+    assert ds["correlation_length"].sel(phase="all").values == pytest.approx(np.full(3, ref["L"]), rel=0.08)
+    assert ds["fit_ok"].values.all()
