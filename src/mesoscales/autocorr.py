@@ -319,3 +319,30 @@ def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, ph
                "estimator": "non-periodic: zero padding, divided by the overlap count of the core mask"},
     )
     return ds
+
+
+def autocorr_dataset(snaps: xr.Dataset, chains: xr.Dataset | None = None, **kw) -> xr.Dataset:
+    """:func:`analyse_phases` on every snapshot: phases ``chained``/``non_chained`` from a chains
+    Dataset, or one phase ``all`` without it. Returns dims (sample, strain, phase, axis, lag)."""
+    from .snapshots import select
+
+    has_s = "sample" in snaps.dims
+    has_e = "strain" in snaps.dims
+    samples = [str(s) for s in snaps["sample"].values] if has_s else ["sample"]
+    strains = snaps["strain"].values if has_e else np.array([0.0])
+    rows = []
+    for s in samples:
+        cols = []
+        for e in strains:
+            snap = select(snaps, sample=s if has_s else None, strain=float(e) if has_e else None)
+            pos, rad = snap["position"].values, snap["radius"].values
+            box = snap["wall_position"].values.reshape(3, 2)
+            if chains is not None:
+                ch = chains["chained"].sel(sample=s).sel(strain=e, method="nearest").values.astype(bool)
+                phases = {"chained": ch, "non_chained": ~ch}
+            else:
+                phases = {"all": np.ones(rad.size, bool)}
+            cols.append(analyse_phases(pos, rad, box, phases, r_mean=float(rad.mean()), **kw))
+        rows.append(xr.concat(cols, dim=xr.DataArray(strains, dims="strain", name="strain"), combine_attrs="override"))
+    ds = xr.concat(rows, dim=xr.DataArray(samples, dims="sample", name="sample"), combine_attrs="override")
+    return ds

@@ -144,6 +144,43 @@ def cmd_chains(args):
         print(f"wrote figures to {fdir}")
 
 
+def cmd_autocorr(args):
+    import xarray as xr
+
+    from . import plotting
+    from .autocorr import autocorr_dataset
+    from .io import provenance, write_dataset
+
+    if args.voxel is not None and not args.voxel > 0:
+        raise InputError(f"--voxel {args.voxel} must be > 0 [m]")
+    if not 0 < args.core <= 1:
+        raise InputError(f"--core {args.core} must be in (0, 1]")
+    snaps = _load_snapshots(args.packing, None) if str(args.packing).endswith(".nc") else None
+    if snaps is None:
+        from .io import read_packing_text
+        from .snapshots import from_arrays
+
+        pk = read_packing_text(args.packing)
+        z = np.zeros(0, np.int64)
+        snaps = from_arrays(pk.positions, pk.radii, pk.bounding_box(), z, z, np.zeros((0, 3)), np.zeros((0, 3)))
+    chains = xr.load_dataset(args.chains) if args.chains else None
+    ds = autocorr_dataset(snaps, chains, voxel=args.voxel, core=args.core, variance=args.variance)
+    ds.attrs.update(provenance({"voxel": args.voxel, "core": args.core, "variance": args.variance,
+                                "source": str(args.packing), "chains": args.chains}), product="autocorr")
+    write_dataset(ds, args.out)
+    print(f"wrote {args.out}")
+    for s in ds["sample"].values:
+        for ph in ds["phase"].values:
+            v = ds["autocorrelation_length_normalized"].sel(sample=s, phase=ph).isel(strain=0).values
+            print(f"{s} {ph}: L'/r_mean (x, y, z) at the first strain = " + ", ".join(f"{x:.2f}" for x in v))
+    if args.figures:
+        fdir = Path(args.figures)
+        fdir.mkdir(parents=True, exist_ok=True)
+        plotting.fig8(ds, str(ds["sample"].values[-1]), fdir / "fig8_autocorrelation.png")
+        plotting.fig9(ds, fdir / "fig9_autocorrelation_lengths.png")
+        print(f"wrote figures to {fdir}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mesoscales", description=__doc__)
     ap.add_argument("-v", "--verbose", action="store_true", help="log progress of every stage")
@@ -186,6 +223,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--figures", help="directory for Figs. 4-7")
     p.add_argument("--macro", help="macro .nc file or results directory, for q in Fig. 5")
     p.set_defaults(func=cmd_chains)
+
+    p = sub.add_parser("autocorr", help="autocorrelation lengths, integral range and REV of a sphere phase")
+    p.add_argument("packing", help="snapshot .nc of this project, or a plain-text packing 'x y z r'")
+    p.add_argument("chains", nargs="?", help="chains .nc from 'mesoscales chains': phases chained / non_chained")
+    p.add_argument("--out", required=True)
+    p.add_argument("--voxel", type=float, help="voxel edge [m] (default r_min / 2)")
+    p.add_argument("--core", type=float, default=0.8, help="core box fraction of each edge (default 0.8)")
+    p.add_argument("--variance", type=float, default=1e-4, help="target variance D^2 for the REV (default 1e-4)")
+    p.add_argument("--figures", help="directory for Figs. 8-9")
+    p.set_defaults(func=cmd_autocorr)
 
     return ap
 

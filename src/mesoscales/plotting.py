@@ -199,3 +199,60 @@ def _save(fig, path):
         fig.savefig(path, dpi=110)
         plt.close(fig)
     return fig
+
+
+# ---------------------------------------------------------------------------------------------
+# autocorrelation (Figs. 8-9)
+
+def plot_autocorrelation(ac: xr.Dataset, sample: str, axis: str, *, phase: str = "chained", strains=None, ax=None):
+    """Fig. 8 panel: C~ along ``axis`` with its exponential fit and L' for a few strains."""
+    ax = ax or plt.gca()
+    d = ac.sel(sample=sample, phase=phase, axis=axis)
+    strains = d["strain"].values if strains is None else strains
+    h = ac["lag_normalized"].values
+    for k, e in enumerate(strains):
+        dd = d.sel(strain=e, method="nearest")
+        line, = ax.plot(h, dd["autocorrelation"], color=f"C{k}", label=f"{float(e) * 100:.0f} %: L' = "
+                        f"{float(dd['autocorrelation_length_normalized']):.2f}" + ("" if int(dd["fit_ok"]) else " (fit flagged)"))
+        Ln = float(dd["autocorrelation_length_normalized"]) / (2 * np.pi ** (1 / 3))
+        if np.isfinite(Ln):
+            ax.plot(h, np.exp(-h / Ln), "--", color=line.get_color(), lw=0.8)
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xlabel(r"$h / r_{mean}$")
+    ax.set_ylabel(rf"$\tilde C$ along $e_{axis}$ ({phase})")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    return ax
+
+
+def fig8(ac: xr.Dataset, sample: str = "dense", path=None):
+    strains = ac["strain"].values
+    pick = strains[np.linspace(0, len(strains) - 1, min(4, len(strains))).astype(int)]
+    fig, axs = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, a in zip(axs, ("x", "z")):
+        plot_autocorrelation(ac, sample, a, strains=pick, ax=ax)
+    fig.suptitle(f"{sample} sample (dashed: exponential fits)")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def fig9(ac: xr.Dataset, path=None):
+    """Fig. 9: L'_x, L'_y, L'_z / r_mean vs |eps_zz| per sample, one panel per phase."""
+    phases = [str(p) for p in ac["phase"].values]
+    fig, axs = plt.subplots(1, len(phases), figsize=(5.5 * len(phases), 4), squeeze=False)
+    marks = {"x": "o", "y": "s", "z": "^"}
+    for ax, ph in zip(axs[0], phases):
+        for k, s in enumerate(ac["sample"].values):
+            for a in ("x", "y", "z"):
+                d = ac.sel(sample=s, phase=ph, axis=a)
+                ok = d["fit_ok"].values.astype(bool)
+                y = np.where(ok, d["autocorrelation_length_normalized"].values, np.nan)
+                ax.plot(ac["strain"].values * 100, y, marker=marks[a], ms=3, color=_color(str(s), k),
+                        ls="-" if a == "z" else ":", label=f"{s} {a}")
+        ax.set_xlabel(r"$|\varepsilon_{zz}|$ [%]")
+        ax.set_ylabel(r"$L'_i / r_{mean}$")
+        ax.set_title(f"{ph} (flagged fits omitted)")
+        ax.grid(alpha=0.3)
+    axs[0][0].legend(fontsize=6, ncol=3)
+    fig.tight_layout()
+    return _save(fig, path)

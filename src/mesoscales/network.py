@@ -1,0 +1,444 @@
+"""Pore network from the regular (weighted Delaunay) triangulation (paper section 4.1,
+design.md section 4).
+
+Pores are the tetrahedra of the regular triangulation of the sphere centres weighted by r^2
+(the lower convex hull of the lifted points (x, y, z, |x|^2 - r^2), scipy/qhull "Qt");
+constrictions are their triangular facets. Everything is vectorised over tetrahedra and facets.
+
+Definitions
+-----------
+* pore position: the power centre (equal power distance to the four spheres);
+* pore radius: the largest sphere centred inside the tetrahedron that overlaps none of its four
+  spheres, max_{x in T} min_i (|x - p_i| - r_i). Where the sphere tangent to all four has its centre
+  inside T the two agree; otherwise the maximum lies on the boundary of T and is found among the
+  points of the faces equidistant (in |x - p| - r) to three spheres and the points of the edges
+  equidistant to two (see :func:`pore_radius`);
+* tangent radius: the unconstrained sphere tangent to the four (NaN where none exists);
+* constriction radius: the largest circle in the facet plane externally tangent to the three great
+  circles (2x2 linear solve for the centre as a function of R, then a quadratic in R); 0 and
+  flagged where the throat is closed;
+* fluid area of a facet: triangle area minus the three circular sectors 1/2 theta_i r_i^2;
+* pore void volume: tetrahedron volume minus the four spherical sectors Omega_i r_i^3 / 3
+  (Omega_i the solid angle at vertex i); solid surface: sum Omega_i r_i^2. Overlaps of the spheres
+  are neglected (a negative result is clipped to 0 and flagged).
+"""
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import xarray as xr
+from scipy.spatial import ConvexHull
+
+from . import schema
+from .schema import Var
+
+schema.register("network", {
+    "pore_position": Var(("pore", "component"), "m", "power centre of the tetrahedron"),
+    "pore_radius": Var(("pore",), "m", "largest sphere centred inside the tetrahedron overlapping none of its spheres"),
+    "pore_tangent_radius": Var(("pore",), "m", "radius of the sphere tangent to the four spheres (NaN where none exists)"),
+    "pore_tangent_inside": Var(("pore",), None, "1 if the tangent sphere's centre lies inside the tetrahedron"),
+    "pore_centre": Var(("pore", "component"), "m", "centre of the largest inscribed sphere (pore_radius)"),
+    "pore_vertices": Var(("pore", "vertex"), "1", "0-based particle indices of the tetrahedron"),
+    "pore_in_core": Var(("pore",), None, "1 if the pore position lies in the centred core box"),
+    "pore_volume": Var(("pore",), "m3", "tetrahedron volume"),
+    "pore_void_volume": Var(("pore",), "m3", "void volume of the tetrahedron (spherical sectors removed)"),
+    "pore_solid_surface": Var(("pore",), "m2", "sphere surface inside the tetrahedron"),
+    "pore_degenerate": Var(("pore",), None, "1 for a sliver/zero-volume tetrahedron (relative volume < 1e-9)"),
+    "constriction_radius": Var(("constriction",), "m", "largest circle in the facet plane tangent to the three great circles (0 if closed)"),
+    "constriction_closed": Var(("constriction",), None, "1 if the throat is closed (no tangent circle)"),
+    "constriction_pores": Var(("constriction", "side"), "1", "the two pores the facet joins (-1 on the hull)"),
+    "constriction_vertices": Var(("constriction", "facet_vertex"), "1", "0-based particle indices of the facet"),
+    "constriction_position": Var(("constriction", "component"), "m", "centre of the constriction circle (facet centroid if closed)"),
+    "constriction_area": Var(("constriction",), "m2", "facet triangle area"),
+    "constriction_fluid_area": Var(("constriction",), "m2", "facet area minus the three circular sectors"),
+    "hidden_particles": Var(("hidden",), "1", "0-based indices of spheres that are not vertices of the triangulation"),
+    "radius_pdf": Var(("quantity", "bin"), "1", "probability density of radius / r_mean"),
+    "bin_centre": Var(("bin",), "1", "radius / r_mean at the bin centre"),
+    "quantity": Var(("quantity",), None, "pore, constriction, grain, non_chained_grain"),
+})
+
+
+class NetworkError(ValueError):
+    """The packing cannot be triangulated."""
+
+
+# ---------------------------------------------------------------------------------------------
+# triangulation
+
+def regular_triangulation(positions: np.ndarray, radii: np.ndarray) -> dict[str, np.ndarray]:
+    """Regular triangulation of spheres (weights r^2) via the lower hull of the lifted points.
+
+    Returns
+    -------
+    dict with ``tets`` (n_tet, 4) positively oriented, ``hidden`` (k,) sphere indices that are not
+    vertices, ``volume`` (n_tet,) signed volumes (> 0), ``degenerate`` (n_tet,) bool.
+    """
+    if positions.shape[0] < 4:
+        raise NetworkError(f"{positions.shape[0]} spheres: a triangulation needs at least 4")
+    X = positions - positions.mean(0)  # centre first: the lifted coordinate loses precision far from 0
+    scale = np.abs(X).max()
+    Xs = X / scale
+    lift = (Xs**2).sum(1) - (radii / scale) ** 2
+    try:
+        hull = ConvexHull(np.c_[Xs, lift], qhull_options="Qt")
+    except Exception as exc:  # qhull raises QhullError for flat/degenerate input
+        raise NetworkError(f"qhull failed on the lifted points: {str(exc).splitlines()[0]}") from None
+    lower = hull.equations[:, 3] < -1e-12
+    tets = hull.simplices[lower].astype(np.int64)
+    p = positions[tets]
+    vol = np.einsum("ij,ij->i", np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), p[:, 3] - p[:, 0]) / 6
+    neg = vol < 0
+    tets[neg] = tets[neg][:, [1, 0, 2, 3]]
+    vol = np.abs(vol)
+    degenerate = vol < 1e-9 * np.median(vol) if vol.size else np.zeros(0, bool)
+    used = np.zeros(positions.shape[0], bool)
+    used[tets.ravel()] = True
+    return {"tets": tets, "hidden": np.flatnonzero(~used), "volume": vol, "degenerate": degenerate}
+
+
+def facets(tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unique facets and the pores on their two sides.
+
+    Returns
+    -------
+    verts : ndarray of shape (n_facet, 3) sorted particle indices
+    pores : ndarray of shape (n_facet, 2), -1 for a hull facet
+    """
+    faces = np.concatenate([tets[:, [1, 2, 3]], tets[:, [0, 2, 3]], tets[:, [0, 1, 3]], tets[:, [0, 1, 2]]])
+    owner = np.tile(np.arange(tets.shape[0]), 4)
+    faces = np.sort(faces, axis=1)
+    uniq, inv, cnt = np.unique(faces, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    if (cnt > 2).any():
+        raise NetworkError(f"{int((cnt > 2).sum())} facets shared by more than two tetrahedra (non-manifold triangulation)")
+    order = np.argsort(inv, kind="stable")
+    starts = np.searchsorted(inv[order], np.arange(uniq.shape[0]))
+    pores = np.full((uniq.shape[0], 2), -1, np.int64)
+    pores[:, 0] = owner[order[starts]]
+    two = cnt == 2
+    pores[two, 1] = owner[order[starts[two] + 1]]
+    return uniq, pores
+
+
+# ---------------------------------------------------------------------------------------------
+# geometry kernels (vectorised)
+
+def power_centres(p: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Power centre of each tetrahedron: equal power |c - p_i|^2 - r_i^2. p (m, 4, 3), r (m, 4)."""
+    A = 2 * (p[:, 1:] - p[:, :1])
+    b = (p[:, 1:] ** 2).sum(-1) - (p[:, :1] ** 2).sum(-1) - (r[:, 1:] ** 2 - r[:, :1] ** 2)
+    return _solve(A, b)
+
+
+def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Batched solve with NaN for singular systems."""
+    out = np.full(b.shape, np.nan)
+    det = np.linalg.det(A)
+    scale = np.abs(A).reshape(A.shape[0], -1).max(1) ** A.shape[1]
+    ok = np.abs(det) > 1e-12 * np.maximum(scale, 1e-300)
+    if ok.any():
+        out[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
+    return out
+
+
+def _smallest_positive_root(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both roots of a R^2 + b R + c = 0 as (m, 2) (NaN where none real), linear where a ~ 0."""
+    disc = b * b - 4 * a * c
+    lin = np.abs(a) < 1e-12 * (np.abs(b) + np.abs(c) + 1e-300)
+    sq = np.sqrt(np.where(disc >= 0, disc, np.nan))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r1 = (-b - sq) / (2 * a)
+        r2 = (-b + sq) / (2 * a)
+        rl = -c / b
+    roots = np.stack([np.where(lin, rl, r1), np.where(lin, np.nan, r2)], -1)
+    return roots, disc
+
+
+def tangent_spheres(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The sphere externally tangent to the four spheres: |c - p_i| = r_i + R.
+
+    Returns the smallest positive R (NaN where none) and its centre, shapes (m,) and (m, 3).
+    """
+    A = 2 * (p[:, 1:] - p[:, :1])
+    b0 = (p[:, 1:] ** 2).sum(-1) - (p[:, :1] ** 2).sum(-1) - (r[:, 1:] ** 2 - r[:, :1] ** 2)
+    b1 = -2 * (r[:, 1:] - r[:, :1])
+    u = _solve(A, b0)
+    v = _solve(A, b1)
+    w = u - p[:, 0]
+    qa = (v * v).sum(-1) - 1
+    qb = 2 * ((v * w).sum(-1) - r[:, 0])
+    qc = (w * w).sum(-1) - r[:, 0] ** 2
+    roots, _ = _smallest_positive_root(qa, qb, qc)
+    roots = np.where(roots > 0, roots, np.nan)
+    R = np.nanmin(np.where(np.isnan(roots), np.inf, roots), axis=1)
+    R = np.where(np.isfinite(R), R, np.nan)
+    c = u + v * R[:, None]
+    return R, c
+
+
+def barycentric(p: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates of points x (m, 3) in tetrahedra p (m, 4, 3); shape (m, 4)."""
+    T = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]], axis=-1)
+    lam = _solve(T, x - p[:, 0])
+    return np.concatenate([1 - lam.sum(1, keepdims=True), lam], axis=1)
+
+
+def _clearance(p: np.ndarray, r: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """min_i (|x - p_i| - r_i) for candidate points x (m, k, 3), spheres p (m, 4, 3), r (m, 4) -> (m, k)."""
+    d = np.linalg.norm(x[:, :, None, :] - p[:, None, :, :], axis=-1) - r[:, None, :]
+    return d.min(-1)
+
+
+def _plane_equidistant(o: np.ndarray, e1: np.ndarray, e2: np.ndarray, q: np.ndarray, rq: np.ndarray):
+    """Points x = o + s e1 + t e2 with |x - q_k| - rq_k = R for three spheres k (any position).
+
+    o, e1, e2 (m, 3); q (m, 3, 3); rq (m, 3). Returns candidate points (m, 2, 3) and R (m, 2)
+    (NaN where none).
+    """
+    # |x - q_k|^2 = (R + r_k)^2; subtract k = 0 from k = 1, 2: linear in (s, t, R)
+    d = q - o[:, None, :]  # (m, 3, 3)
+    dk1 = np.einsum("mkc,mc->mk", d, e1)
+    dk2 = np.einsum("mkc,mc->mk", d, e2)
+    nk = (d * d).sum(-1)
+    # |x - q_k|^2 = s^2 + t^2 - 2 s dk1 - 2 t dk2 + nk
+    A = np.stack([np.stack([-2 * (dk1[:, 1] - dk1[:, 0]), -2 * (dk2[:, 1] - dk2[:, 0])], -1),
+                  np.stack([-2 * (dk1[:, 2] - dk1[:, 0]), -2 * (dk2[:, 2] - dk2[:, 0])], -1)], 1)
+    rhs0 = np.stack([rq[:, 1] ** 2 - rq[:, 0] ** 2 - (nk[:, 1] - nk[:, 0]), rq[:, 2] ** 2 - rq[:, 0] ** 2 - (nk[:, 2] - nk[:, 0])], -1)
+    rhs1 = np.stack([2 * (rq[:, 1] - rq[:, 0]), 2 * (rq[:, 2] - rq[:, 0])], -1)
+    u = _solve(A, rhs0)
+    v = _solve(A, rhs1)
+    # substitute into equation k = 0
+    w = u - np.stack([dk1[:, 0], dk2[:, 0]], -1)
+    h2 = nk[:, 0] - dk1[:, 0] ** 2 - dk2[:, 0] ** 2  # squared distance of q0 from the plane
+    qa = (v * v).sum(-1) - 1
+    qb = 2 * ((v * w).sum(-1) - rq[:, 0])
+    qc = (w * w).sum(-1) + h2 - rq[:, 0] ** 2
+    roots, disc = _smallest_positive_root(qa, qb, qc)
+    st = u[:, None, :] + v[:, None, :] * roots[:, :, None]
+    x = o[:, None, :] + st[..., :1] * e1[:, None, :] + st[..., 1:] * e2[:, None, :]
+    return x, roots, disc
+
+
+def constriction_radii(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Largest circle in the plane of three sphere centres tangent to their three great circles.
+
+    p (m, 3, 3), r (m, 3). Returns radius (m,) (0 where closed), centre (m, 3), closed (m,) bool.
+    """
+    o = p[:, 0]
+    e1 = p[:, 1] - o
+    e1 /= np.linalg.norm(e1, axis=1)[:, None]
+    n = np.cross(p[:, 1] - o, p[:, 2] - o)
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    e2 = np.cross(n, e1)
+    x, R, disc = _plane_equidistant(o, e1, e2, p, r)
+    R = np.where(R > 0, R, np.nan)
+    best = np.nanargmin(np.where(np.isnan(R), np.inf, R), axis=1)
+    rad = R[np.arange(R.shape[0]), best]
+    cen = x[np.arange(R.shape[0]), best]
+    closed = ~np.isfinite(rad)
+    rad = np.where(closed, 0.0, rad)
+    cen = np.where(closed[:, None], p.mean(1), cen)
+    return rad, cen, closed
+
+
+def _edge_equidistant(a: np.ndarray, b: np.ndarray, q: np.ndarray, rq: np.ndarray):
+    """Points x = a + t (b - a) with |x - q0| - r0 = |x - q1| - r1 (two roots). a, b (m, 3); q (m, 2, 3)."""
+    # |x - q0| = |x - q1| + (r0 - r1) = |x - q1| + D; square twice
+    ab = b - a
+    D = rq[:, 0] - rq[:, 1]
+    d0 = a - q[:, 0]
+    d1 = a - q[:, 1]
+    # f_k(t) = |d_k + t ab|^2 = A t^2 + 2 B_k t + C_k
+    A = (ab * ab).sum(-1)
+    B0, B1 = (d0 * ab).sum(-1), (d1 * ab).sum(-1)
+    C0, C1 = (d0 * d0).sum(-1), (d1 * d1).sum(-1)
+    # f0 - f1 - D^2 = 2 D sqrt(f1) -> (2 (B0-B1) t + (C0-C1) - D^2)^2 = 4 D^2 (A t^2 + 2 B1 t + C1)
+    g1 = 2 * (B0 - B1)
+    g0 = C0 - C1 - D * D
+    qa = g1 * g1 - 4 * D * D * A
+    qb = 2 * g1 * g0 - 8 * D * D * B1
+    qc = g0 * g0 - 4 * D * D * C1
+    roots, _ = _smallest_positive_root(qa, qb, qc)
+    with np.errstate(invalid="ignore"):
+        x = a[:, None, :] + roots[..., None] * ab[:, None, :]
+    return x, roots
+
+
+def pore_radius(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Largest sphere centred in each tetrahedron overlapping none of its spheres.
+
+    Returns
+    -------
+    radius : (m,) - may be negative where the four spheres cover the whole tetrahedron
+    centre : (m, 3)
+    tangent_radius : (m,) unconstrained tangent radius (NaN where none)
+    tangent_inside : (m,) bool
+    """
+    Rt, ct = tangent_spheres(p, r)
+    lam = barycentric(p, np.where(np.isfinite(ct), ct, 0.0))
+    inside = np.isfinite(Rt) & (lam >= -1e-12).all(1)
+    radius = np.where(inside, Rt, np.nan)
+    centre = np.where(inside[:, None], ct, np.nan)
+    out = np.flatnonzero(~inside)
+    if out.size:
+        for s in range(0, out.size, 20000):
+            idx = out[s:s + 20000]
+            rr, cc = _boundary_max(p[idx], r[idx])
+            radius[idx] = rr
+            centre[idx] = cc
+    return radius, centre, Rt, inside
+
+
+_FACES = ((1, 2, 3), (0, 2, 3), (0, 1, 3), (0, 1, 2))
+_TRIPLES = tuple(itertools.combinations(range(4), 3))
+_EDGES = tuple(itertools.combinations(range(4), 2))
+
+
+def _boundary_max(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """max over the boundary of T of the clearance, from the candidate points of faces and edges."""
+    m = p.shape[0]
+    cands = [p.mean(1, keepdims=True)]  # centroid: always admissible (a lower bound)
+    for f in _FACES:
+        o = p[:, f[0]]
+        e1 = p[:, f[1]] - o
+        e1 = e1 / np.linalg.norm(e1, axis=1)[:, None]
+        nrm = np.cross(p[:, f[1]] - o, p[:, f[2]] - o)
+        nrm = nrm / np.linalg.norm(nrm, axis=1)[:, None]
+        e2 = np.cross(nrm, e1)
+        for tri in _TRIPLES:
+            x, R, _ = _plane_equidistant(o, e1, e2, p[:, list(tri)], r[:, list(tri)])
+            cands.append(x)
+    for (a, b) in _EDGES:
+        for pair in _EDGES:
+            x, t = _edge_equidistant(p[:, a], p[:, b], p[:, list(pair)], r[:, list(pair)])
+            x = np.where(((t >= 0) & (t <= 1))[..., None], x, np.nan)
+            cands.append(x)
+    X = np.concatenate(cands, axis=1)  # (m, k, 3)
+    # admissible: inside the closed tetrahedron
+    k = X.shape[1]
+    lam = barycentric(np.repeat(p, k, axis=0), np.nan_to_num(X.reshape(-1, 3))).reshape(m, k, 4)
+    ok = np.isfinite(X).all(-1) & (lam >= -1e-9).all(-1)
+    val = np.where(ok, _clearance(p, r, np.nan_to_num(X)), -np.inf)
+    best = np.argmax(val, axis=1)
+    rows = np.arange(m)
+    return val[rows, best], X[rows, best]
+
+
+def triangle_angles(p: np.ndarray) -> np.ndarray:
+    """Interior angles (m, 3) of triangles p (m, 3, 3)."""
+    out = np.empty(p.shape[:2])
+    for k in range(3):
+        a = p[:, (k + 1) % 3] - p[:, k]
+        b = p[:, (k + 2) % 3] - p[:, k]
+        cosang = (a * b).sum(-1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+        out[:, k] = np.arccos(np.clip(cosang, -1, 1))
+    return out
+
+
+def solid_angles(p: np.ndarray) -> np.ndarray:
+    """Solid angle (m, 4) at each vertex of tetrahedra p (m, 4, 3) (Van Oosterom & Strackee)."""
+    out = np.empty(p.shape[:2])
+    for k in range(4):
+        o = [j for j in range(4) if j != k]
+        a, b, c = (p[:, j] - p[:, k] for j in o)
+        la, lb, lc = (np.linalg.norm(v, axis=1) for v in (a, b, c))
+        num = np.abs(np.einsum("ij,ij->i", a, np.cross(b, c)))
+        den = la * lb * lc + (a * b).sum(1) * lc + (a * c).sum(1) * lb + (b * c).sum(1) * la
+        out[:, k] = 2 * np.arctan2(num, den)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# the network
+
+def build_network(positions: np.ndarray, radii: np.ndarray, *, box: np.ndarray | None = None, core: float = 0.83) -> xr.Dataset:
+    """The pore network of a sphere packing as a ``network`` Dataset (see ``data_schema.md``).
+
+    Parameters
+    ----------
+    positions : ndarray of shape (n, 3) [m]
+    radii : ndarray of shape (n,) [m]
+    box : ndarray of shape (3, 2), optional
+        Walls; defaults to the spheres' bounding box. Defines the core box.
+    core : float
+        Core box fraction of each edge (the paper's 0.83); pores whose position lies inside are
+        flagged ``pore_in_core``.
+    """
+    if not 0 < core <= 1:
+        raise ValueError(f"core = {core!r} must be in (0, 1]")
+    tri = regular_triangulation(positions, radii)
+    tets = tri["tets"]
+    p = positions[tets]
+    r = radii[tets]
+    pc = power_centres(p, r)
+    prad, pcen, trad, tin = pore_radius(p, r)
+    vol = tri["volume"]
+    om = solid_angles(p)
+    void = vol - (om * r**3).sum(1) / 3
+    surf = (om * r**2).sum(1)
+    fv, fp = facets(tets)
+    q = positions[fv]
+    rq = radii[fv]
+    crad, ccen, closed = constriction_radii(q, rq)
+    area = 0.5 * np.linalg.norm(np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]), axis=1)
+    fluid = area - 0.5 * (triangle_angles(q) * rq**2).sum(1)
+    if box is None:
+        lo = (positions - radii[:, None]).min(0)
+        hi = (positions + radii[:, None]).max(0)
+        box = np.stack([lo, hi], 1)
+    c = box.mean(1)
+    half = (box[:, 1] - box[:, 0]) * core / 2
+    in_core = np.isfinite(pc).all(1) & (np.abs(pc - c) <= half).all(1)
+    ds = xr.Dataset(
+        {
+            "pore_position": (("pore", "component"), pc),
+            "pore_radius": (("pore",), prad),
+            "pore_centre": (("pore", "component"), pcen),
+            "pore_tangent_radius": (("pore",), trad),
+            "pore_tangent_inside": (("pore",), tin.astype(np.int8)),
+            "pore_vertices": (("pore", "vertex"), tets),
+            "pore_in_core": (("pore",), in_core.astype(np.int8)),
+            "pore_volume": (("pore",), vol),
+            "pore_void_volume": (("pore",), np.clip(void, 0, None)),
+            "pore_solid_surface": (("pore",), surf),
+            "pore_degenerate": (("pore",), tri["degenerate"].astype(np.int8)),
+            "constriction_radius": (("constriction",), crad),
+            "constriction_closed": (("constriction",), closed.astype(np.int8)),
+            "constriction_pores": (("constriction", "side"), fp),
+            "constriction_vertices": (("constriction", "facet_vertex"), fv),
+            "constriction_position": (("constriction", "component"), ccen),
+            "constriction_area": (("constriction",), area),
+            "constriction_fluid_area": (("constriction",), np.abs(fluid)),
+            "hidden_particles": (("hidden",), tri["hidden"]),
+        },
+        coords={"component": ["x", "y", "z"]},
+        attrs={"core_fraction": core, "box": box.ravel().tolist(), "r_mean": float(radii.mean()),
+               "n_particles": int(radii.size), "n_hidden": int(tri["hidden"].size),
+               "n_negative_void": int((void < 0).sum()), "n_negative_fluid_area": int((fluid < 0).sum()),
+               "n_degenerate": int(tri["degenerate"].sum()),
+               "definitions": "pore radius: max-min sphere centred inside the tetrahedron; constriction: circle tangent "
+                              "to the 3 great circles in the facet plane; void volume and fluid area neglect overlaps"},
+    )
+    return ds
+
+
+def radius_pdfs(net: xr.Dataset, radii: np.ndarray, *, non_chained: np.ndarray | None = None, bins: int = 40,
+                r_max: float = 2.0) -> xr.Dataset:
+    """Probability densities of pore (core pores), constriction (interior facets of core pores,
+    open throats), grain and non-chained grain radii, in units of r_mean; each integrates to 1."""
+    rm = float(net.attrs["r_mean"])
+    edges = np.linspace(0, r_max, bins + 1)
+    core = net["pore_in_core"].values.astype(bool)
+    pr = net["pore_radius"].values[core]
+    cp = net["constriction_pores"].values
+    inner = (cp >= 0).all(1)
+    cc = np.zeros(cp.shape[0], bool)
+    cc[inner] = core[cp[inner, 0]] & core[cp[inner, 1]]
+    cr = net["constriction_radius"].values[cc & (net["constriction_closed"].values == 0)]
+    data = {"pore": pr, "constriction": cr, "grain": radii}
+    if non_chained is not None:
+        data["non_chained_grain"] = radii[np.asarray(non_chained, bool)]
+    pdf = np.array([np.histogram(v / rm, edges, density=True)[0] if v.size else np.zeros(bins) for v in data.values()])
+    return xr.Dataset({"radius_pdf": (("quantity", "bin"), pdf)},
+                      coords={"quantity": list(data), "bin_centre": ("bin", 0.5 * (edges[1:] + edges[:-1]))})

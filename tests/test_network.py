@@ -1,0 +1,153 @@
+"""Pore network: closed forms (regular tetrahedron, three touching circles), fallbacks, closed
+throats, slivers; the pore radius against a brute-force optimiser; the triangulation against the
+empty-orthosphere property checked by brute force."""
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from mesoscales.network import (build_network, constriction_radii, facets, pore_radius, power_centres,
+                                regular_triangulation, solid_angles)
+
+
+def regular_tet(edge=2.0):
+    return np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float) * edge / np.sqrt(8)
+
+
+def test_regular_tetrahedron_closed_forms():
+    """Four equal touching spheres (R) on a regular tetrahedron: pore radius = circumradius - R =
+    (sqrt(6)/2 - 1) R; each facet's constriction = (2/sqrt(3) - 1) R; solid angle at a vertex
+    = 3 arccos(1/3) - pi."""
+    R = 1.0
+    p = regular_tet(2 * R)[None]
+    r = np.full((1, 4), R)
+    rad, cen, trad, inside = pore_radius(p, r)
+    assert rad[0] == pytest.approx((np.sqrt(6) / 2 - 1) * R, rel=1e-12)
+    assert inside[0] and trad[0] == pytest.approx(rad[0])
+    assert cen[0] == pytest.approx([0, 0, 0], abs=1e-12)
+    cr, cc, closed = constriction_radii(p[:, :3], r[:, :3])
+    assert cr[0] == pytest.approx((2 / np.sqrt(3) - 1) * R, rel=1e-12) and not closed[0]
+    assert solid_angles(p)[0] == pytest.approx(np.full(4, 3 * np.arccos(1 / 3) - np.pi))
+    assert power_centres(p, r)[0] == pytest.approx([0, 0, 0], abs=1e-12)
+
+
+def test_tangent_centre_outside_uses_constrained_radius():
+    """A flat-ish tetrahedron with one big and three small spheres: the tangent sphere's centre
+    falls outside; the constrained radius is smaller and its centre inside."""
+    p = np.array([[0, 0, 0], [4.0, 0, 0], [0, 4.0, 0], [1.2, 1.2, 0.8]])[None]
+    r = np.array([[0.3, 0.3, 0.3, 0.2]])
+    rad, cen, trad, inside = pore_radius(p, r)
+    assert not inside[0]
+    assert rad[0] < trad[0] or np.isnan(trad[0])
+    from mesoscales.network import barycentric
+
+    assert (barycentric(p, cen)[0] >= -1e-9).all()
+
+
+def test_closed_throat():
+    """Three overlapping circles cover their triangle: no tangent circle, radius 0, flagged."""
+    q = np.array([[[0, 0, 0], [1.0, 0, 0], [0.5, 0.866, 0]]])
+    cr, cc, closed = constriction_radii(q, np.full((1, 3), 0.7))
+    assert closed[0] and cr[0] == 0
+
+
+_GRID = None
+
+
+def _bary_grid(m=36):
+    """All barycentric coordinates with denominator m (~8,400 points)."""
+    global _GRID
+    if _GRID is None:
+        pts = [(a, b, c, m - a - b - c) for a in range(m + 1) for b in range(m + 1 - a) for c in range(m + 1 - a - b)]
+        _GRID = np.array(pts, float) / m
+    return _GRID
+
+
+def _brute_pore_radius(p, r, rng, starts=6):
+    """max t s.t. |x - p_i| - r_i >= t, x = w @ p, w >= 0, sum w = 1: exhaustive barycentric grid,
+    then SLSQP polish from the best grid points and a few random starts."""
+    W = _bary_grid()
+    X = W @ p
+    f = (np.linalg.norm(X[:, None, :] - p[None], axis=-1) - r).min(1)
+    best = f.max()
+    cons = [{"type": "ineq", "fun": (lambda z, i=i: np.linalg.norm(z[:4] @ p - p[i]) - r[i] - z[4])} for i in range(4)]
+    cons.append({"type": "eq", "fun": lambda z: z[:4].sum() - 1})
+    seeds = list(W[np.argsort(-f)[:starts]]) + [rng.dirichlet(np.ones(4)) for _ in range(starts)]
+    for w in seeds:
+        z0 = np.r_[w, (np.linalg.norm(w @ p - p, axis=1) - r).min()]
+        res = minimize(lambda z: -z[4], z0, method="SLSQP", constraints=cons, bounds=[(0, 1)] * 4 + [(None, None)],
+                       options={"ftol": 1e-15, "maxiter": 500})
+        if res.success and (res.x[:4] >= -1e-12).all():
+            x = res.x[:4] @ p
+            best = max(best, (np.linalg.norm(x - p, axis=1) - r).min())
+    return best
+
+
+def _packing(n=400, seed=0):
+    """A dense random polydisperse packing (radii 1:10) made without the DEM: random sequential
+    placement of overlapping spheres is enough for geometry tests."""
+    rng = np.random.default_rng(seed)
+    r = rng.uniform(0.1, 1.0, n)
+    pos = rng.uniform(0, 8, (n, 3))
+    return pos, r * 0.55
+
+
+@pytest.mark.parametrize("slow", [False, pytest.param(True, marks=pytest.mark.slow)])
+def test_pore_radius_against_brute_force(slow):
+    """On 80 tetrahedra of a random packing whose tangent centre lies outside (the hard case) and
+    20 where it lies inside: within 1e-6 relative of a multi-start SLSQP optimum (run with
+    `-m slow` for 400 + 100)."""
+    pos, rad = _packing()
+    net = build_network(pos, rad)
+    tets = net["pore_vertices"].values
+    inside = net["pore_tangent_inside"].values.astype(bool)
+    ours = net["pore_radius"].values
+    rng = np.random.default_rng(1)
+    n_out, n_in = (80, 20) if not slow else (400, 100)
+    pick = np.r_[rng.choice(np.flatnonzero(~inside), n_out, replace=False), rng.choice(np.flatnonzero(inside), n_in, replace=False)]
+    worst = 0.0
+    for k in pick:
+        ref = _brute_pore_radius(pos[tets[k]], rad[tets[k]], rng)
+        worst = max(worst, abs(ours[k] - ref) / max(abs(ref), 1e-12))
+    assert worst < 1e-6
+
+
+def test_triangulation_is_regular_empty_orthosphere():
+    """Every tetrahedron's orthosphere (centre c, power w) is empty: no sphere j has
+    |c - p_j|^2 - r_j^2 < w (brute force over all spheres)."""
+    pos, rad = _packing(300, seed=3)
+    tri = regular_triangulation(pos, rad)
+    tets = tri["tets"]
+    c = power_centres(pos[tets], rad[tets])
+    w = ((c - pos[tets[:, 0]]) ** 2).sum(1) - rad[tets[:, 0]] ** 2
+    pw = ((c[:, None, :] - pos[None]) ** 2).sum(-1) - rad[None] ** 2
+    scale = np.abs(w).max()
+    assert (pw >= w[:, None] - 1e-9 * scale).all()
+    # the tetrahedra tile the convex hull of the used centres
+    from scipy.spatial import ConvexHull
+
+    used = np.setdiff1d(np.arange(len(rad)), tri["hidden"])
+    assert tri["volume"].sum() == pytest.approx(ConvexHull(pos[used]).volume, rel=1e-9)
+
+
+def test_hidden_sphere_reported():
+    """A small sphere inside the power cell of big overlapping ones is not a vertex: reported."""
+    pos = np.array([[0, 0, 0], [3.0, 0, 0], [0, 3.0, 0], [0, 0, 3.0], [3, 3, 3.0], [0.8, 0.8, 0.8]])
+    rad = np.array([2.9, 2.9, 2.9, 2.9, 2.9, 0.05])
+    tri = regular_triangulation(pos, rad)
+    assert list(tri["hidden"]) == [5]
+
+
+def test_sliver_flagged_not_fatal():
+    """Five points with four nearly coplanar: the flat tetrahedron is flagged, nothing crashes."""
+    pos = np.array([[0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [1, 1, 1e-9], [0.5, 0.5, 1.0]])
+    net = build_network(pos, np.full(5, 0.1))
+    assert net.sizes["pore"] >= 2
+    assert np.isfinite(net["pore_radius"].values).all()
+
+
+def test_facets_pair_up():
+    pos, rad = _packing(200, seed=4)
+    tri = regular_triangulation(pos, rad)
+    fv, fp = facets(tri["tets"])
+    # Euler-type count: each tet has 4 faces, interior faces counted twice
+    assert 2 * (fp[:, 1] >= 0).sum() + (fp[:, 1] < 0).sum() == 4 * tri["tets"].shape[0]
