@@ -79,13 +79,15 @@ def test_quasi_static(macro):
 
 
 def test_love_weber_equals_wall_stress(ci_study):
-    """At the consolidated state, the mean stress of the contacts (Love-Weber, walls included)
-    -1/V sum f (x) l equals the wall stress within a few % (out-of-balance and overlap terms)."""
+    """At the consolidated state the contacts' mean stress (Love-Weber, walls included)
+    -1/V sum_c f (x) l equals the wall stress once the out-of-balance term
+    1/V sum_p F_net,p (x) (x_p - x_mean) is removed (an exact identity: to 0.1 %), and within 8 %
+    without it (300 spheres are never exactly at rest)."""
     from mesoscales.dem.study import open_snapshots
     from mesoscales.snapshots import contacts_of, select
 
     snaps = open_snapshots(ci_study[0])
-    for s in ("loose", "dense"):
+    for s in ("loose", "medium", "dense"):
         snap = select(snaps, sample=s, strain=0.0)
         c = contacts_of(snap)
         pos = snap["position"].values
@@ -94,11 +96,17 @@ def test_love_weber_equals_wall_stress(ci_study):
         f = c.force
         lever = np.where((c.j >= 0)[:, None], c.branch, c.point - pos[c.i])
         sigma = -np.einsum("ci,cj->ij", f, lever) / V
+        net = np.zeros_like(pos)
+        np.add.at(net, c.i, f)
+        pp = c.j >= 0
+        np.add.at(net, c.j[pp], -f[pp])
+        unbalanced = np.einsum("pi,pj->ij", net, pos - pos.mean(0)) / V
         F = snap["wall_force"].values
         L = wp[:, 1] - wp[:, 0]
         area = np.array([L[1] * L[2], L[0] * L[2], L[0] * L[1]])
         wall = 0.5 * (F[0::2] + F[1::2]) / area
-        assert np.diag(sigma) == pytest.approx(wall, rel=0.05)
+        assert np.diag(sigma - unbalanced) == pytest.approx(wall, rel=1e-3)
+        assert np.diag(sigma) == pytest.approx(wall, rel=0.08)
         assert np.abs(sigma - sigma.T).max() < 0.05 * np.abs(np.diag(sigma)).max()
 
 

@@ -108,8 +108,10 @@ def facets(tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     faces = np.concatenate([tets[:, [1, 2, 3]], tets[:, [0, 2, 3]], tets[:, [0, 1, 3]], tets[:, [0, 1, 2]]])
     owner = np.tile(np.arange(tets.shape[0]), 4)
     faces = np.sort(faces, axis=1)
-    uniq, inv, cnt = np.unique(faces, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.ravel()
+    n = int(tets.max()) + 1
+    key = (faces[:, 0] * n + faces[:, 1]) * n + faces[:, 2]  # n < 2e6 keeps this inside int64
+    ukey, first, inv, cnt = np.unique(key, return_index=True, return_inverse=True, return_counts=True)
+    uniq = faces[first]
     if (cnt > 2).any():
         raise NetworkError(f"{int((cnt > 2).sum())} facets shared by more than two tetrahedra (non-manifold triangulation)")
     order = np.argsort(inv, kind="stable")
@@ -131,15 +133,29 @@ def power_centres(p: np.ndarray, r: np.ndarray) -> np.ndarray:
     return _solve(A, b)
 
 
-def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Batched solve with NaN for singular systems."""
-    out = np.full(b.shape, np.nan)
-    det = np.linalg.det(A)
-    scale = np.abs(A).reshape(A.shape[0], -1).max(1) ** A.shape[1]
+def _inverse(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Batched closed-form inverse of 2x2 or 3x3 matrices; (inverse, ok) with ok False (and NaN)
+    where the matrix is singular relative to its scale."""
+    if A.shape[-1] == 2:
+        a, b, c, d = A[:, 0, 0], A[:, 0, 1], A[:, 1, 0], A[:, 1, 1]
+        det = a * d - b * c
+        adj = np.stack([np.stack([d, -b], -1), np.stack([-c, a], -1)], -2)
+    else:
+        c0, c1, c2 = A[:, :, 0], A[:, :, 1], A[:, :, 2]
+        r0, r1, r2 = np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)
+        det = (c0 * r0).sum(-1)
+        adj = np.stack([r0, r1, r2], -2)  # rows of the inverse times det
+    scale = np.abs(A).reshape(A.shape[0], -1).max(1) ** A.shape[-1]
     ok = np.abs(det) > 1e-12 * np.maximum(scale, 1e-300)
-    if ok.any():
-        out[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
-    return out
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = adj / np.where(ok, det, np.nan)[:, None, None]
+    return inv, ok
+
+
+def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Batched solve of 2x2 / 3x3 systems with NaN for singular ones."""
+    inv, _ = _inverse(A)
+    return np.einsum("mij,mj->mi", inv, b)
 
 
 def _smallest_positive_root(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -178,15 +194,21 @@ def tangent_spheres(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def barycentric(p: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Barycentric coordinates of points x (m, 3) in tetrahedra p (m, 4, 3); shape (m, 4)."""
+    """Barycentric coordinates of points x in tetrahedra p (m, 4, 3); x of shape (m, 3) -> (m, 4),
+    or (m, k, 3) -> (m, k, 4)."""
     T = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]], axis=-1)
-    lam = _solve(T, x - p[:, 0])
-    return np.concatenate([1 - lam.sum(1, keepdims=True), lam], axis=1)
+    inv, _ = _inverse(T)
+    if x.ndim == 2:
+        lam = np.einsum("mij,mj->mi", inv, x - p[:, 0])
+        return np.concatenate([1 - lam.sum(1, keepdims=True), lam], axis=1)
+    lam = np.einsum("mij,mkj->mki", inv, x - p[:, None, 0])
+    return np.concatenate([1 - lam.sum(-1, keepdims=True), lam], axis=-1)
 
 
 def _clearance(p: np.ndarray, r: np.ndarray, x: np.ndarray) -> np.ndarray:
     """min_i (|x - p_i| - r_i) for candidate points x (m, k, 3), spheres p (m, 4, 3), r (m, 4) -> (m, k)."""
-    d = np.linalg.norm(x[:, :, None, :] - p[:, None, :, :], axis=-1) - r[:, None, :]
+    diff = x[:, :, None, :] - p[:, None, :, :]
+    d = np.sqrt(np.einsum("mkic,mkic->mki", diff, diff)) - r[:, None, :]
     return d.min(-1)
 
 
@@ -282,8 +304,8 @@ def pore_radius(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     centre = np.where(inside[:, None], ct, np.nan)
     out = np.flatnonzero(~inside)
     if out.size:
-        for s in range(0, out.size, 20000):
-            idx = out[s:s + 20000]
+        for s in range(0, out.size, 1024):  # small chunks keep the candidate arrays in cache
+            idx = out[s:s + 1024]
             rr, cc = _boundary_max(p[idx], r[idx])
             radius[idx] = rr
             centre[idx] = cc
@@ -317,7 +339,7 @@ def _boundary_max(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     X = np.concatenate(cands, axis=1)  # (m, k, 3)
     # admissible: inside the closed tetrahedron
     k = X.shape[1]
-    lam = barycentric(np.repeat(p, k, axis=0), np.nan_to_num(X.reshape(-1, 3))).reshape(m, k, 4)
+    lam = barycentric(p, np.nan_to_num(X))
     ok = np.isfinite(X).all(-1) & (lam >= -1e-9).all(-1)
     val = np.where(ok, _clearance(p, r, np.nan_to_num(X)), -np.inf)
     best = np.argmax(val, axis=1)

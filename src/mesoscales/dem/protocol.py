@@ -122,8 +122,9 @@ class WallServo:
         self.integral_chunks = integral_chunks
         self.v_int = np.zeros(3)
 
-    def update(self, eng: Engine, steps: int) -> None:
-        """Set the walls of the controlled axes for the next chunk of ``steps`` steps."""
+    def update(self, eng: Engine, steps: int) -> tuple[np.ndarray, np.ndarray]:
+        """Set the walls of the controlled axes for the next chunk of ``steps`` steps; returns the
+        wall targets (lo, hi) (other axes unchanged)."""
         F, K = eng.wall_forces()
         Ls = eng.walls.lengths
         area = np.array([Ls[1] * Ls[2], Ls[0] * Ls[2], Ls[0] * Ls[1]])
@@ -143,6 +144,7 @@ class WallServo:
             lo[a] -= du
             hi[a] += du
         eng.set_walls(lo, hi)
+        return lo.copy(), hi.copy()
 
 
 def growth_servo(eng: Engine, pressure: float, target: float, young_modulus: float, steps: int, *,
@@ -417,11 +419,9 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
             # steps to the next snapshot target (land on it), at most M
             remaining = snap_targets[next_snap] - eps_z
             steps = int(min(M, max(1, math.ceil(remaining * L0[2] / (2 * vz * eng.dt) - 1e-9))))
-            lo, hi = eng.walls.lo.copy(), eng.walls.hi.copy()
-            servo.update(eng, steps)
-            lo_new, hi_new = eng.walls.lo.copy(), eng.walls.hi.copy()
-            lo_new[2] = lo[2] + vz * steps * eng.dt
-            hi_new[2] = hi[2] - vz * steps * eng.dt
+            lo_new, hi_new = servo.update(eng, steps)
+            lo_new[2] = eng.walls.lo[2] + vz * steps * eng.dt
+            hi_new[2] = eng.walls.hi[2] - vz * steps * eng.dt
             eng.set_walls(lo_new, hi_new)
             eng.run(steps)
         rec = {k: np.asarray(v) for k, v in recs.items()}

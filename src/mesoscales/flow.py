@@ -1,0 +1,231 @@
+"""Steady pore-network flow (paper section 4.3.1, design.md section 5).
+
+sum_j g_ij (p_i - p_j) = 0 at every interior pore, Dirichlet pressures on the pores touching the
+inlet and outlet faces (the hull facets facing -axis / +axis), no flow through the other faces.
+Conductance models are pure functions; lengths are floored and conductances optionally clamped,
+and the output says by how many.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+import xarray as xr
+from scipy.sparse.csgraph import connected_components
+
+from . import schema
+from .schema import Var
+
+schema.register("flow", {
+    "pore_pressure": Var(("pore",), "Pa", "pore pressure (NaN for pores of dropped clusters)"),
+    "pore_boundary": Var(("pore",), "1", "boundary condition: 1 inlet, 2 outlet, 0 interior, -1 dropped cluster"),
+    "constriction_conductance": Var(("constriction",), "m3 Pa-1 s-1", "hydraulic conductance of the facet (0 on the hull)"),
+    "constriction_flux": Var(("constriction",), "m3 s-1", "volume flux from side 0 to side 1"),
+    "constriction_length": Var(("constriction",), "m", "conduit length (distance of the power centres, floored)"),
+    "inlet_flux": Var((), "m3 s-1", "total flux entering through the inlet pores"),
+    "outlet_flux": Var((), "m3 s-1", "total flux leaving through the outlet pores"),
+    "permeability": Var((), "m2", "apparent Darcy permeability k = Q mu L / (A dp)"),
+    "max_mass_imbalance": Var((), "1", "largest |net flux| at an interior pore over the total flux"),
+})
+
+
+class FlowError(ValueError):
+    """The network cannot carry the flow problem."""
+
+
+def conductance_pfv(fluid_area: np.ndarray, hydraulic_radius: np.ndarray, length: np.ndarray, viscosity: float = 1.0) -> np.ndarray:
+    """YADE DEM-PFV facet conductance g = A_f R_h^2 / (8 mu L) [m3 / (Pa s)]."""
+    return fluid_area * hydraulic_radius**2 / (8 * viscosity * length)
+
+
+def conductance_poiseuille(radius: np.ndarray, length: np.ndarray, viscosity: float = 1.0) -> np.ndarray:
+    """Hagen-Poiseuille conductance pi R_c^4 / (8 mu L) [m3 / (Pa s)]."""
+    return np.pi * radius**4 / (8 * viscosity * length)
+
+
+def boundary_pores(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, axis: int, *,
+                   tol: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """Pores touching the inlet (-axis) and outlet (+axis) walls: tetrahedra with a vertex sphere
+    whose surface is within ``tol`` r_mean of that wall (YADE: cells with the wall's fictitious
+    sphere as a vertex)."""
+    box = np.asarray(net.attrs["box"]).reshape(3, 2)
+    rm = float(net.attrs["r_mean"])
+    near_lo = positions[:, axis] - radii <= box[axis, 0] + tol * rm
+    near_hi = positions[:, axis] + radii >= box[axis, 1] - tol * rm
+    tv = net["pore_vertices"].values
+    inlet = np.flatnonzero(near_lo[tv].any(1))
+    outlet = np.flatnonzero(near_hi[tv].any(1))
+    return inlet, outlet
+
+
+def solve_network(n: int, i: np.ndarray, j: np.ndarray, g: np.ndarray, fixed: np.ndarray, values: np.ndarray, *,
+                  rtol: float = 1e-12, direct: bool = False) -> np.ndarray:
+    """Pressures of a conductance network with Dirichlet pores ``fixed`` at ``values``.
+
+    Every cluster must hold at least one fixed pore (checked by the caller). Solved by
+    Jacobi-preconditioned CG on the interior pores (symmetric positive definite), with a direct
+    solve as fallback if CG does not reach ``rtol``.
+    """
+    p = np.full(n, np.nan)
+    p[fixed] = values
+    diag = np.bincount(i, g, n) + np.bincount(j, g, n)
+    free = diag > 0  # pores without a conducting link stay NaN (the caller drops their clusters)
+    free[fixed] = False
+    idx = np.full(n, -1, np.int64)
+    idx[free] = np.arange(free.sum())
+    nf = int(free.sum())
+    if nf == 0:
+        return p
+    ff = free[i] & free[j]
+    A = sp.coo_matrix((np.r_[-g[ff], -g[ff], diag[free]],
+                       (np.r_[idx[i[ff]], idx[j[ff]], np.arange(nf)], np.r_[idx[j[ff]], idx[i[ff]], np.arange(nf)])),
+                      shape=(nf, nf)).tocsr()
+    b = np.zeros(nf)
+    fi = free[i] & ~free[j]
+    np.add.at(b, idx[i[fi]], g[fi] * p[j[fi]])
+    fj = free[j] & ~free[i]
+    np.add.at(b, idx[j[fj]], g[fj] * p[i[fj]])
+    d = A.diagonal()
+    M = sp.diags(1.0 / d)
+    if direct:
+        p[free] = spla.spsolve(A.tocsc(), b)
+        return p
+    x0 = np.full(nf, float(np.mean(values)))
+    try:
+        x, info = spla.cg(A, b, x0=x0, rtol=rtol, atol=0.0, M=M, maxiter=20 * nf)
+    except TypeError:  # scipy < 1.12
+        x, info = spla.cg(A, b, x0=x0, tol=rtol, M=M, maxiter=20 * nf)
+    if info != 0 or np.linalg.norm(A @ x - b) > 1e3 * rtol * max(np.linalg.norm(b), 1e-300):
+        x = spla.spsolve(A.tocsc(), b)
+    p[free] = x
+    return p
+
+
+def _imbalance(p, i, j, g, n, interior) -> float:
+    """Largest |net flux| at an interior pore over the flux scale sum |q| / n_interior."""
+    q = g * (p[i] - p[j])
+    net = np.bincount(i, q, n) - np.bincount(j, q, n)
+    scale = np.abs(q).sum() / max(int(interior.sum()), 1)
+    return float(np.abs(net[interior]).max() / max(scale, 1e-300)) if interior.any() else 0.0
+
+
+def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, axis: str = "x", dp: float = 10.0,
+                 conductance: str = "pfv", viscosity: float = 1e-3, min_length: float = 0.05,
+                 clamp: tuple[float, float] | None = None, boundary_tol: float = 0.1) -> xr.Dataset:
+    """Solve the flow on a network built by :func:`mesoscales.network.build_network`.
+
+    Parameters
+    ----------
+    positions, radii : ndarray of shape (n_particle, 3), (n_particle,)
+        The packing (to find the pores touching the inlet and outlet walls).
+    axis : {"x", "y", "z"}
+        Mean flow direction; pressure ``dp`` [Pa] on the inlet pores, 0 on the outlet ones.
+    conductance : {"pfv", "poiseuille"}
+    viscosity : float
+        mu [Pa s] (the paths depend only on the field's shape).
+    min_length : float
+        Conduit lengths are floored at ``min_length * r_mean`` (power centres of neighbouring
+        pores can nearly coincide).
+    clamp : (lo, hi), optional
+        Clamp conductances to [lo, hi] x their median.
+    boundary_tol : float
+        A pore touches a wall when one of its spheres is within ``boundary_tol`` r_mean of it.
+    """
+    if axis not in ("x", "y", "z"):
+        raise FlowError(f"axis = {axis!r} must be x, y or z")
+    if not np.isfinite(dp) or dp <= 0:
+        raise FlowError(f"dp = {dp!r} must be a positive pressure difference [Pa]")
+    if conductance not in ("pfv", "poiseuille"):
+        raise FlowError(f"conductance = {conductance!r} must be 'pfv' or 'poiseuille'")
+    a = "xyz".index(axis)
+    n = net.sizes["pore"]
+    cp = net["constriction_pores"].values
+    inner = (cp >= 0).all(1)
+    i, j = cp[inner, 0], cp[inner, 1]
+    xc = net["pore_position"].values
+    rm = float(net.attrs["r_mean"])
+    L = np.linalg.norm(xc[i] - xc[j], axis=1)
+    n_floored = int((L < min_length * rm).sum())
+    L = np.maximum(L, min_length * rm)
+    if conductance == "pfv":
+        vv = net["pore_void_volume"].values
+        ss = net["pore_solid_surface"].values
+        rh = 2 * (vv[i] + vv[j]) / np.maximum(ss[i] + ss[j], 1e-300)
+        g = conductance_pfv(net["constriction_fluid_area"].values[inner], rh, L, viscosity)
+    else:
+        g = conductance_poiseuille(net["constriction_radius"].values[inner], L, viscosity)
+    if not np.isfinite(g).all():
+        raise FlowError(f"{int((~np.isfinite(g)).sum())} non-finite conductances (degenerate facets)")
+    n_clamped = 0
+    if clamp is not None:
+        med = float(np.median(g[g > 0]))
+        lo, hi = clamp[0] * med, clamp[1] * med
+        n_clamped = int(((g < lo) | (g > hi)).sum())
+        g = np.clip(g, lo, hi)
+    inlet, outlet = boundary_pores(net, positions, radii, a, tol=boundary_tol)
+    both = np.intersect1d(inlet, outlet)
+    if inlet.size == 0 or outlet.size == 0:
+        raise FlowError(f"no inlet or outlet pores found along {axis} ({inlet.size} inlet, {outlet.size} outlet)")
+    inlet = np.setdiff1d(inlet, both)
+    outlet = np.setdiff1d(outlet, both)
+    pos = g > 0
+    graph = sp.coo_matrix((np.ones(pos.sum()), (i[pos], j[pos])), shape=(n, n))
+    ncomp, lab = connected_components(graph, directed=False)
+    has_in = np.zeros(ncomp, bool)
+    has_in[lab[inlet]] = True
+    has_out = np.zeros(ncomp, bool)
+    has_out[lab[outlet]] = True
+    keep_comp = has_in | has_out
+    dropped = ~keep_comp[lab]
+    if not (has_in & has_out).any():
+        raise FlowError(f"no cluster of the network connects the inlet to the outlet along {axis}")
+    bc = np.zeros(n, np.int64)
+    bc[inlet] = 1
+    bc[outlet] = 2
+    bc[dropped] = -1
+    keep_e = ~dropped[i] & ~dropped[j]
+    fixed = np.r_[inlet, outlet]
+    vals = np.r_[np.full(inlet.size, dp), np.zeros(outlet.size)]
+    p = solve_network(n, i[keep_e], j[keep_e], g[keep_e], fixed, vals)
+    solver = "cg-jacobi"
+    if _imbalance(p, i[keep_e], j[keep_e], g[keep_e], n, (bc == 0) & ~dropped) > 1e-10:
+        p = solve_network(n, i[keep_e], j[keep_e], g[keep_e], fixed, vals, direct=True)  # conductance contrasts defeat CG
+        solver = "direct (superlu)"
+    p[dropped] = np.nan
+    q = np.zeros(cp.shape[0])
+    qi = g * (p[i] - p[j])
+    qi[~keep_e] = 0.0
+    q[inner] = qi
+    gg = np.zeros(cp.shape[0])
+    gg[inner] = g
+    ll = np.zeros(cp.shape[0])
+    ll[inner] = L
+    net_flux = np.bincount(i, qi, n) - np.bincount(j, qi, n)
+    interior = (bc == 0)
+    q_in = float(net_flux[inlet].sum())
+    q_out = float(-net_flux[outlet].sum())
+    imb = float(np.abs(net_flux[interior]).max() / max(abs(q_in), 1e-300)) if interior.any() else 0.0
+    box = np.asarray(net.attrs["box"]).reshape(3, 2)
+    ext = box[:, 1] - box[:, 0]
+    area = float(np.prod(np.delete(ext, a)))
+    k = q_in * viscosity * ext[a] / (area * dp)
+    ds = xr.Dataset(
+        {
+            "pore_pressure": (("pore",), p),
+            "pore_boundary": (("pore",), bc),
+            "constriction_conductance": (("constriction",), gg),
+            "constriction_flux": (("constriction",), q),
+            "constriction_length": (("constriction",), ll),
+            "inlet_flux": ((), q_in),
+            "outlet_flux": ((), q_out),
+            "permeability": ((), k),
+            "max_mass_imbalance": ((), imb),
+        },
+        attrs={"axis": axis, "dp": dp, "conductance": conductance, "viscosity": viscosity,
+               "length_floor": min_length * rm, "n_length_floored": n_floored,
+               "clamp": "none" if clamp is None else f"[{clamp[0]:g}, {clamp[1]:g}] x median", "n_clamped": n_clamped,
+               "n_dropped_clusters": int((~keep_comp).sum()), "n_dropped_pores": int(dropped.sum()),
+               "n_inlet": int(inlet.size), "n_outlet": int(outlet.size), "solver": solver,
+               "boundary_rule": f"inlet/outlet: pores with a sphere within {boundary_tol:g} r_mean of the wall"},
+    )
+    return ds

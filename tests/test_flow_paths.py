@@ -1,0 +1,138 @@
+"""Flow and travel paths on networks with exact answers, and on a real pore network (mass balance)."""
+import numpy as np
+import pytest
+
+from mesoscales.flow import FlowError, conductance_pfv, conductance_poiseuille, flow_dataset, solve_network
+from mesoscales.network import build_network
+from mesoscales.paths import PathError, paths_dataset, successors, walk
+
+
+def test_chain_pressure_linear_in_resistance():
+    """1-D chain of pores 0-1-2-3-4 with conductances g: p drops by q/g_k across each link."""
+    g = np.array([1.0, 2.0, 0.5, 4.0])
+    p = solve_network(5, np.arange(4), np.arange(1, 5), g, np.array([0, 4]), np.array([10.0, 0.0]))
+    q = 10.0 / (1 / g).sum()
+    assert np.diff(p) == pytest.approx(-q / g, rel=1e-10)
+
+
+def test_cubic_lattice_linear_pressure_and_flux():
+    """m^3 lattice of equal conductances, inlet plane x = 0 at 10 Pa, outlet x = m-1 at 0: p linear
+    in x, total flux = g m^2 dp / (m - 1)."""
+    m, gval = 6, 3.0
+    idx = np.arange(m**3).reshape(m, m, m)
+    i, j = [], []
+    for ax in range(3):
+        i.append(np.take(idx, range(m - 1), axis=ax).ravel())
+        j.append(np.take(idx, range(1, m), axis=ax).ravel())
+    i, j = np.concatenate(i), np.concatenate(j)
+    inlet, outlet = idx[0].ravel(), idx[-1].ravel()
+    p = solve_network(m**3, i, j, np.full(i.size, gval), np.r_[inlet, outlet], np.r_[np.full(m * m, 10.0), np.zeros(m * m)])
+    x = np.indices((m, m, m))[0].ravel()
+    assert p == pytest.approx(10.0 * (1 - x / (m - 1)), abs=1e-9)
+    flux_in = gval * (p[idx[0]] - p[idx[1]]).sum()
+    assert flux_in == pytest.approx(gval * m * m * 10.0 / (m - 1))
+
+
+def _two_channels():
+    """Pores: 0 (start) -> 1 -> 3 (wide channel, R = 0.5) and 0 -> 2 -> 3 (narrow, R = 0.2);
+    p0 = 10, p1 = p2 = 5, p3 = 0; positions make |grad p| equal in both channels."""
+    x = np.array([[0, 0, 0], [1, 1, 0], [1, -1, 0], [2, 0, 0.0]])
+    i = np.array([0, 0, 1, 2])
+    j = np.array([1, 2, 3, 3])
+    R = np.array([0.5, 0.2, 0.5, 0.2])
+    p = np.array([10.0, 5.0, 5.0, 0.0])
+    return x, i, j, R, p
+
+
+def test_two_parallel_channels_particle_takes_the_wider():
+    x, i, j, R, p = _two_channels()
+    radii = np.array([0.0, 0.3, 0.6])
+    s = successors(4, i, j, R, p, x, radii)
+    assert s[0, 0] == 1 and s[1, 0] == 1  # wider channel (larger |grad p| R^2), also for r above the narrow one
+    assert s[2, 0] == -1  # too big for both: stops
+    w = walk(s, x, np.array([0]), np.ones(4, bool))
+    assert w["distance"][0, 0] == pytest.approx(2 * np.sqrt(2))
+    assert w["end"][0, 0] == 3 and w["steps"][0, 0] == 2
+
+
+def test_strict_rule_stops_at_a_too_narrow_best_throat():
+    x, i, j, R, p = _two_channels()
+    R = np.array([0.5, 0.2, 0.5, 0.2])
+    s = successors(4, i, j, R, p, x, np.array([0.55]), rule="strict")
+    assert s[0, 0] == -1
+    s = successors(4, i, j, R, p, x, np.array([0.3]), rule="strict")
+    assert s[0, 0] == 1
+    with pytest.raises(PathError):
+        successors(4, i, j, R, p, x, np.array([0.3]), rule="sideways")
+
+
+def test_dead_end_and_percolation():
+    """Pore 0 -> 1 dead end: T = 1 for a particle that cannot move; a path into a non-core pore percolates."""
+    x = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0.0]])
+    s = successors(3, np.array([0, 1]), np.array([1, 2]), np.array([0.5, 0.1]), np.array([3.0, 2.0, 1.0]), x,
+                   np.array([0.0, 0.2]))
+    in_core = np.array([True, True, False])
+    w = walk(s, x, np.array([0, 1]), in_core)
+    assert w["percolating"][0].tolist() == [True, True]  # r = 0 reaches pore 2 (outside the core)
+    assert w["percolating"][1].tolist() == [False, False]
+    assert w["steps"][1].tolist() == [1, 0] and w["distance"][1, 1] == 0
+
+
+def test_conductance_models():
+    assert conductance_poiseuille(np.array([2.0]), np.array([1.0]), 1.0)[0] == pytest.approx(np.pi * 16 / 8)
+    assert conductance_pfv(np.array([3.0]), np.array([2.0]), np.array([0.5]), 2.0)[0] == pytest.approx(3 * 4 / 8)
+
+
+@pytest.fixture(scope="module")
+def real_network():
+    """A jittered cubic arrangement of polydisperse spheres (12^3, radii 0.3-0.95 of the half
+    spacing): an irregular network with flat faces, so that the inlet/outlet layers are clean."""
+    rng = np.random.default_rng(0)
+    m = 12
+    g = np.arange(m) * 2.0
+    pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) + rng.uniform(-0.25, 0.25, (m**3, 3))
+    r = rng.uniform(0.3, 0.95, m**3)
+    box = np.stack([(pos - r[:, None]).min(0), (pos + r[:, None]).max(0)], 1)
+    return pos, r, build_network(pos, r, box=box)
+
+
+@pytest.mark.parametrize("model", ["pfv", "poiseuille"])
+def test_flow_on_a_real_network_conserves_mass(real_network, model):
+    pos, r, net = real_network
+    fl = flow_dataset(net, pos, r, conductance=model, boundary_tol=0.5)
+    # R^4 conductances span ~1e20 (near-closed throats): the direct solve then balances to ~1e-6
+    # of the total flux; clamping to 1e+-6 x the median restores 1e-10
+    assert float(fl["max_mass_imbalance"]) < (1e-8 if model == "pfv" else 1e-5)
+    clamped = flow_dataset(net, pos, r, conductance=model, boundary_tol=0.5, clamp=(1e-6, 1e6))
+    assert float(clamped["max_mass_imbalance"]) < 1e-9
+    assert float(clamped["permeability"]) == pytest.approx(float(fl["permeability"]), rel=1e-3)
+    assert float(fl["inlet_flux"]) == pytest.approx(float(fl["outlet_flux"]), rel=1e-8)
+    assert float(fl["permeability"]) > 0
+    pp = fl["pore_pressure"].values
+    ok = np.isfinite(pp)
+    assert (pp[ok] >= -1e-9).all() and (pp[ok] <= 10 + 1e-9).all()  # maximum principle
+    # the mean pressure falls along x
+    x = net["pore_position"].values[ok & (net["pore_in_core"].values == 1), 0]
+    assert np.corrcoef(x, pp[ok & (net["pore_in_core"].values == 1)])[0, 1] < -0.9
+
+
+def test_paths_on_a_real_network(real_network):
+    pos, r, net = real_network
+    fl = flow_dataset(net, pos, r, boundary_tol=0.5)
+    pa = paths_dataset(net, fl)
+    assert pa.sizes["radius"] == 61
+    P = pa["percolating_fraction"].values
+    assert P[0] >= P[-1]  # small particles percolate at least as often
+    assert (pa["moving_fraction"].values[:-1] >= pa["moving_fraction"].values[1:] - 1e-12).all()
+    T = pa["mean_tortuosity"].values
+    assert np.nanmin(T) >= 1.0 - 1e-12
+
+
+def test_flow_errors(real_network):
+    pos, r, net = real_network
+    with pytest.raises(FlowError, match="axis"):
+        flow_dataset(net, pos, r, axis="w")
+    with pytest.raises(FlowError, match="dp"):
+        flow_dataset(net, pos, r, dp=-1)
+    with pytest.raises(FlowError, match="conductance"):
+        flow_dataset(net, pos, r, conductance="magic")
