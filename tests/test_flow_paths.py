@@ -102,11 +102,12 @@ def test_flow_on_a_real_network_conserves_mass(real_network, model):
     fl = flow_dataset(net, pos, r, conductance=model, boundary_tol=0.5)
     # R^4 conductances span ~1e20 (near-closed throats): the direct solve then balances to ~1e-6
     # of the total flux; clamping to 1e+-6 x the median restores 1e-10
-    assert float(fl["max_mass_imbalance"]) < (1e-8 if model == "pfv" else 1e-5)
     clamped = flow_dataset(net, pos, r, conductance=model, boundary_tol=0.5, clamp=(1e-6, 1e6))
+    assert float(fl["max_mass_imbalance"]) < (1e-8 if model == "pfv" else 1e-5)
     assert float(clamped["max_mass_imbalance"]) < 1e-9
     assert float(clamped["permeability"]) == pytest.approx(float(fl["permeability"]), rel=1e-3)
-    assert float(fl["inlet_flux"]) == pytest.approx(float(fl["outlet_flux"]), rel=1e-8)
+    assert float(fl["inlet_flux"]) == pytest.approx(float(fl["outlet_flux"]), rel=1e-8 if model == "pfv" else 1e-5)
+    assert float(clamped["inlet_flux"]) == pytest.approx(float(clamped["outlet_flux"]), rel=1e-8)
     assert float(fl["permeability"]) > 0
     pp = fl["pore_pressure"].values
     ok = np.isfinite(pp)
