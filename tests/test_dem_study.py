@@ -145,7 +145,7 @@ def test_triaxial_of_an_external_packing(ci_study, tmp_path):
     assert r.returncode == 0, r.stderr
     with xr.open_dataset(out / "macro_external.nc") as m:
         schema.validate(m)
-        assert m["axial_strain"].values[-1] == pytest.approx(0.02, abs=1e-3)
+        assert m["axial_strain"].values.ravel()[-1] == pytest.approx(0.02, abs=1e-3)
     with xr.open_dataset(out / "snapshots_external.nc") as s:
         assert s.sizes["strain"] == 2
 

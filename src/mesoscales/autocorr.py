@@ -261,7 +261,7 @@ def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, ph
     max_lag = 15 * r_mean if max_lag is None else float(max_lag)
     lo, hi = core_box(box, core)
     shape = grid_shape(lo, hi, voxel)
-    nlag = int(min(round(max_lag / voxel), max(shape) - 1))
+    nlag = int(round(max_lag / voxel))  # lags beyond an axis' length are NaN
     h = np.arange(nlag + 1) * voxel
     names = list(phases)
     P = len(names)
@@ -330,6 +330,14 @@ def autocorr_dataset(snaps: xr.Dataset, chains: xr.Dataset | None = None, **kw) 
     has_e = "strain" in snaps.dims
     samples = [str(s) for s in snaps["sample"].values] if has_s else ["sample"]
     strains = snaps["strain"].values if has_e else np.array([0.0])
+    # one voxel, lag grid and r_mean for the whole study, so that the snapshots line up
+    first = select(snaps, sample=samples[0] if has_s else None, strain=float(strains[0]) if has_e else None)
+    r0 = first["radius"].values
+    kw = dict(kw)
+    if kw.get("voxel") is None:
+        kw["voxel"] = float(r0.min()) / 2
+    kw.setdefault("max_lag", 15 * float(r0.mean()))
+    kw.setdefault("r_mean", float(r0.mean()))
     rows = []
     for s in samples:
         cols = []
@@ -342,7 +350,7 @@ def autocorr_dataset(snaps: xr.Dataset, chains: xr.Dataset | None = None, **kw) 
                 phases = {"chained": ch, "non_chained": ~ch}
             else:
                 phases = {"all": np.ones(rad.size, bool)}
-            cols.append(analyse_phases(pos, rad, box, phases, r_mean=float(rad.mean()), **kw))
+            cols.append(analyse_phases(pos, rad, box, phases, **kw))
         rows.append(xr.concat(cols, dim=xr.DataArray(strains, dims="strain", name="strain"), combine_attrs="override"))
     ds = xr.concat(rows, dim=xr.DataArray(samples, dims="sample", name="sample"), combine_attrs="override")
     return ds

@@ -53,7 +53,10 @@ schema.register("network", {
     "constriction_area": Var(("constriction",), "m2", "facet triangle area"),
     "constriction_fluid_area": Var(("constriction",), "m2", "facet area minus the three circular sectors"),
     "hidden_particles": Var(("hidden",), "1", "0-based indices of spheres that are not vertices of the triangulation"),
-    "radius_pdf": Var(("quantity", "bin"), "1", "probability density of radius / r_mean"),
+    "radius_pdf": Var(("sample", "strain", "quantity", "bin"), "1", "probability density of radius / r_mean"),
+    "component": Var(("component",), None, "Cartesian component"),
+    "sample": Var(("sample",), None, "sample name"),
+    "strain": Var(("strain",), "1", "nominal axial strain |eps_zz|"),
     "bin_centre": Var(("bin",), "1", "radius / r_mean at the bin centre"),
     "quantity": Var(("quantity",), None, "pore, constriction, grain, non_chained_grain"),
 })

@@ -20,6 +20,8 @@ from .schema import Var
 
 schema.register("paths", {
     "radius": Var(("radius",), "m", "particle radius r"),
+    "sample": Var(("sample",), None, "sample name"),
+    "strain": Var(("strain",), "1", "nominal axial strain |eps_zz|"),
     "radius_normalized": Var(("radius",), "1", "r / r_mean"),
     "start_pore": Var(("start",), "1", "index of the core pore where the path starts"),
     "travel_distance": Var(("radius", "start"), "m", "path length D(n0, r)"),

@@ -256,3 +256,151 @@ def fig9(ac: xr.Dataset, path=None):
     axs[0][0].legend(fontsize=6, ncol=3)
     fig.tight_layout()
     return _save(fig, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# pore network, flow and paths (Figs. 11, 12, 14, 15)
+
+def plot_radius_pdfs(pdfs: xr.Dataset, *, ax=None, lw: float = 1.5, alpha: float = 1.0, label_suffix: str = ""):
+    """Fig. 12 panel: PDFs of pore, constriction, grain and non-chained grain radius (r / r_mean)."""
+    ax = ax or plt.gca()
+    colors = {"pore": "tab:blue", "constriction": "tab:red", "grain": "k", "non_chained_grain": "tab:green"}
+    x = pdfs["bin_centre"].values
+    for q in pdfs["quantity"].values:
+        ax.plot(x, pdfs["radius_pdf"].sel(quantity=q), color=colors.get(str(q), None), lw=lw, alpha=alpha,
+                ls="--" if "grain" in str(q) else "-", label=f"{q}{label_suffix}")
+    ax.set_xlabel(r"$r / r_{mean}$")
+    ax.set_ylabel("probability density")
+    ax.grid(alpha=0.3)
+    return ax
+
+
+def plot_constrictions_3d(net: xr.Dataset, *, threshold: float = 0.0, ax=None, max_points: int = 20000):
+    """Fig. 11 panel: constriction centres above ``threshold`` r_mean, size and colour by radius."""
+    if ax is None:
+        ax = plt.figure().add_subplot(projection="3d")
+    rm = float(net.attrs["r_mean"])
+    r = net["constriction_radius"].values / rm
+    inner = (net["constriction_pores"].values >= 0).all(1)
+    m = inner & (r > threshold)
+    x = net["constriction_position"].values[m]
+    rr = r[m]
+    if x.shape[0] > max_points:
+        keep = np.random.default_rng(0).choice(x.shape[0], max_points, replace=False)
+        x, rr = x[keep], rr[keep]
+    sc = ax.scatter(x[:, 0], x[:, 1], x[:, 2], s=2 + 30 * rr, c=rr, cmap="viridis", vmin=0, vmax=max(0.6, float(r.max()) if r.size else 1))
+    ax.set_title(f"constrictions > {threshold:g} r_mean ({m.sum()})", fontsize=9)
+    return ax, sc
+
+
+def fig11(net: xr.Dataset, path=None):
+    fig = plt.figure(figsize=(14, 4.5))
+    sc = None
+    for k, t in enumerate((0.0, 0.3, 0.5)):
+        ax = fig.add_subplot(1, 3, k + 1, projection="3d")
+        ax, sc = plot_constrictions_3d(net, threshold=t, ax=ax)
+    if sc is not None:
+        fig.colorbar(sc, ax=fig.axes, shrink=0.6, label=r"$r_c / r_{mean}$")
+    return _save(fig, path)
+
+
+def fig12(pdfs_by_sample: dict, path=None):
+    """Fig. 12: one panel per sample; ``pdfs_by_sample[name]`` is a list of (strain, pdf Dataset)."""
+    names = list(pdfs_by_sample)
+    fig, axs = plt.subplots(1, len(names), figsize=(5 * len(names), 4), squeeze=False)
+    for ax, name in zip(axs[0], names):
+        items = pdfs_by_sample[name]
+        for k, (e, pdf) in enumerate(items):
+            w = 0.6 + 2.4 * k / max(len(items) - 1, 1)
+            plot_radius_pdfs(pdf, ax=ax, lw=w, alpha=0.8, label_suffix=f" {e * 100:.0f}%" if k in (0, len(items) - 1) else None)
+        handles, labels = ax.get_legend_handles_labels()
+        keep = [(h, l) for h, l in zip(handles, labels) if l and "%" in l]
+        if keep:
+            ax.legend(*zip(*keep), fontsize=6)
+        ax.set_title(f"{name} (line width grows with strain)")
+        ax.set_xlim(0, 2)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def fig14(net: xr.Dataset, paths: xr.Dataset, pressure: np.ndarray, box: np.ndarray, *, n_paths: int = 60, seed: int = 0,
+          path=None):
+    """Fig. 14: random paths for the smallest radius, coloured by the constriction radius crossed."""
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    fig = plt.figure(figsize=(6, 6))
+    ax = fig.add_subplot(projection="3d")
+    x = net["pore_position"].values
+    rm = float(net.attrs["r_mean"])
+    start = paths["start_pore"].values
+    steps = paths["n_steps"].isel(radius=0).values
+    rng = np.random.default_rng(seed)
+    moving = np.flatnonzero(steps > 0)
+    pick = rng.choice(moving, min(n_paths, moving.size), replace=False) if moving.size else []
+    succ_pairs = {}
+    cp = net["constriction_pores"].values
+    cr = net["constriction_radius"].values
+    for k, (a, b) in enumerate(cp):
+        if b >= 0:
+            succ_pairs[(a, b)] = succ_pairs[(b, a)] = cr[k]
+    from .paths import successors
+
+    inner = (cp >= 0).all(1) & (net["constriction_closed"].values == 0)
+    succ = successors(x.shape[0], cp[inner, 0], cp[inner, 1], cr[inner], pressure, x, paths["radius"].values[:1],
+                      rule=paths.attrs.get("rule", "default"))[0]
+    segs, cols = [], []
+    for s in pick:
+        cur = start[s]
+        for _ in range(int(steps[s])):
+            nx = succ[cur]
+            segs.append([x[cur], x[nx]])
+            cols.append(succ_pairs.get((cur, nx), 0.0) / rm)
+            cur = nx
+    if segs:
+        lc = Line3DCollection(np.array(segs), array=np.array(cols), cmap="plasma", linewidths=1.5)
+        ax.add_collection3d(lc)
+        fig.colorbar(lc, ax=ax, shrink=0.6, label=r"$r_c / r_{mean}$")
+    b = np.asarray(box).reshape(3, 2)
+    _draw_box(ax, b)
+    ax.set_xlim(*b[0])
+    ax.set_ylim(*b[1])
+    ax.set_zlim(*b[2])
+    ax.set_title(f"{len(pick)} paths, r = {float(paths['radius_normalized'][0]):g} r_mean (flow along +x)")
+    return _save(fig, path)
+
+
+def _draw_box(ax, b):
+    import itertools
+
+    for s, e in itertools.combinations(list(itertools.product(*b)), 2):
+        if np.sum(np.abs(np.array(s) - np.array(e)) > 0) == 1:
+            ax.plot(*zip(s, e), color="0.5", lw=0.6)
+
+
+def plot_travel(paths_by_strain: list, ax=None, *, grain_range=(0.18, 1.82)):
+    """Fig. 15 panel: D-bar / r_mean (solid) and T-bar (dashed, right axis) vs r / r_mean; line
+    width grows with strain; the grains' radius range shaded."""
+    ax = ax or plt.gca()
+    ax2 = ax.twinx()
+    for k, (e, pa) in enumerate(paths_by_strain):
+        w = 0.6 + 2.4 * k / max(len(paths_by_strain) - 1, 1)
+        ax.plot(pa["radius_normalized"], pa["mean_travel_distance_normalized"], "-", color="tab:blue", lw=w,
+                label=f"{e * 100:.0f} %" if k in (0, len(paths_by_strain) - 1) else None)
+        ax2.plot(pa["radius_normalized"], pa["mean_tortuosity"], "--", color="tab:red", lw=w)
+    ax.axvspan(grain_range[0], min(grain_range[1], 0.6), color="0.9", zorder=0)
+    ax.set_xlabel(r"$r / r_{mean}$")
+    ax.set_ylabel(r"$\bar D / r_{mean}$ (solid)")
+    ax2.set_ylabel(r"$\bar T$ (dashed)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    return ax
+
+
+def fig15(paths_by_sample: dict, path=None):
+    names = list(paths_by_sample)
+    fig, axs = plt.subplots(1, len(names), figsize=(5.2 * len(names), 4), squeeze=False)
+    for ax, n in zip(axs[0], names):
+        plot_travel(paths_by_sample[n], ax=ax)
+        ax.set_title(n)
+    fig.tight_layout()
+    return _save(fig, path)
