@@ -199,8 +199,9 @@ def register(product: str, variables: dict[str, Var]) -> None:
 def render_markdown() -> str:
     """The variable tables of ``data_schema.md`` (generated; see ``python -m mesoscales.schema``)."""
     lines = ["## Dimensions", "", "| dimension | meaning |", "|---|---|"]
-    lines += [f"| `{k}` | {v} |" for k, v in DIMENSIONS.items()]
-    for product, table in PRODUCTS.items():
+    lines += [f"| `{k}` | {DIMENSIONS[k]} |" for k in sorted(DIMENSIONS)]  # sorted: independent of import order
+    for product in sorted(PRODUCTS):
+        table = PRODUCTS[product]
         lines += ["", f"## Product `{product}`", "", "| variable | dims | units | long_name |", "|---|---|---|---|"]
         for name, spec in table.items():
             dims = ", ".join(spec.dims) if spec.dims else "(scalar)"
