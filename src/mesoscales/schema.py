@@ -285,4 +285,8 @@ def _load_all() -> None:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    print(render_document(), end="")
+    # run as a script this file is __main__, a different module object from mesoscales.schema
+    # (into which the analysis modules register): render from the package's module
+    from mesoscales.schema import render_document as _render
+
+    print(_render(), end="")
