@@ -181,6 +181,95 @@ def cmd_autocorr(args):
         print(f"wrote figures to {fdir}")
 
 
+def cmd_network(args):
+    from . import plotting
+    from .io import provenance, read_packing, write_dataset
+    from .network import build_network
+    from .vtk import write_polydata
+
+    if not 0 < args.core <= 1:
+        raise InputError(f"--core {args.core} must be in (0, 1]")
+    pk = read_packing(args.packing)
+    net = build_network(pk.positions, pk.radii, box=pk.bounding_box(), core=args.core)
+    net.attrs.update(provenance({"core": args.core, "source": str(args.packing)}), product="network")
+    write_dataset(net, args.out)
+    a = net.attrs
+    print(f"wrote {args.out}: {net.sizes['pore']} pores, {net.sizes['constriction']} constrictions, "
+          f"{a['n_hidden']} hidden spheres, {a['n_degenerate']} degenerate tetrahedra, "
+          f"{int(net['pore_in_core'].sum())} core pores")
+    if args.vtk:
+        cp = net["constriction_pores"].values
+        inner = (cp >= 0).all(1)
+        write_polydata(args.vtk, net["pore_position"].values, lines=cp[inner],
+                       point_data={"pore_radius": net["pore_radius"].values, "in_core": net["pore_in_core"].values},
+                       cell_data={"constriction_radius": net["constriction_radius"].values[inner]})
+        print(f"wrote {args.vtk}")
+    if args.figures:
+        from .network import radius_pdfs
+
+        fdir = Path(args.figures)
+        fdir.mkdir(parents=True, exist_ok=True)
+        plotting.fig11(net, fdir / "fig11_constrictions.png")
+        fig, ax = plotting.plt.subplots(figsize=(5, 4))
+        plotting.plot_radius_pdfs(radius_pdfs(net, pk.radii), ax=ax)
+        ax.legend()
+        plotting._save(fig, fdir / "fig12_radius_pdfs.png")
+        print(f"wrote figures to {fdir}")
+
+
+def cmd_flow(args):
+    import xarray as xr
+
+    from .flow import FlowError, flow_dataset
+    from .io import provenance, write_dataset
+
+    net = _open_product(args.network, "network")
+    try:
+        fl = flow_dataset(net, net["particle_position"].values, net["particle_radius"].values, axis=args.axis, dp=args.dp,
+                          conductance=args.conductance, clamp=tuple(args.clamp) if args.clamp else None)
+    except FlowError as exc:
+        raise InputError(str(exc)) from None
+    fl.attrs.update(provenance(vars_of(args)), product="flow")
+    write_dataset(fl, args.out)
+    print(f"wrote {args.out}: permeability {float(fl['permeability']):.4g} m2, mass imbalance "
+          f"{float(fl['max_mass_imbalance']):.2g}, {fl.attrs['n_dropped_pores']} pores in dropped clusters, solver {fl.attrs['solver']}")
+
+
+def cmd_paths(args):
+    from .io import provenance, write_dataset
+    from .paths import PathError, paths_dataset
+
+    net = _open_product(args.network, "network")
+    fl = _open_product(args.flow, "flow")
+    if fl.sizes.get("pore") != net.sizes["pore"]:
+        raise InputError(f"{args.flow}: {fl.sizes.get('pore')} pores, but {args.network} has {net.sizes['pore']}: not its flow")
+    try:
+        pa = paths_dataset(net, fl, rule=args.rule)
+    except PathError as exc:
+        raise InputError(str(exc)) from None
+    pa.attrs.update(provenance(vars_of(args)), product="paths")
+    write_dataset(pa, args.out)
+    d = pa["mean_travel_distance_normalized"].values
+    print(f"wrote {args.out}: D-bar/r_mean at r = 0: {d[0]:.2f}; percolating fraction at r = 0: "
+          f"{float(pa['percolating_fraction'][0]):.2f}; arrest radius {float(pa['arrest_radius']) / pa.attrs['r_mean']:.2f} r_mean")
+
+
+def _open_product(path: str, product: str):
+    import xarray as xr
+
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{p}: no such file")
+    ds = xr.load_dataset(p)
+    if ds.attrs.get("product") != product:
+        raise InputError(f"{p}: not a {product} file (product = {ds.attrs.get('product')!r})")
+    return ds
+
+
+def vars_of(args) -> dict:
+    return {k: v for k, v in vars(args).items() if k != "func"}
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mesoscales", description=__doc__)
     ap.add_argument("-v", "--verbose", action="store_true", help="log progress of every stage")
@@ -233,6 +322,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--variance", type=float, default=1e-4, help="target variance D^2 for the REV (default 1e-4)")
     p.add_argument("--figures", help="directory for Figs. 8-9")
     p.set_defaults(func=cmd_autocorr)
+
+    p = sub.add_parser("network", help="pore network of the regular triangulation of any packing")
+    p.add_argument("packing", help="snapshot .nc of this project, or a plain-text packing 'x y z r'")
+    p.add_argument("--out", required=True, help="output netCDF (network product)")
+    p.add_argument("--core", type=float, default=0.83, help="core box fraction of each edge (default 0.83)")
+    p.add_argument("--vtk", help="VTK file of the network (points = pores, lines = constrictions)")
+    p.add_argument("--figures", help="directory for Figs. 11-12")
+    p.set_defaults(func=cmd_network)
+
+    p = sub.add_parser("flow", help="steady pressure field of a pore network")
+    p.add_argument("network")
+    p.add_argument("--out", required=True)
+    p.add_argument("--axis", default="x", choices=["x", "y", "z"])
+    p.add_argument("--dp", type=float, default=10.0, help="pressure difference [Pa] (default 10)")
+    p.add_argument("--conductance", default="pfv", choices=["pfv", "poiseuille"])
+    p.add_argument("--clamp", type=float, nargs=2, metavar=("LO", "HI"), help="clamp conductances to [LO, HI] x median")
+    p.set_defaults(func=cmd_flow)
+
+    p = sub.add_parser("paths", help="particle travel paths, mean travel distance and tortuosity")
+    p.add_argument("network")
+    p.add_argument("flow")
+    p.add_argument("--out", required=True)
+    p.add_argument("--rule", default="default", choices=["default", "strict"])
+    p.set_defaults(func=cmd_paths)
 
     return ap
 

@@ -116,9 +116,9 @@ class Engine:
             "variable grate internal 0.0",
             "variable tg internal 0.0",
             "variable gscale equal exp(v_grate*(time-v_tg))",
-            "fix grow all adapt 1 atom diameter v_gscale scale yes reset no mass yes",
         ])
         self.growth_rate = 0.0
+        self._grow_fix = False  # fix adapt exists only while radii grow (it costs ~30 % at N = 1000)
         if self.mat.cundall_damping > 0:
             L.command(f"fix cundall all damping/cundall {self.mat.cundall_damping:g} {self.mat.cundall_damping:g}")
         self.n_wall = self.mat.wall_types
@@ -221,6 +221,12 @@ class Engine:
     def set_growth_rate(self, rate: float) -> None:
         """Relative radius growth rate d(ln r)/dt [1/s] applied continuously during the next runs."""
         self.growth_rate = float(rate)
+        if rate != 0.0 and not self._grow_fix:
+            self.lmp.command("fix grow all adapt 1 atom diameter v_gscale scale yes reset no mass yes")
+            self._grow_fix = True
+        elif rate == 0.0 and self._grow_fix:
+            self.lmp.command("unfix grow")
+            self._grow_fix = False
         self._needs_setup = True
 
     def run(self, steps: int) -> None:

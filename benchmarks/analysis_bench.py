@@ -1,0 +1,71 @@
+#!/usr/bin/env python
+"""Analysis cost on a 10,000-sphere packing, one core, each against a baseline in the same run.
+
+* network: whole pore network vs the bare qhull call on the lifted points (target: < 10x, < 1.5 s);
+* chains: particle stresses + chains of a synthetic contact list (~25,000 contacts; target < 0.5 s);
+* autocorr: both phases, three axes, default voxel (target < 3 s);
+* flow + paths: solve + 61 radii (target < 2 s).
+
+The packing is a dense random polydisperse cloud (radii 1:10, overlapping), not a DEM sample: the
+costs scale with the number of tetrahedra and contacts, which are of the same order.
+Writes benchmarks/results/analysis.json.
+"""
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import ConvexHull, cKDTree
+
+
+def timed(f, repeat=3):
+    best = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = f()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def main():
+    from mesoscales.autocorr import analyse_phases
+    from mesoscales.chains import find_chains
+    from mesoscales.flow import flow_dataset
+    from mesoscales.network import build_network
+    from mesoscales.paths import paths_dataset
+
+    rng = np.random.default_rng(0)
+    n = 10_000
+    r = rng.uniform(0.1, 1.0, n) * 0.55
+    side = 8 * (n / 400) ** (1 / 3)
+    pos = rng.uniform(0, side, (n, 3))
+    box = np.stack([(pos - r[:, None]).min(0), (pos + r[:, None]).max(0)], 1)
+    res = {"cores": os.cpu_count(), "n_particles": n}
+    X = pos - pos.mean(0)
+    t_q, _ = timed(lambda: ConvexHull(np.c_[X, (X**2).sum(1) - r**2], qhull_options="Qt"))
+    t_n, net = timed(lambda: build_network(pos, r, box=box), repeat=1)
+    res["network"] = {"time_s": t_n, "qhull_baseline_s": t_q, "ratio": t_n / t_q, "n_pores": net.sizes["pore"], "target_s": 1.5}
+    # contacts: touching pairs of a shrunk copy (~2.5 per particle)
+    tree = cKDTree(pos)
+    pairs = tree.query_pairs(0.75, output_type="ndarray")
+    pairs = pairs[: 25_000]
+    i, j = pairs[:, 0], pairs[:, 1]
+    b = pos[j] - pos[i]
+    f = -b / np.linalg.norm(b, axis=1)[:, None] * rng.uniform(0.1, 1, (len(i), 1))
+    pt = pos[i] + 0.5 * b
+    t_c, _ = timed(lambda: find_chains(n, i, j, f, pt, pos, r))
+    res["chains"] = {"time_s": t_c, "n_contacts": int(len(i)), "target_s": 0.5}
+    ch = rng.uniform(size=n) < 0.3
+    t_a, _ = timed(lambda: analyse_phases(pos, r, box, {"chained": ch, "non_chained": ~ch}), repeat=1)
+    res["autocorr"] = {"time_s": t_a, "voxel": float(r.min() / 2), "target_s": 3.0}
+    t_f, fl = timed(lambda: flow_dataset(net, pos, r), repeat=1)
+    t_p, _ = timed(lambda: paths_dataset(net, fl), repeat=1)
+    res["flow_paths"] = {"flow_s": t_f, "paths_s": t_p, "time_s": t_f + t_p, "solver": fl.attrs["solver"], "target_s": 2.0}
+    out = Path(__file__).parent / "results" / "analysis.json"
+    out.write_text(json.dumps(res, indent=1))
+    print(json.dumps(res, indent=1))
+
+
+if __name__ == "__main__":
+    main()
