@@ -106,29 +106,31 @@ def walk(succ: np.ndarray, x: np.ndarray, start: np.ndarray, in_core: np.ndarray
     -------
     dict with ``distance``, ``end``, ``steps``, ``percolating`` of shape (n_radius, n_start).
     """
-    nr = succ.shape[0]
-    cur = np.tile(start, (nr, 1))
-    dist = np.zeros(cur.shape)
-    steps = np.zeros(cur.shape, np.int64)
-    perc = np.zeros(cur.shape, bool)
-    rows = np.arange(nr)[:, None]
-    active = np.ones(cur.shape, bool)
-    for _ in range(succ.shape[1] + 1):
-        nxt = succ[rows, cur]
-        move = active & (nxt >= 0)
-        if not move.any():
+    nr, n = succ.shape
+    ns = start.size
+    cur = np.tile(start, (nr, 1)).ravel()
+    dist = np.zeros(nr * ns)
+    steps = np.zeros(nr * ns, np.int64)
+    perc = np.zeros(nr * ns, bool)
+    flat_succ = succ.ravel()
+    row_off = np.repeat(np.arange(nr) * n, ns)
+    act = np.arange(nr * ns)  # indices of the paths still moving
+    for _ in range(n + 1):
+        nxt = flat_succ[row_off[act] + cur[act]]
+        mv = nxt >= 0
+        act, nxt = act[mv], nxt[mv]
+        if act.size == 0:
             break
-        a = np.flatnonzero(move.ravel())
-        c, nx = cur.ravel()[a], nxt.ravel()[a]
-        dist.ravel()[a] += np.linalg.norm(x[nx] - x[c], axis=1)
-        steps.ravel()[a] += 1
-        cur.ravel()[a] = nx
-        left = ~in_core[nx]
-        perc.ravel()[a[left]] = True
-        active.ravel()[a[left]] = False
-        active &= move
+        dist[act] += np.linalg.norm(x[nxt] - x[cur[act]], axis=1)
+        steps[act] += 1
+        cur[act] = nxt
+        left = ~in_core[nxt]
+        perc[act[left]] = True
+        act = act[~left]
     else:  # pragma: no cover - impossible with strictly decreasing pressure
         raise PathError("a path did not end within as many steps as there are pores")
+    shape = (nr, ns)
+    dist, cur, steps, perc = dist.reshape(shape), cur.reshape(shape), steps.reshape(shape), perc.reshape(shape)
     return {"distance": dist, "end": cur, "steps": steps, "percolating": perc}
 
 
