@@ -93,7 +93,12 @@ def successors(n: int, i: np.ndarray, j: np.ndarray, R: np.ndarray, p: np.ndarra
 
 
 def walk(succ: np.ndarray, x: np.ndarray, start: np.ndarray, in_core: np.ndarray) -> dict[str, np.ndarray]:
-    """Follow all paths in lock-step.
+    """Follow all paths at once by pointer jumping.
+
+    A path stops where its pore has no successor or where it enters a pore outside the core
+    (percolating). Each pore's (distance, steps, end) to its terminal is computed for all pores
+    and radii by doubling: J <- J[J], D <- D + D[J], S <- S + S[J], about log2(longest path)
+    rounds of whole-array gathers (paths that merge downstream share the work).
 
     Parameters
     ----------
@@ -107,31 +112,24 @@ def walk(succ: np.ndarray, x: np.ndarray, start: np.ndarray, in_core: np.ndarray
     dict with ``distance``, ``end``, ``steps``, ``percolating`` of shape (n_radius, n_start).
     """
     nr, n = succ.shape
-    ns = start.size
-    cur = np.tile(start, (nr, 1)).ravel()
-    dist = np.zeros(nr * ns)
-    steps = np.zeros(nr * ns, np.int64)
-    perc = np.zeros(nr * ns, bool)
-    flat_succ = succ.ravel()
-    row_off = np.repeat(np.arange(nr) * n, ns)
-    act = np.arange(nr * ns)  # indices of the paths still moving
-    for _ in range(n + 1):
-        nxt = flat_succ[row_off[act] + cur[act]]
-        mv = nxt >= 0
-        act, nxt = act[mv], nxt[mv]
-        if act.size == 0:
+    self_idx = np.broadcast_to(np.arange(n), (nr, n))
+    nxt = np.where(in_core[None, :], succ, -1)  # non-core pores are terminals
+    term = nxt < 0
+    J = np.where(term, self_idx, nxt)
+    D = np.where(term, 0.0, np.linalg.norm(x[J] - x[None, :, :], axis=-1))
+    S = (~term).astype(np.int64)
+    rows = np.arange(nr)[:, None]
+    for _ in range(int(np.ceil(np.log2(n + 1))) + 2):
+        JJ = J[rows, J]
+        if np.array_equal(JJ, J):
             break
-        dist[act] += np.linalg.norm(x[nxt] - x[cur[act]], axis=1)
-        steps[act] += 1
-        cur[act] = nxt
-        left = ~in_core[nxt]
-        perc[act[left]] = True
-        act = act[~left]
+        D = D + D[rows, J]
+        S = S + S[rows, J]
+        J = JJ
     else:  # pragma: no cover - impossible with strictly decreasing pressure
-        raise PathError("a path did not end within as many steps as there are pores")
-    shape = (nr, ns)
-    dist, cur, steps, perc = dist.reshape(shape), cur.reshape(shape), steps.reshape(shape), perc.reshape(shape)
-    return {"distance": dist, "end": cur, "steps": steps, "percolating": perc}
+        raise PathError("paths did not terminate (a cycle in the successor graph)")
+    end = J[:, start]
+    return {"distance": D[:, start], "end": end, "steps": S[:, start], "percolating": ~in_core[end]}
 
 
 def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None = None, rule: str = "default",
