@@ -150,7 +150,7 @@ def _inverse(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r0, r1, r2 = np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)
         det = (c0 * r0).sum(-1)
         adj = np.stack([r0, r1, r2], -2)  # rows of the inverse times det
-    scale = np.abs(A).reshape(A.shape[0], -1).max(1) ** A.shape[-1]
+    scale = np.abs(A).max(axis=(1, 2)) ** A.shape[-1]
     ok = np.abs(det) > 1e-12 * np.maximum(scale, 1e-300)
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = adj / np.where(ok, det, np.nan)[:, None, None]
@@ -212,9 +212,12 @@ def barycentric(p: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 def _clearance(p: np.ndarray, r: np.ndarray, x: np.ndarray) -> np.ndarray:
     """min_i (|x - p_i| - r_i) for candidate points x (m, k, 3), spheres p (m, 4, 3), r (m, 4) -> (m, k)."""
-    diff = x[:, :, None, :] - p[:, None, :, :]
-    d = np.sqrt(np.einsum("mkic,mkic->mki", diff, diff)) - r[:, None, :]
-    return d.min(-1)
+    out = None
+    for i in range(p.shape[1]):  # a loop over the 4 spheres: reductions over a tiny last axis are slow
+        diff = x - p[:, None, i, :]
+        d = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2 + diff[..., 2] ** 2) - r[:, None, i]
+        out = d if out is None else np.minimum(out, d)
+    return out
 
 
 def _plane_equidistant(o: np.ndarray, e1: np.ndarray, e2: np.ndarray, q: np.ndarray, rq: np.ndarray):
@@ -309,8 +312,8 @@ def pore_radius(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     centre = np.where(inside[:, None], ct, np.nan)
     out = np.flatnonzero(~inside)
     if out.size:
-        for s in range(0, out.size, 1024):  # small chunks keep the candidate arrays in cache
-            idx = out[s:s + 1024]
+        for s in range(0, out.size, 2048):  # chunks keep the candidate arrays in cache
+            idx = out[s:s + 2048]
             rr, cc = _boundary_max(p[idx], r[idx])
             radius[idx] = rr
             centre[idx] = cc
@@ -322,31 +325,45 @@ _TRIPLES = tuple(itertools.combinations(range(4), 3))
 _EDGES = tuple(itertools.combinations(range(4), 2))
 
 
+_FT = np.array([(f, t) for f in range(4) for t in range(4)])  # (face, triple) combinations
+_EP = np.array([(e, q) for e in range(6) for q in range(6)])  # (edge, pair) combinations
+
+
 def _boundary_max(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """max over the boundary of T of the clearance, from the candidate points of faces and edges."""
+    """max over the boundary of T of the clearance, from the candidate points of faces and edges
+    (all face/triple and edge/pair combinations solved in two batched calls)."""
     m = p.shape[0]
-    cands = [p.mean(1, keepdims=True)]  # centroid: always admissible (a lower bound)
-    for f in _FACES:
-        o = p[:, f[0]]
-        e1 = p[:, f[1]] - o
-        e1 = e1 / np.linalg.norm(e1, axis=1)[:, None]
-        nrm = np.cross(p[:, f[1]] - o, p[:, f[2]] - o)
-        nrm = nrm / np.linalg.norm(nrm, axis=1)[:, None]
-        e2 = np.cross(nrm, e1)
-        for tri in _TRIPLES:
-            x, R, _ = _plane_equidistant(o, e1, e2, p[:, list(tri)], r[:, list(tri)])
-            cands.append(x)
-    for (a, b) in _EDGES:
-        for pair in _EDGES:
-            x, t = _edge_equidistant(p[:, a], p[:, b], p[:, list(pair)], r[:, list(pair)])
-            x = np.where(((t >= 0) & (t <= 1))[..., None], x, np.nan)
-            cands.append(x)
-    X = np.concatenate(cands, axis=1)  # (m, k, 3)
-    # admissible: inside the closed tetrahedron
-    k = X.shape[1]
-    lam = barycentric(p, np.nan_to_num(X))
-    ok = np.isfinite(X).all(-1) & (lam >= -1e-9).all(-1)
-    val = np.where(ok, _clearance(p, r, np.nan_to_num(X)), -np.inf)
+    faces = np.array(_FACES)
+    triples = np.array(_TRIPLES)
+    edges = np.array(_EDGES)
+    # faces: plane frames
+    fo = p[:, faces[:, 0]]  # (m, 4, 3)
+    f1 = p[:, faces[:, 1]] - fo
+    f2 = p[:, faces[:, 2]] - fo
+    e1 = f1 / np.linalg.norm(f1, axis=-1, keepdims=True)
+    nrm = np.cross(f1, f2)
+    nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+    e2 = np.cross(nrm, e1)
+    F, T = _FT[:, 0], _FT[:, 1]
+    q = p[:, triples[T]]  # (m, 16, 3, 3)
+    rq = r[:, triples[T]]  # (m, 16, 3)
+    xf, _, _ = _plane_equidistant(fo[:, F].reshape(-1, 3), e1[:, F].reshape(-1, 3), e2[:, F].reshape(-1, 3),
+                                  q.reshape(-1, 3, 3), rq.reshape(-1, 3))
+    xf = xf.reshape(m, -1, 3)
+    E, Q = _EP[:, 0], _EP[:, 1]
+    a = p[:, edges[E, 0]].reshape(-1, 3)
+    b = p[:, edges[E, 1]].reshape(-1, 3)
+    qe = p[:, edges[Q]].reshape(-1, 2, 3)
+    re = r[:, edges[Q]].reshape(-1, 2)
+    xe, t = _edge_equidistant(a, b, qe, re)
+    xe = np.where(((t >= 0) & (t <= 1))[..., None], xe, np.nan).reshape(m, -1, 3)
+    X = np.concatenate([p.mean(1, keepdims=True), xf, xe], axis=1)  # centroid: always admissible
+    Xf = np.nan_to_num(X)
+    lam = barycentric(p, Xf)
+    ok = np.isfinite(X[..., 0]) & np.isfinite(X[..., 1]) & np.isfinite(X[..., 2])
+    for i in range(4):
+        ok &= lam[..., i] >= -1e-9
+    val = np.where(ok, _clearance(p, r, Xf), -np.inf)
     best = np.argmax(val, axis=1)
     rows = np.arange(m)
     return val[rows, best], X[rows, best]
