@@ -138,3 +138,22 @@ def test_analyse_phases_boolean_packing():
     assert float(ds["volume_fraction"].sel(phase="all")) == pytest.approx(1 - q, rel=0.03)
     assert ds["correlation_length"].sel(phase="all").values == pytest.approx(np.full(3, ref["L"]), rel=0.08)
     assert ds["fit_ok"].values.all()
+
+
+def test_rasterize_matches_brute_force():
+    """Every voxel centre is tested against every nearby sphere (k-d tree): identical indicator."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(0, 6, (500, 3))
+    r = rng.uniform(0.1, 0.8, 500)
+    vx, shape = 0.1, (60, 55, 50)
+    g = rasterize(pos, r, np.zeros(3), vx, shape)
+    cen = (np.indices(shape).reshape(3, -1).T + 0.5) * vx
+    d, k = cKDTree(pos).query(cen, k=40, distance_upper_bound=0.8)
+    inside = np.zeros(len(cen), bool)
+    for col in range(40):
+        ok = np.isfinite(d[:, col])
+        inside[ok] |= d[ok, col] <= r[k[ok, col]]
+    assert d[:, -1].min() == np.inf  # 40 neighbours were enough everywhere
+    assert np.array_equal(g.ravel(), inside)

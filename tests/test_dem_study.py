@@ -16,16 +16,6 @@ from mesoscales.config import load
 
 
 @pytest.fixture(scope="session")
-def ci_study(tmp_path_factory, lammps_available):
-    from mesoscales.dem.study import run_dem
-
-    out = tmp_path_factory.mktemp("ci_study")
-    cfg = load("ci")
-    run_dem(cfg, out)
-    return out, cfg
-
-
-@pytest.fixture(scope="session")
 def macro(ci_study):
     from mesoscales.dem.study import open_macro
 

@@ -58,8 +58,13 @@ def grid_shape(lo: np.ndarray, hi: np.ndarray, voxel: float) -> tuple[int, int, 
 
 
 def rasterize(positions: np.ndarray, radii: np.ndarray, lo: np.ndarray, voxel: float, shape: tuple[int, int, int],
-              *, max_chunk: int = 4_000_000) -> np.ndarray:
+              *, slab_voxels: int = 20_000_000) -> np.ndarray:
     """Indicator of the union of spheres, sampled at voxel centres lo + (k + 1/2) voxel.
+
+    Run-length rasterisation: each sphere is cut into (z, y) rows of voxels, each row is an
+    interval [x0, x1] of the voxels whose centre lies in the sphere; intervals are filled with a
+    difference array and a cumulative sum along x, slab by slab in z (no Python loop over voxels
+    or spheres; memory ~ 10 bytes per voxel of a slab).
 
     Parameters
     ----------
@@ -75,27 +80,52 @@ def rasterize(positions: np.ndarray, radii: np.ndarray, lo: np.ndarray, voxel: f
     -------
     ndarray of bool, shape ``shape``
     """
+    nx, ny, nz = shape
     grid = np.zeros(shape, bool)
     if radii.size == 0:
         return grid
-    lo = np.asarray(lo, float)
-    shp = np.array(shape)
-    half = np.ceil(radii / voxel).astype(int) + 1
-    for w in np.unique(half):
-        sel = np.flatnonzero(half == w)
-        o = np.arange(-w, w + 1)
-        off = np.stack(np.meshgrid(o, o, o, indexing="ij"), -1).reshape(-1, 3)
-        per = max(1, max_chunk // off.shape[0])
-        for s in range(0, sel.size, per):
-            idx = sel[s:s + per]
-            c = (positions[idx] - lo) / voxel - 0.5  # centre in index units
-            k0 = np.rint(c).astype(int)
-            k = k0[:, None, :] + off[None]
-            d2 = ((k - c[:, None, :]) ** 2).sum(-1)
-            inside = d2 <= (radii[idx] / voxel)[:, None] ** 2
-            inside &= ((k >= 0) & (k < shp)).all(-1)
-            kk = k[inside]
-            grid[kk[:, 0], kk[:, 1], kk[:, 2]] = True
+    c = (positions - np.asarray(lo, float)) / voxel - 0.5  # centres in index units
+    R = radii / voxel
+    # (sphere, z) rows
+    z0 = np.maximum(np.ceil(c[:, 2] - R), 0).astype(np.int64)
+    z1 = np.minimum(np.floor(c[:, 2] + R), nz - 1).astype(np.int64)
+    cnt = np.maximum(z1 - z0 + 1, 0)
+    sph = np.repeat(np.arange(R.size), cnt)
+    kz = z0[sph] + (np.arange(sph.size) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+    rz2 = R[sph] ** 2 - (kz - c[sph, 2]) ** 2  # squared disk radius in this plane
+    ok = rz2 >= 0
+    sph, kz, rz2 = sph[ok], kz[ok], rz2[ok]
+    # (sphere, z, y) rows
+    rz = np.sqrt(rz2)
+    y0 = np.maximum(np.ceil(c[sph, 1] - rz), 0).astype(np.int64)
+    y1 = np.minimum(np.floor(c[sph, 1] + rz), ny - 1).astype(np.int64)
+    cnt = np.maximum(y1 - y0 + 1, 0)
+    row = np.repeat(np.arange(sph.size), cnt)
+    ky = y0[row] + (np.arange(row.size) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+    hx2 = rz2[row] - (ky - c[sph[row], 1]) ** 2
+    ok = hx2 >= 0
+    row, ky, hx = row[ok], ky[ok], np.sqrt(hx2[ok])
+    cx = c[sph[row], 0]
+    x0 = np.maximum(np.ceil(cx - hx), 0).astype(np.int64)
+    x1 = np.minimum(np.floor(cx + hx), nx - 1).astype(np.int64)
+    ok = x1 >= x0
+    kzr, ky, x0, x1 = kz[row[ok]], ky[ok], x0[ok], x1[ok]
+    # fill intervals slab by slab along z (grid index order x, y, z: rows along x are strided,
+    # so the difference array is laid out (z, y, x) and transposed into the grid)
+    per = max(1, slab_voxels // (ny * (nx + 1)))
+    order = np.argsort(kzr, kind="stable")
+    kzr, ky, x0, x1 = kzr[order], ky[order], x0[order], x1[order]
+    bounds = np.searchsorted(kzr, np.arange(0, nz + per, per))
+    for s, zs in enumerate(range(0, nz, per)):
+        a, b = bounds[s], bounds[s + 1]
+        if a == b:
+            continue
+        ze = min(zs + per, nz)
+        size = (ze - zs) * ny * (nx + 1)
+        base = ((kzr[a:b] - zs) * ny + ky[a:b]) * (nx + 1)
+        d = np.bincount(base + x0[a:b], minlength=size) - np.bincount(base + x1[a:b] + 1, minlength=size)
+        filled = np.cumsum(d.reshape(ze - zs, ny, nx + 1), axis=2)[:, :, :nx] > 0
+        grid[:, :, zs:ze] = filled.transpose(2, 1, 0)
     return grid
 
 
@@ -134,13 +164,19 @@ def axis_two_point(indicator: np.ndarray, max_lag: int, *, mask: np.ndarray | No
     ndarray of shape (3, max_lag + 1)
     """
     a = indicator.astype(np.float32)
-    msk = np.ones_like(a) if mask is None else mask.astype(np.float32)
-    a = a * msk
+    if mask is not None:
+        msk = mask.astype(np.float32)
+        a = a * msk
     out = np.empty((3, max_lag + 1))
     for ax in range(3):
         lag = min(max_lag, indicator.shape[ax] - 1)
         num = _corr_along(a, ax, lag, periodic)
-        den = _corr_along(msk, ax, lag, periodic)
+        if mask is None:  # full mask: the overlap count is known exactly
+            n = indicator.shape[ax]
+            lines = indicator.size // n
+            den = (np.full(lag + 1, n) if periodic else n - np.arange(lag + 1)) * float(lines)
+        else:
+            den = _corr_along(msk, ax, lag, periodic)
         out[ax, : lag + 1] = num / den
         out[ax, lag + 1:] = np.nan
     return out
