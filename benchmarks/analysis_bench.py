@@ -48,8 +48,8 @@ def main():
     res["network"] = {"time_s": t_n, "qhull_baseline_s": t_q, "ratio": t_n / t_q, "n_pores": net.sizes["pore"], "target_s": 1.5}
     # contacts: touching pairs of a shrunk copy (~2.5 per particle)
     tree = cKDTree(pos)
-    pairs = tree.query_pairs(0.75, output_type="ndarray")
-    pairs = pairs[: 25_000]
+    pairs = tree.query_pairs(1.2, output_type="ndarray")
+    pairs = pairs[np.random.default_rng(1).permutation(len(pairs))[:25_000]]
     i, j = pairs[:, 0], pairs[:, 1]
     b = pos[j] - pos[i]
     f = -b / np.linalg.norm(b, axis=1)[:, None] * rng.uniform(0.1, 1, (len(i), 1))

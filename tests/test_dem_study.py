@@ -96,6 +96,13 @@ def test_love_weber_equals_wall_stress(ci_study):
         area = np.array([L[1] * L[2], L[0] * L[2], L[0] * L[1]])
         wall = 0.5 * (F[0::2] + F[1::2]) / area
         assert np.diag(sigma - unbalanced) == pytest.approx(wall, rel=1e-3)
+        # the same from the particle stress tensors of the force-chain analysis: sum V_p sigma_p / V
+        from mesoscales.chains import particle_stress
+
+        rad = snap["radius"].values
+        sp = particle_stress(len(rad), c.i, c.j, f, c.point, pos, rad)
+        mean_p = np.einsum("p,pij->ij", 4 / 3 * np.pi * rad**3, sp) / V
+        assert mean_p == pytest.approx(0.5 * (sigma + sigma.T), rel=1e-9, abs=1e-9 * np.abs(sigma).max())
         assert np.diag(sigma) == pytest.approx(wall, rel=0.08)
         assert np.abs(sigma - sigma.T).max() < 0.05 * np.abs(np.diag(sigma)).max()
 

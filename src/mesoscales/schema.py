@@ -174,6 +174,8 @@ def validate(ds: xr.Dataset, product: str | None = None) -> None:
     """
     product = product or ds.attrs.get("product")
     if product not in PRODUCTS:
+        _load_all()  # analysis products register when their module is imported
+    if product not in PRODUCTS:
         raise SchemaError(f"unknown product {product!r}; known: {', '.join(PRODUCTS)}")
     for a in REQUIRED_ATTRS:
         if a not in ds.attrs:
