@@ -36,7 +36,7 @@ def test_products_exist_and_validate(analysed):
 def test_figures_are_png(analysed):
     out, _ = analysed
     figs = sorted((out / "figures").glob("*.png"))
-    assert len(figs) == 11  # Figs. 3-9, 11, 12, 14, 15
+    assert len(figs) == 13  # Figs. 3-9, 11, 12, 14, 15, the pressure slice, the chain-definition chart
     for f in figs:
         assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 10_000
 

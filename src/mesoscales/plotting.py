@@ -404,3 +404,38 @@ def fig15(paths_by_sample: dict, path=None):
         ax.set_title(n)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def plot_pressure_slice(net: xr.Dataset, flow: xr.Dataset, *, axis: str = "y", width: float = 2.0, ax=None):
+    """Pore pressures of the pores within ``width`` r_mean of the mid-plane normal to ``axis``
+    (a sanity view of the flow field: the pressure should fall smoothly along the flow axis)."""
+    ax = ax or plt.gca()
+    a = "xyz".index(axis)
+    x = net["pore_position"].values
+    p = flow["pore_pressure"].values
+    box = np.asarray(net.attrs["box"]).reshape(3, 2)
+    mid = box[a].mean()
+    rm = float(net.attrs["r_mean"])
+    inside = (np.abs(x - box.mean(1)) <= (box[:, 1] - box[:, 0]) / 2).all(1)
+    m = np.isfinite(p) & inside & (np.abs(x[:, a] - mid) < width * rm)
+    h, v = [k for k in range(3) if k != a]
+    sc = ax.scatter(x[m, h] / rm, x[m, v] / rm, c=p[m], s=6, cmap="coolwarm")
+    plt.colorbar(sc, ax=ax, label="pore pressure [Pa]")
+    ax.set_xlabel(f"{'xyz'[h]} / r_mean")
+    ax.set_ylabel(f"{'xyz'[v]} / r_mean")
+    ax.set_aspect("equal")
+    ax.set_title(f"pressure on the slice |{axis} - mid| < {width:g} r_mean ({flow.attrs.get('conductance', '')})", fontsize=9)
+    return ax
+
+
+def plot_chain_definitions(variants: dict, ax=None):
+    """Chained fraction vs strain under several chain definitions; ``variants[label]`` is a chains Dataset."""
+    ax = ax or plt.gca()
+    for k, (label, ch) in enumerate(variants.items()):
+        y = ch["chained_fraction"].mean("sample").values * 100
+        ax.plot(ch["strain"].values * 100, y, "o-" if "quasi" in label else "s--", ms=3, color=f"C{k}", label=label)
+    ax.set_xlabel(r"$|\varepsilon_{zz}|$ [%]")
+    ax.set_ylabel("chained particles [%] (mean over samples)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    return ax

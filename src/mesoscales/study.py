@@ -168,6 +168,21 @@ def figures(out: str | Path) -> list[Path]:
     means = xr.load_dataset(out / "paths.nc")
     pb = {str(s): [(float(e), means.sel(sample=s, strain=e)) for e in strains] for s in means["sample"].values}
     plotting.fig15(pb, fdir / "fig15_travel_distance.png")
+    fig, ax = plotting.plt.subplots(figsize=(6, 5))
+    plotting.plot_pressure_slice(net, fl, ax=ax)
+    plotting._save(fig, fdir / "pressure_slice.png")
+    # how much the chain definition matters (design.md section 2): quasi-linear vs branching, 30/45/60 deg
+    from .chains import chains_dataset
+
+    variants = {}
+    for branching in (False, True):
+        for ang in (30.0, 45.0, 60.0):
+            lab = f"{'branching' if branching else 'quasi-linear'} {ang:g} deg"
+            variants[lab] = chains_dataset(snaps, angle_deg=ang, branching=branching)
+    fig, ax = plotting.plt.subplots(figsize=(6, 4.5))
+    plotting.plot_chain_definitions(variants, ax=ax)
+    plotting._save(fig, fdir / "chain_definitions.png")
+    made += [fdir / "pressure_slice.png", fdir / "chain_definitions.png"]
     made += [fdir / f for f in ("fig11_constrictions.png", "fig12_radius_pdfs.png", "fig14_paths.png", "fig15_travel_distance.png")]
     return made
 
