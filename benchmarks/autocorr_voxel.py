@@ -25,7 +25,7 @@ def main(results, sample="dense", strain=0.0):
     ch = xr.load_dataset(Path(results) / "chains.nc")["chained"].sel(sample=sample).sel(strain=strain, method="nearest").values.astype(bool)
     pos, rad = snap["position"].values, snap["radius"].values
     box = snap["wall_position"].values.reshape(3, 2)
-    rmin, rm = float(rad.min()), float(rad.mean())
+    rmin = float(rad.min())
     rows = []
     for f in (2.0, 1.0, 0.5, 0.25):
         t = time.perf_counter()

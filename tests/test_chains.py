@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from mesoscales.chains import chain_statistics, chains_from_links, find_chains, find_links, lifespan, particle_stress, principal
+from mesoscales.chains import chain_statistics, find_chains, find_links, lifespan, particle_stress
 
 F = 10.0
 

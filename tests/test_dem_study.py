@@ -12,7 +12,6 @@ import pytest
 import xarray as xr
 
 from mesoscales import schema
-from mesoscales.config import load
 
 
 @pytest.fixture(scope="session")

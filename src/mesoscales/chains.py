@@ -142,7 +142,6 @@ def find_links(i: np.ndarray, j: np.ndarray, positions: np.ndarray, sigma1: np.n
     owner = np.concatenate([i, j])
     sense = np.concatenate([ci > 0, cj > 0]).astype(np.int64)
     score = np.abs(np.concatenate([ci, cj]))
-    link = np.concatenate([np.arange(nl), np.arange(nl)])
     key = owner * 2 + sense
     order = np.lexsort((-score, key))
     first = np.ones(order.size, bool)

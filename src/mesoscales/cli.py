@@ -218,8 +218,6 @@ def cmd_network(args):
 
 
 def cmd_flow(args):
-    import xarray as xr
-
     from .flow import FlowError, flow_dataset
     from .io import provenance, write_dataset
 

@@ -167,7 +167,6 @@ def read_contacts_text(path: str | os.PathLike[str], packing: Packing) -> dict[s
     path = Path(path)
     rows: list[list[float]] = []
     lines: list[int] = []
-    ncol = None
     with open(path) as fh:
         for lineno, line in enumerate(fh, 1):
             text = line.split("#", 1)[0].strip()

@@ -159,7 +159,6 @@ def plot_chains_3d(positions: np.ndarray, link_i: np.ndarray, link_j: np.ndarray
     """Fig. 4 panel: the chain links as segments in 3-D, coloured by chain."""
     if ax is None:
         ax = plt.figure().add_subplot(projection="3d")
-    from matplotlib.collections import LineCollection  # noqa: F401
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
     segs = np.stack([positions[link_i], positions[link_j]], axis=1)

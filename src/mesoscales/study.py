@@ -35,7 +35,7 @@ def analyse_study(out: str | Path, *, params: dict | None = None, progress=print
     """Run chains, autocorrelation, network, flow and paths on every snapshot in ``out``."""
     from .autocorr import autocorr_dataset
     from .chains import chains_dataset
-    from .dem.study import open_macro, open_snapshots
+    from .dem.study import open_snapshots
     from .flow import flow_dataset
     from .network import build_network, radius_pdfs
     from .paths import paths_dataset

@@ -15,7 +15,7 @@ from typing import Callable
 import numpy as np
 
 from ..config import Config
-from ..generate import cloud, core_void_ratio, radii_uniform, uniformity_coefficient, void_ratio
+from ..generate import cloud, core_void_ratio, radii_uniform, uniformity_coefficient
 from ..io import Packing
 from ..snapshots import Contacts, snapshot_dataset
 from .contact import normal_stiffness
