@@ -80,7 +80,7 @@ PRODUCTS: dict[str, dict[str, Var]] = {
         "contact_branch": _v("contact component", "m", "branch vector x_j - x_i (for a wall: to the mirror image of i)"),
         "contact_point": _v("contact component", "m", "contact point"),
         "box_void_ratio": _v("sample strain", "1", "void ratio of the whole box between the walls"),
-        "core_void_ratio": _v("sample strain", "1", "void ratio of the centred core box (0.8 of each edge; spheres counted by centre)"),
+        "core_void_ratio": _v("sample strain", "1", "void ratio of the centred core box (0.8 of each edge; the part of each sphere inside)"),
     },
     "macro": {
         "sample": _v("sample", None, "sample name"),
