@@ -44,8 +44,10 @@ def analyse_study(out: str | Path, *, params: dict | None = None, progress=print
     out = Path(out)
     params = {"angle_deg": 45.0, "core_autocorr": 0.8, "core_network": 0.83, "axis": "x", "dp": 10.0,
               "conductance": "pfv", "rule": "default", **(params or {})}
-    attrs = provenance(params)
     snaps = open_snapshots(out)
+    # analyses carry the LAMMPS version of the snapshots they were computed from
+    attrs = provenance(params, lammps_version=snaps.attrs.get("lammps_version", "unknown"),
+                       dem_config=snaps.attrs.get("config", "{}"))
     samples = [str(s) for s in snaps["sample"].values]
     strains = snaps["strain"].values
     timings: dict[str, float] = {}
