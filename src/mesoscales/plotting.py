@@ -280,15 +280,21 @@ def plot_constrictions_3d(net: xr.Dataset, *, threshold: float = 0.0, ax=None, m
         ax = plt.figure().add_subplot(projection="3d")
     rm = float(net.attrs["r_mean"])
     r = net["constriction_radius"].values / rm
-    inner = (net["constriction_pores"].values >= 0).all(1)
+    cp = net["constriction_pores"].values
+    core = net["pore_in_core"].values.astype(bool)
+    inner = (cp >= 0).all(1)
+    inner[inner] = core[cp[inner, 0]] & core[cp[inner, 1]]  # core constrictions only: hull slivers are huge
     m = inner & (r > threshold)
     x = net["constriction_position"].values[m]
     rr = r[m]
     if x.shape[0] > max_points:
         keep = np.random.default_rng(0).choice(x.shape[0], max_points, replace=False)
         x, rr = x[keep], rr[keep]
-    sc = ax.scatter(x[:, 0], x[:, 1], x[:, 2], s=2 + 30 * rr, c=rr, cmap="viridis", vmin=0, vmax=max(0.6, float(r.max()) if r.size else 1))
-    ax.set_title(f"constrictions > {threshold:g} r_mean ({m.sum()})", fontsize=9)
+    sc = ax.scatter(x[:, 0] / rm, x[:, 1] / rm, x[:, 2] / rm, s=1 + 12 * rr, c=rr, cmap="viridis", vmin=0, vmax=1.0)
+    ax.set_xlabel("x / r_mean")
+    ax.set_ylabel("y / r_mean")
+    ax.set_zlabel("z / r_mean")
+    ax.set_title(f"core constrictions > {threshold:g} r_mean ({m.sum()})", fontsize=9)
     return ax, sc
 
 
