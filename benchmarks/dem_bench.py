@@ -19,7 +19,7 @@ import numpy as np
 
 def main(ns):
     from mesoscales.config import load
-    from mesoscales.dem.engine import Engine
+    from mesoscales.dem.engine import Engine, wall_fix_command, wall_region_command
     from mesoscales.dem.protocol import WallServo
     from mesoscales.generate import cloud, radii_uniform
 
@@ -62,19 +62,11 @@ def main(ns):
             for g in range(eng.n_wall):
                 lines.append(f"group wg{g + 1} type {g * per + 1}:{(g + 1) * per}")
             for f, name in enumerate(("xlo", "xhi", "ylo", "yhi", "zlo", "zhi")):
-                a, side = divmod(f, 2)
-                pt = ["0", "0", "0"]
-                pt[a] = f"{walls[f]:.17g}"
-                nv = ["0", "0", "0"]
-                nv[a] = "1" if side == 0 else "-1"
-                mv = ["NULL", "NULL", "NULL"]
-                mv[a] = f"v_D{name}"
                 # the walls move as in ours (equal-style displacement variable, constant speed)
-                lines.append(f"variable D{name} equal {'-' if side else ''}1e-4*time")
-                lines.append(f"region R{name} plane {' '.join(pt)} {' '.join(nv)} move {' '.join(mv)} units box")
-                for g in range(eng.n_wall):
-                    lines.append(f"fix W{name}{g} wg{g + 1} wall/gran/region granular hooke {kw[g]:.10g} {cfg.material.restitution} "
-                                 f"tangential linear_nohistory 0 0 damping coeff_restitution limit_damping region R{name} contacts")
+                lines.append(f"variable D{name} equal {'-' if f % 2 else ''}1e-4*time")
+                lines.append(wall_region_command(f, walls[f], f"D{name}"))
+                lines += [wall_fix_command(f"W{name}{g}", f"wg{g + 1}", kw[g], cfg.material.restitution, f"R{name}")
+                          for g in range(eng.n_wall)]
             lines += [f"timestep {eng.dt:.10g}", "thermo 0", "run 100", f"run {steps}"]
             (tmp / "in.bench").write_text("\n".join(lines) + "\n")
         lmp = shutil.which("lmp") or str(Path(sys.executable).parent / "lmp")

@@ -31,6 +31,18 @@ def _snap_key(s: str, e: float) -> str:
     return f"{s}_{e:.3f}"
 
 
+def _cached(path: Path, make, attrs: dict) -> tuple[xr.Dataset, float]:
+    """The product at ``path``; computed by ``make()`` and written (with ``attrs``) if missing.
+    Returns the dataset and the seconds spent computing (0 when read)."""
+    if path.exists():
+        return xr.load_dataset(path), 0.0
+    t = time.perf_counter()
+    ds = make()
+    ds.attrs.update(attrs)
+    write_dataset(ds, path)
+    return xr.load_dataset(path), time.perf_counter() - t
+
+
 def analyse_study(out: str | Path, *, params: dict | None = None, progress=print) -> dict[str, Path]:
     """Run chains, autocorrelation, network, flow and paths on every snapshot in ``out``."""
     from .autocorr import autocorr_dataset
@@ -84,28 +96,16 @@ def analyse_study(out: str | Path, *, params: dict | None = None, progress=print
             snap = select(snaps, sample=s, strain=float(e))
             pos, rad = snap["position"].values, snap["radius"].values
             box = snap["wall_position"].values.reshape(3, 2)
-            fn, ff, fp = ndir / f"network_{key}.nc", ndir / f"flow_{key}.nc", ndir / f"paths_{key}.nc"
-            if not fn.exists():
-                t = time.perf_counter()
-                net = build_network(pos, rad, box=box, core=params["core_network"])
-                net.attrs.update(attrs, product="network", sample=s, strain=float(e))
-                write_dataset(net, fn)
-                t_net += time.perf_counter() - t
-            net = xr.load_dataset(fn)
-            if not ff.exists():
-                t = time.perf_counter()
-                fl = flow_dataset(net, pos, rad, axis=params["axis"], dp=params["dp"], conductance=params["conductance"])
-                fl.attrs.update(attrs, product="flow", sample=s, strain=float(e))
-                write_dataset(fl, ff)
-                t_flow += time.perf_counter() - t
-            fl = xr.load_dataset(ff)
-            if not fp.exists():
-                t = time.perf_counter()
-                pa = paths_dataset(net, fl, rule=params["rule"], radii=radii_grid)
-                pa.attrs.update(attrs, product="paths", sample=s, strain=float(e))
-                write_dataset(pa, fp)
-                t_paths += time.perf_counter() - t
-            pa = xr.load_dataset(fp)
+            net, dt = _cached(ndir / f"network_{key}.nc", lambda: build_network(pos, rad, box=box, core=params["core_network"]),
+                              dict(attrs, product="network", sample=s, strain=float(e)))
+            t_net += dt
+            fl, dt = _cached(ndir / f"flow_{key}.nc", lambda: flow_dataset(net, pos, rad, axis=params["axis"], dp=params["dp"],
+                                                                           conductance=params["conductance"]),
+                             dict(attrs, product="flow", sample=s, strain=float(e)))
+            t_flow += dt
+            pa, dt = _cached(ndir / f"paths_{key}.nc", lambda: paths_dataset(net, fl, rule=params["rule"], radii=radii_grid),
+                             dict(attrs, product="paths", sample=s, strain=float(e)))
+            t_paths += dt
             nonch = chains["chained"].sel(sample=s).sel(strain=e, method="nearest").values == 0
             prow.append(radius_pdfs(net, rad, non_chained=nonch))
             pa = pa.assign_coords(radius_normalized=("radius", pa["radius"].values / rm0))

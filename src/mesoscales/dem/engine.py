@@ -176,13 +176,7 @@ class Engine:
             a, side = divmod(f, 2)
             L.commands_list([f"variable p0_{name} internal {self._wall_init[f]:.17g}", f"variable u_{name} internal 0.0",
                              f"variable D_{name} equal v_p0_{name}+v_u_{name}*(time-v_wt0)-{self._wall_init[f]:.17g}"])
-            point = ["0", "0", "0"]
-            point[a] = f"{self._wall_init[f]:.17g}"
-            normal = ["0", "0", "0"]
-            normal[a] = "1" if side == 0 else "-1"
-            move = ["NULL", "NULL", "NULL"]
-            move[a] = f"v_D_{name}"
-            L.command(f"region R{name} plane {' '.join(point)} {' '.join(normal)} move {' '.join(move)} units box")
+            L.command(wall_region_command(f, self._wall_init[f], f"D_{name}"))
 
     def _place_walls(self) -> None:
         """(Re-)create the wall fixes: one per face and wall group (stiffness 2 E r_g)."""
@@ -195,9 +189,7 @@ class Engine:
         for f, name in enumerate(("xlo", "xhi", "ylo", "yhi", "zlo", "zhi")):
             for g in range(1, self.n_wall + 1):
                 fid = f"W{name}{g}"
-                L.command(
-                    f"fix {fid} wg{g} wall/gran/region granular hooke {kw[g - 1]:.10g} {self.mat.restitution:.6g} "
-                    f"tangential linear_nohistory 0 0 damping coeff_restitution limit_damping region R{name} contacts")
+                L.command(wall_fix_command(fid, f"wg{g}", kw[g - 1], self.mat.restitution, f"R{name}"))
                 self._wall_fixes.append((fid, f))
         self._wall_scale = self.scale
         self._needs_setup = True
@@ -384,5 +376,20 @@ class Engine:
         return Packing(self.per_atom("x"), self.radii(), self.walls.box.copy())
 
 
-def wall_names() -> tuple[str, ...]:
-    return WALL_NAMES
+def wall_region_command(face: int, position: float, displacement_var: str) -> str:
+    """``region R<face> plane ...`` for wall ``face`` (0..5 = xlo..zhi) at ``position``, normal into
+    the sample, displaced along its axis by the equal-style variable ``displacement_var``."""
+    a, side = divmod(face, 2)
+    point = ["0", "0", "0"]
+    point[a] = f"{position:.17g}"
+    normal = ["0", "0", "0"]
+    normal[a] = "1" if side == 0 else "-1"
+    move = ["NULL", "NULL", "NULL"]
+    move[a] = f"v_{displacement_var}"
+    return f"region R{WALL_NAMES[face]} plane {' '.join(point)} {' '.join(normal)} move {' '.join(move)} units box"
+
+
+def wall_fix_command(fid: str, group: str, stiffness: float, restitution: float, region: str) -> str:
+    """A frictionless linear wall on ``region`` for ``group`` with per-atom ``contacts`` output."""
+    return (f"fix {fid} {group} wall/gran/region granular hooke {stiffness:.10g} {restitution:.6g} "
+            f"tangential linear_nohistory 0 0 damping coeff_restitution limit_damping region {region} contacts")
