@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mesoscales.autocorr import (analyse_phases, axis_two_point, fit_exponential, full_two_point, integral_range_direct,
-                                 normalise, rasterize, rev_box)
+                                 line_two_point, normalise, rasterize, rasterize_lines, rev_box)
 
 
 def lens_volume(h, R):
@@ -157,3 +157,60 @@ def test_rasterize_matches_brute_force():
         inside[ok] |= d[ok, col] <= r[k[ok, col]]
     assert d[:, -1].min() == np.inf  # 40 neighbours were enough everywhere
     assert np.array_equal(g.ravel(), inside)
+
+
+def _cloud(seed=0, n=400):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-0.5, 6.5, (n, 3)), rng.uniform(0.1, 0.8, n)
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+@pytest.mark.parametrize("stride", [1, 3])
+def test_rasterize_lines_is_the_strided_grid(axis, stride):
+    """The lines of one axis, every stride-th in both transverse directions, are exactly the
+    same voxels of the whole grid (whose brute-force check is above)."""
+    pos, r = _cloud()
+    shape = (61, 53, 47)
+    g = rasterize(pos, r, np.zeros(3), 0.1, shape)
+    t1, t2 = (a for a in range(3) if a != axis)
+    ref = np.transpose(g, (t2, t1, axis))[::stride, ::stride]
+    assert np.array_equal(rasterize_lines(pos, r, np.zeros(3), 0.1, shape, axis=axis, stride=stride), ref)
+
+
+def test_line_two_point_stride_one_equals_whole_grid():
+    pos, r = _cloud(1)
+    shape = (50, 44, 40)
+    C, phi = line_two_point(pos, r, np.zeros(3), 0.12, shape, 25)
+    g = rasterize(pos, r, np.zeros(3), 0.12, shape)
+    assert C == pytest.approx(axis_two_point(g, 25), rel=1e-9)
+    assert phi == pytest.approx(np.full(3, g.mean()))
+
+
+def test_line_sampling_boolean_model():
+    """Sparse lines (every 4th voxel = 0.67 R apart) are an unbiased sample of the Boolean
+    model's covariance: same bound as the whole-grid test (4 standard errors of 4 realisations
+    + 1 % voxelisation)."""
+    R, n, lam_vol = 6.0, 96, 0.5
+    lam = lam_vol / (4 / 3 * np.pi * R**3)
+    pad = 2 * R
+    curves = []
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        k = rng.poisson(lam * (n + 2 * pad) ** 3)
+        pos = rng.uniform(-pad, n + pad, (k, 3))
+        C, _ = line_two_point(pos, np.full(k, R), np.zeros(3), 1.0, (n, n, n), 40, stride=4)
+        curves.append(C.mean(0))
+    curves = np.array(curves)
+    q = math.exp(-lam_vol)
+    expected = 1 - 2 * q + q * q * np.exp(lam * lens_volume(np.arange(41), R))
+    se = curves.std(0, ddof=1) / 2
+    assert np.all(np.abs(curves.mean(0) - expected) < 4 * se + 0.01 * expected)
+
+
+def test_bad_autocorr_parameters():
+    pos, r = _cloud()
+    box = np.array([[0, 6.0]] * 3)
+    with pytest.raises(ValueError, match="line_spacing"):
+        analyse_phases(pos, r, box, {"all": np.ones(len(r), bool)}, line_spacing=0.0)
+    with pytest.raises(ValueError, match="stride"):
+        rasterize_lines(pos, r, np.zeros(3), 0.1, (10, 10, 10), stride=0)

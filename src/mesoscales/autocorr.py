@@ -57,14 +57,27 @@ def grid_shape(lo: np.ndarray, hi: np.ndarray, voxel: float) -> tuple[int, int, 
     return tuple(int(v) for v in n)  # type: ignore[return-value]
 
 
-def rasterize(positions: np.ndarray, radii: np.ndarray, lo: np.ndarray, voxel: float, shape: tuple[int, int, int],
-              *, slab_voxels: int = 20_000_000) -> np.ndarray:
-    """Indicator of the union of spheres, sampled at voxel centres lo + (k + 1/2) voxel.
+def _expand(lo_f: np.ndarray, hi_f: np.ndarray, n: int, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """For each row q, the multiples k = stride m of the grid indices 0..n-1 with lo_f <= k <= hi_f:
+    returns (row index, m) of every (row, line) pair."""
+    m0 = np.ceil(np.maximum(lo_f, 0) / stride).astype(np.int64)
+    m1 = np.floor(np.minimum(hi_f, n - 1) / stride).astype(np.int64)
+    cnt = np.maximum(m1 - m0 + 1, 0)
+    q = np.repeat(np.arange(cnt.size), cnt)
+    m = m0[q] + (np.arange(q.size) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+    return q, m
 
-    Run-length rasterisation: each sphere is cut into (z, y) rows of voxels, each row is an
-    interval [x0, x1] of the voxels whose centre lies in the sphere; intervals are filled with a
-    difference array and a cumulative sum along x, slab by slab in z (no Python loop over voxels
-    or spheres; memory ~ 10 bytes per voxel of a slab).
+
+def rasterize_lines(positions: np.ndarray, radii: np.ndarray, lo: np.ndarray, voxel: float,
+                    shape: tuple[int, int, int], *, axis: int = 0, stride: int = 1,
+                    slab_voxels: int = 20_000_000) -> np.ndarray:
+    """Indicator of the union of spheres on the grid lines parallel to ``axis`` whose two
+    transverse voxel indices are multiples of ``stride`` (``stride=1``: the whole grid).
+
+    Voxel centres are lo + (k + 1/2) voxel. Run-length rasterisation: each sphere is cut into
+    rows along ``axis``; a row is the interval [k0, k1] of the voxels whose centre lies in the
+    sphere; intervals are filled with a difference array and a cumulative sum, slab by slab (no
+    Python loop over voxels or spheres; memory ~ 10 bytes per voxel of a slab).
 
     Parameters
     ----------
@@ -75,80 +88,107 @@ def rasterize(positions: np.ndarray, radii: np.ndarray, lo: np.ndarray, voxel: f
     voxel : float
         Voxel edge [m].
     shape : tuple of 3 ints
+        Voxel counts of the whole grid along x, y, z.
+    axis : int
+        Direction of the lines (0, 1, 2).
+    stride : int
+        Transverse spacing of the lines, in voxels.
 
     Returns
     -------
-    ndarray of bool, shape ``shape``
+    ndarray of bool, shape (n_t2, n_t1, shape[axis])
+        t1 < t2 are the other two axes; n_t = ceil(shape[t] / stride). Each last-axis row is one line.
     """
-    nx, ny, nz = shape
-    grid = np.zeros(shape, bool)
+    if axis not in (0, 1, 2):
+        raise ValueError(f"axis = {axis!r} must be 0, 1 or 2")
+    if int(stride) != stride or stride < 1:
+        raise ValueError(f"stride = {stride!r} must be an integer >= 1")
+    t1, t2 = (a for a in range(3) if a != axis)
+    nx, ny, nz = shape[axis], shape[t1], shape[t2]
+    oy, oz = (ny - 1) // stride + 1, (nz - 1) // stride + 1
+    out = np.zeros((oz, oy, nx), bool)
     if radii.size == 0:
-        return grid
-    c = (positions - np.asarray(lo, float)) / voxel - 0.5  # centres in index units
+        return out
+    c = ((positions - np.asarray(lo, float)) / voxel - 0.5)[:, [axis, t1, t2]]  # index units
     R = radii / voxel
-    # (sphere, z) rows
-    z0 = np.maximum(np.ceil(c[:, 2] - R), 0).astype(np.int64)
-    z1 = np.minimum(np.floor(c[:, 2] + R), nz - 1).astype(np.int64)
-    cnt = np.maximum(z1 - z0 + 1, 0)
-    sph = np.repeat(np.arange(R.size), cnt)
-    kz = z0[sph] + (np.arange(sph.size) - np.repeat(np.cumsum(cnt) - cnt, cnt))
-    rz2 = R[sph] ** 2 - (kz - c[sph, 2]) ** 2  # squared disk radius in this plane
+    # (sphere, z-line) pairs, then (sphere, z, y) rows
+    sph, mz = _expand(c[:, 2] - R, c[:, 2] + R, nz, stride)
+    rz2 = R[sph] ** 2 - (mz * stride - c[sph, 2]) ** 2
     ok = rz2 >= 0
-    sph, kz, rz2 = sph[ok], kz[ok], rz2[ok]
-    # (sphere, z, y) rows
+    sph, mz, rz2 = sph[ok], mz[ok], rz2[ok]
     rz = np.sqrt(rz2)
-    y0 = np.maximum(np.ceil(c[sph, 1] - rz), 0).astype(np.int64)
-    y1 = np.minimum(np.floor(c[sph, 1] + rz), ny - 1).astype(np.int64)
-    cnt = np.maximum(y1 - y0 + 1, 0)
-    row = np.repeat(np.arange(sph.size), cnt)
-    ky = y0[row] + (np.arange(row.size) - np.repeat(np.cumsum(cnt) - cnt, cnt))
-    hx2 = rz2[row] - (ky - c[sph[row], 1]) ** 2
+    row, my = _expand(c[sph, 1] - rz, c[sph, 1] + rz, ny, stride)
+    hx2 = rz2[row] - (my * stride - c[sph[row], 1]) ** 2
     ok = hx2 >= 0
-    row, ky, hx = row[ok], ky[ok], np.sqrt(hx2[ok])
+    row, my, hx = row[ok], my[ok], np.sqrt(hx2[ok])
     cx = c[sph[row], 0]
     x0 = np.maximum(np.ceil(cx - hx), 0).astype(np.int64)
     x1 = np.minimum(np.floor(cx + hx), nx - 1).astype(np.int64)
     ok = x1 >= x0
-    kzr, ky, x0, x1 = kz[row[ok]], ky[ok], x0[ok], x1[ok]
-    # fill intervals slab by slab along z (grid index order x, y, z: rows along x are strided,
-    # so the difference array is laid out (z, y, x) and transposed into the grid)
-    per = max(1, slab_voxels // (ny * (nx + 1)))
-    order = np.argsort(kzr, kind="stable")
-    kzr, ky, x0, x1 = kzr[order], ky[order], x0[order], x1[order]
-    bounds = np.searchsorted(kzr, np.arange(0, nz + per, per))
-    for s, zs in enumerate(range(0, nz, per)):
+    mz, my, x0, x1 = mz[row[ok]], my[ok], x0[ok], x1[ok]
+    # fill intervals slab by slab along z
+    per = max(1, slab_voxels // (oy * (nx + 1)))
+    order = np.argsort(mz, kind="stable")
+    mz, my, x0, x1 = mz[order], my[order], x0[order], x1[order]
+    bounds = np.searchsorted(mz, np.arange(0, oz + per, per))
+    for s, zs in enumerate(range(0, oz, per)):
         a, b = bounds[s], bounds[s + 1]
         if a == b:
             continue
-        ze = min(zs + per, nz)
-        size = (ze - zs) * ny * (nx + 1)
-        base = ((kzr[a:b] - zs) * ny + ky[a:b]) * (nx + 1)
+        ze = min(zs + per, oz)
+        size = (ze - zs) * oy * (nx + 1)
+        base = ((mz[a:b] - zs) * oy + my[a:b]) * (nx + 1)
         d = np.bincount(base + x0[a:b], minlength=size) - np.bincount(base + x1[a:b] + 1, minlength=size)
-        filled = np.cumsum(d.reshape(ze - zs, ny, nx + 1), axis=2)[:, :, :nx] > 0
-        grid[:, :, zs:ze] = filled.transpose(2, 1, 0)
-    return grid
+        out[zs:ze] = np.cumsum(d.reshape(ze - zs, oy, nx + 1), axis=2)[:, :, :nx] > 0
+    return out
+
+
+def rasterize(positions: np.ndarray, radii: np.ndarray, lo: np.ndarray, voxel: float, shape: tuple[int, int, int],
+              *, slab_voxels: int = 20_000_000) -> np.ndarray:
+    """Indicator of the union of spheres, sampled at voxel centres lo + (k + 1/2) voxel, on the
+    whole grid (:func:`rasterize_lines` with ``stride=1``).
+
+    Returns
+    -------
+    ndarray of bool, shape ``shape`` (index order x, y, z)
+    """
+    return rasterize_lines(positions, radii, lo, voxel, shape, axis=0, stride=1, slab_voxels=slab_voxels).transpose(2, 1, 0)
 
 
 # ---------------------------------------------------------------------------------------------
 # two-point probability
 
-def _corr_along(a: np.ndarray, axis: int, max_lag: int, periodic: bool, *, slab_bytes: int = 256 << 20) -> np.ndarray:
-    """sum over the grid of a(x) a(x + h e_axis) for h = 0..max_lag (a float array).
+def line_correlation(rows: np.ndarray, max_lag: int, *, periodic: bool = False,
+                     slab_bytes: int = 128 << 20) -> np.ndarray:
+    """sum over lines and positions of a(x) a(x + h) for h = 0..max_lag, along the last axis.
 
-    Lines along ``axis`` are transformed in slabs so that the padded transform stays under
-    ``slab_bytes``.
+    Parameters
+    ----------
+    rows : ndarray of shape (..., n)
+        Lines (bool or float); converted to float32 a slab at a time, so that the padded
+        transform stays under ``slab_bytes``.
+    max_lag : int
+    periodic : bool
+        Circular correlation along the line instead of zero padding.
+
+    Returns
+    -------
+    ndarray of shape (max_lag + 1,)
     """
-    a = np.moveaxis(a, axis, -1)
-    n = a.shape[-1]
+    n = rows.shape[-1]
+    rows = rows.reshape(-1, n)
     m = n if periodic else sfft.next_fast_len(n + max_lag + 1, real=True)
-    rows = a.reshape(-1, n)
-    per = max(1, slab_bytes // (16 * m))
+    per = max(1, slab_bytes // (8 * m))
     total = np.zeros(max_lag + 1)
     for s in range(0, rows.shape[0], per):
-        f = sfft.rfft(rows[s:s + per], n=m, axis=-1, workers=-1)
-        c = sfft.irfft(f * np.conj(f), n=m, axis=-1, workers=-1)
-        total += c[:, : max_lag + 1].sum(0)
+        f = sfft.rfft(rows[s:s + per].astype(np.float32), n=m, axis=-1, workers=-1)
+        c = sfft.irfft(f.real**2 + f.imag**2, n=m, axis=-1, workers=-1)
+        total += c[:, : max_lag + 1].sum(0, dtype=np.float64)
     return total
+
+
+def _corr_along(a: np.ndarray, axis: int, max_lag: int, periodic: bool) -> np.ndarray:
+    return line_correlation(np.moveaxis(a, axis, -1), max_lag, periodic=periodic)
 
 
 def axis_two_point(indicator: np.ndarray, max_lag: int, *, mask: np.ndarray | None = None,
@@ -163,10 +203,10 @@ def axis_two_point(indicator: np.ndarray, max_lag: int, *, mask: np.ndarray | No
     -------
     ndarray of shape (3, max_lag + 1)
     """
-    a = indicator.astype(np.float32)
+    a = indicator
     if mask is not None:
         msk = mask.astype(np.float32)
-        a = a * msk
+        a = indicator * msk
     out = np.empty((3, max_lag + 1))
     for ax in range(3):
         lag = min(max_lag, indicator.shape[ax] - 1)
@@ -180,6 +220,37 @@ def axis_two_point(indicator: np.ndarray, max_lag: int, *, mask: np.ndarray | No
         out[ax, : lag + 1] = num / den
         out[ax, lag + 1:] = np.nan
     return out
+
+
+def line_two_point(positions: np.ndarray, radii: np.ndarray, lo: np.ndarray, voxel: float,
+                   shape: tuple[int, int, int], max_lag: int, *, stride: int = 1,
+                   periodic: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Two-point probability of a union of spheres along x, y, z from grid lines.
+
+    For each axis the lines of the voxel grid parallel to it, ``stride`` voxels apart in both
+    transverse directions, are rasterised (:func:`rasterize_lines`) and correlated along their
+    length: C_i(h) = sum I(x) I(x + h e_i) / overlap count. Every line set is an unbiased sample
+    of the same stationary field, so ``stride`` trades variance for time (stride s costs 1/s^2 of
+    the whole grid); ``stride=1`` equals :func:`axis_two_point` on :func:`rasterize`.
+
+    Returns
+    -------
+    C : ndarray of shape (3, max_lag + 1)
+        NaN beyond an axis' length.
+    phi : ndarray of shape (3,)
+        Volume fraction on each axis' line set (= C_i(0)).
+    """
+    C = np.full((3, max_lag + 1), np.nan)
+    phi = np.zeros(3)
+    for ax in range(3):
+        rows = rasterize_lines(positions, radii, lo, voxel, shape, axis=ax, stride=stride)
+        n = shape[ax]
+        lines = rows.size // n
+        lag = min(max_lag, n - 1)
+        den = (np.full(lag + 1, n) if periodic else n - np.arange(lag + 1)) * float(lines)
+        C[ax, : lag + 1] = line_correlation(rows, lag, periodic=periodic) / den
+        phi[ax] = C[ax, 0]
+    return C, phi
 
 
 def full_two_point(indicator: np.ndarray, *, mask: np.ndarray | None = None) -> np.ndarray:
@@ -275,8 +346,9 @@ def core_box(box: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, phases: dict[str, np.ndarray], *,
-                   voxel: float | None = None, core: float = 0.8, max_lag: float | None = None,
-                   r_mean: float | None = None, variance: float = 1e-4, full3d_voxel: float | None = None) -> xr.Dataset:
+                   voxel: float | None = None, line_spacing: float | None = None, core: float = 0.8,
+                   max_lag: float | None = None, r_mean: float | None = None, variance: float = 1e-4,
+                   full3d_voxel: float | None = None) -> xr.Dataset:
     """Autocorrelation analysis of each phase (a boolean mask over the particles) in the core box.
 
     Parameters
@@ -284,6 +356,10 @@ def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, ph
     voxel : float, optional
         Voxel edge [m]; default r_min / 2 (see ``benchmarks/autocorr_voxel.py`` for the
         convergence study behind it).
+    line_spacing : float, optional
+        Transverse spacing of the grid lines C(h) is sampled on [m], rounded to a whole number
+        of voxels (at least 1 = the whole grid); default r_mean / 2, where L' is within 1 % of
+        the whole grid's at 1/30 of its cost (``benchmarks/autocorr_voxel.py``).
     max_lag : float, optional
         Largest lag [m]; default 15 r_mean.
     full3d_voxel : float, optional
@@ -294,7 +370,13 @@ def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, ph
     voxel = float(radii.min()) / 2 if voxel is None else float(voxel)
     if not voxel > 0:
         raise ValueError(f"voxel = {voxel!r} must be > 0")
+    line_spacing = r_mean / 2 if line_spacing is None else float(line_spacing)
+    if not line_spacing > 0:
+        raise ValueError(f"line_spacing = {line_spacing!r} must be > 0")
+    stride = max(1, int(round(line_spacing / voxel)))
     max_lag = 15 * r_mean if max_lag is None else float(max_lag)
+    if not max_lag > 0:
+        raise ValueError(f"max_lag = {max_lag!r} must be > 0")
     lo, hi = core_box(box, core)
     shape = grid_shape(lo, hi, voxel)
     nlag = int(round(max_lag / voxel))  # lags beyond an axis' length are NaN
@@ -313,13 +395,13 @@ def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, ph
     a3d = np.full(P, np.nan)
     for p, name in enumerate(names):
         sel = np.asarray(phases[name], bool)
-        ind = rasterize(positions[sel], radii[sel], lo, voxel, shape)
-        phi[p] = float(ind.mean())
-        if not 0 < phi[p] < 1:
+        c, phi_ax = line_two_point(positions[sel], radii[sel], lo, voxel, shape, nlag, stride=stride)
+        phi[p] = float(phi_ax.mean())
+        if not (0 < phi_ax).all() or not (phi_ax < 1).all():
             continue  # empty or full phase: nothing to correlate (fit_ok stays 0)
-        c = axis_two_point(ind, nlag)
         C[p] = c
-        CT[p] = normalise(c, phi[p])
+        # each axis is normalised by its own line set's phi, so that C~(0) = 1 exactly
+        CT[p] = normalise(c, phi_ax[:, None])
         for a in range(3):
             f = fit_exponential(h, CT[p, a])
             L[p, a], win[p, a], res[p, a], ok[p, a] = f["L"], f["window"], f["residual"], f["ok"]
@@ -350,9 +432,10 @@ def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, ph
             "goes_negative": (("phase", "axis"), gneg),
         },
         coords={"phase": names, "axis": list(AXES), "lag": h, "lag_normalized": ("lag", h / r_mean)},
-        attrs={"voxel": voxel, "core_fraction": core, "r_mean": r_mean, "target_variance": variance,
+        attrs={"voxel": voxel, "line_spacing": stride * voxel, "core_fraction": core, "r_mean": r_mean, "target_variance": variance,
                "fit_rule": "exp(-h/L) least squares on [0, first lag with C~ < 0.1]; fit_ok needs rms residual < 0.05",
-               "estimator": "non-periodic: zero padding, divided by the overlap count of the core mask"},
+               "estimator": "non-periodic: zero padding, divided by the overlap count of the core box, on grid lines "
+                            "line_spacing apart; volume_fraction is the mean of the three line sets'"},
     )
     return ds
 

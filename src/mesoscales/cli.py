@@ -153,6 +153,8 @@ def cmd_autocorr(args):
 
     if args.voxel is not None and not args.voxel > 0:
         raise InputError(f"--voxel {args.voxel} must be > 0 [m]")
+    if args.line_spacing is not None and not args.line_spacing > 0:
+        raise InputError(f"--line-spacing {args.line_spacing} must be > 0 [m]")
     if not 0 < args.core <= 1:
         raise InputError(f"--core {args.core} must be in (0, 1]")
     snaps = _load_snapshots(args.packing, None) if str(args.packing).endswith(".nc") else None
@@ -164,8 +166,9 @@ def cmd_autocorr(args):
         z = np.zeros(0, np.int64)
         snaps = from_arrays(pk.positions, pk.radii, pk.bounding_box(), z, z, np.zeros((0, 3)), np.zeros((0, 3)))
     chains = xr.load_dataset(args.chains) if args.chains else None
-    ds = autocorr_dataset(snaps, chains, voxel=args.voxel, core=args.core, variance=args.variance)
-    ds.attrs.update(provenance({"voxel": args.voxel, "core": args.core, "variance": args.variance,
+    ds = autocorr_dataset(snaps, chains, voxel=args.voxel, line_spacing=args.line_spacing, core=args.core,
+                          variance=args.variance)
+    ds.attrs.update(provenance({"voxel": args.voxel, "line_spacing": args.line_spacing, "core": args.core, "variance": args.variance,
                                 "source": str(args.packing), "chains": args.chains}), product="autocorr")
     write_dataset(ds, args.out)
     print(f"wrote {args.out}")
@@ -316,6 +319,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("chains", nargs="?", help="chains .nc from 'mesoscales chains': phases chained / non_chained")
     p.add_argument("--out", required=True)
     p.add_argument("--voxel", type=float, help="voxel edge [m] (default r_min / 2)")
+    p.add_argument("--line-spacing", type=float,
+                   help="transverse spacing of the sampled grid lines [m] (default r_mean / 2; the voxel = whole grid)")
     p.add_argument("--core", type=float, default=0.8, help="core box fraction of each edge (default 0.8)")
     p.add_argument("--variance", type=float, default=1e-4, help="target variance D^2 for the REV (default 1e-4)")
     p.add_argument("--figures", help="directory for Figs. 8-9")
