@@ -247,7 +247,7 @@ def _plane_equidistant(o: np.ndarray, e1: np.ndarray, e2: np.ndarray, q: np.ndar
     roots, disc = _smallest_positive_root(qa, qb, qc)
     st = u[:, None, :] + v[:, None, :] * roots[:, :, None]
     x = o[:, None, :] + st[..., :1] * e1[:, None, :] + st[..., 1:] * e2[:, None, :]
-    return x, roots, disc
+    return x, roots, disc, st
 
 
 def constriction_radii(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -261,7 +261,7 @@ def constriction_radii(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.nda
     n = np.cross(p[:, 1] - o, p[:, 2] - o)
     n /= np.linalg.norm(n, axis=1)[:, None]
     e2 = np.cross(n, e1)
-    x, R, disc = _plane_equidistant(o, e1, e2, p, r)
+    x, R, disc, _ = _plane_equidistant(o, e1, e2, p, r)
     R = np.where(R > 0, R, np.nan)
     best = np.nanargmin(np.where(np.isnan(R), np.inf, R), axis=1)
     rad = R[np.arange(R.shape[0]), best]
@@ -347,23 +347,29 @@ def _boundary_max(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     F, T = _FT[:, 0], _FT[:, 1]
     q = p[:, triples[T]]  # (m, 16, 3, 3)
     rq = r[:, triples[T]]  # (m, 16, 3)
-    xf, _, _ = _plane_equidistant(fo[:, F].reshape(-1, 3), e1[:, F].reshape(-1, 3), e2[:, F].reshape(-1, 3),
-                                  q.reshape(-1, 3, 3), rq.reshape(-1, 3))
-    xf = xf.reshape(m, -1, 3)
+    xf, _, _, st = _plane_equidistant(fo[:, F].reshape(-1, 3), e1[:, F].reshape(-1, 3), e2[:, F].reshape(-1, 3),
+                                      q.reshape(-1, 3, 3), rq.reshape(-1, 3))
+    # inside the face triangle (o, o + f1, o + f2), from the plane coordinates: f1 = |f1| e1,
+    # f2 = (f2.e1) e1 + (f2.e2) e2, so the barycentric coordinates are triangular
+    l1n = np.linalg.norm(f1, axis=-1)[:, F].reshape(-1, 1)
+    a2 = (f2 * e1).sum(-1)[:, F].reshape(-1, 1)
+    b2 = (f2 * e2).sum(-1)[:, F].reshape(-1, 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lam2 = st[..., 1] / b2
+        lam1 = (st[..., 0] - lam2 * a2) / l1n
+        okf = (lam1 >= -1e-9) & (lam2 >= -1e-9) & (lam1 + lam2 <= 1 + 1e-9)
+    xf = np.where(okf[..., None], xf, np.nan).reshape(m, -1, 3)
     E, Q = _EP[:, 0], _EP[:, 1]
     a = p[:, edges[E, 0]].reshape(-1, 3)
     b = p[:, edges[E, 1]].reshape(-1, 3)
     qe = p[:, edges[Q]].reshape(-1, 2, 3)
     re = r[:, edges[Q]].reshape(-1, 2)
     xe, t = _edge_equidistant(a, b, qe, re)
-    xe = np.where(((t >= 0) & (t <= 1))[..., None], xe, np.nan).reshape(m, -1, 3)
+    with np.errstate(invalid="ignore"):
+        xe = np.where(((t >= 0) & (t <= 1))[..., None], xe, np.nan).reshape(m, -1, 3)
     X = np.concatenate([p.mean(1, keepdims=True), xf, xe], axis=1)  # centroid: always admissible
-    Xf = np.nan_to_num(X)
-    lam = barycentric(p, Xf)
     ok = np.isfinite(X[..., 0]) & np.isfinite(X[..., 1]) & np.isfinite(X[..., 2])
-    for i in range(4):
-        ok &= lam[..., i] >= -1e-9
-    val = np.where(ok, _clearance(p, r, Xf), -np.inf)
+    val = np.where(ok, _clearance(p, r, np.nan_to_num(X)), -np.inf)
     best = np.argmax(val, axis=1)
     rows = np.arange(m)
     return val[rows, best], X[rows, best]
