@@ -312,8 +312,8 @@ def pore_radius(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     centre = np.where(inside[:, None], ct, np.nan)
     out = np.flatnonzero(~inside)
     if out.size:
-        for s in range(0, out.size, 2048):  # chunks keep the candidate arrays in cache
-            idx = out[s:s + 2048]
+        for s in range(0, out.size, 512):  # chunks keep the candidate arrays in cache
+            idx = out[s:s + 512]
             rr, cc = _boundary_max(p[idx], r[idx])
             radius[idx] = rr
             centre[idx] = cc
