@@ -129,6 +129,18 @@ def test_paths_on_a_real_network(real_network):
     assert np.nanmin(T) >= 1.0 - 1e-12
 
 
+def test_cg_and_direct_solvers_agree(real_network):
+    """The iterative path (CG, with its direct fallback) and the direct solve give the same field:
+    the pressures to 1e-8 Pa of 10 Pa (both meet the 1e-10 mass-balance bar or fall back)."""
+    pos, r, net = real_network
+    a = flow_dataset(net, pos, r, boundary_tol=0.5, solver="direct")
+    b = flow_dataset(net, pos, r, boundary_tol=0.5, solver="cg")
+    assert a.attrs["solver"] == "direct (superlu)" and b.attrs["solver"].startswith(("cg", "direct (superlu, after cg)"))
+    ok = np.isfinite(a["pore_pressure"].values)
+    assert np.abs(a["pore_pressure"].values[ok] - b["pore_pressure"].values[ok]).max() < 1e-8
+    assert flow_dataset(net, pos, r, boundary_tol=0.5, direct_max=0).attrs["solver"] != "direct (superlu)"
+
+
 def test_flow_errors(real_network):
     pos, r, net = real_network
     with pytest.raises(FlowError, match="axis"):
@@ -137,3 +149,5 @@ def test_flow_errors(real_network):
         flow_dataset(net, pos, r, dp=-1)
     with pytest.raises(FlowError, match="conductance"):
         flow_dataset(net, pos, r, conductance="magic")
+    with pytest.raises(FlowError, match="solver"):
+        flow_dataset(net, pos, r, solver="amg")

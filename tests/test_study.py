@@ -1,6 +1,7 @@
 """The whole pipeline on the `ci` DEM results: every analysis product exists, opens with xarray,
 validates against the schema; every figure is a non-empty PNG; a second run recomputes nothing."""
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -72,3 +73,94 @@ def test_rerun_recomputes_nothing(analysed):
     after = {p: p.stat().st_mtime_ns for p in out.rglob("*.nc") if p in before}
     changed = [p.name for p in before if after.get(p) != before[p] and p.name not in ("network_stats.nc", "paths.nc")]
     assert not changed
+
+
+def test_open_study_and_accessor(analysed):
+    """open_study gives every product as a group; ds.meso.plot draws each product's panel."""
+    import mesoscales
+    from mesoscales import plotting
+
+    out, _ = analysed
+    tree = mesoscales.open_study(out)
+    for g in ("preparation", "macro", "snapshots", "chains", "autocorr", "network_stats", "paths"):
+        assert g in tree.children, g
+    assert tree["paths"].to_dataset()["sample"].values.tolist() == ["loose", "medium", "dense"]
+    fig, axs = plotting.plt.subplots(1, 5)
+    for ax, g in zip(axs, ("macro", "chains", "autocorr", "network_stats", "paths")):
+        assert tree[g].to_dataset().meso.product == g
+        assert tree[g].to_dataset().meso.plot(ax=ax) is ax
+        assert ax.lines  # something was drawn
+    plotting.plt.close(fig)
+    nets = mesoscales.open_network(out, "dense", 0.0)
+    assert set(nets) == {"network", "flow", "paths"}
+    with pytest.raises(FileNotFoundError, match="sample names"):
+        mesoscales.open_network(out, "nope", 0.0)
+
+
+def test_realizations_stack_and_report(analysed, tmp_path):
+    """Two realization directories (here copies of one study, so the spread is exactly 0) are
+    stacked along `realization`; the realization report and its band figure are written."""
+    import shutil
+
+    import mesoscales
+    from mesoscales.study import realization_report
+
+    out, _ = analysed
+    for k in range(2):
+        d = tmp_path / f"realization_{k}"
+        d.mkdir()
+        for f in list(out.glob("*.nc")) + [out / "summary.json"]:
+            shutil.copy(f, d / f.name)
+    tree = mesoscales.open_study(tmp_path, snapshots=False)
+    pa = tree["paths"].to_dataset()
+    assert pa.sizes["realization"] == 2
+    mean, std = pa.meso.mean_std()
+    assert float(np.nanmax(std["mean_travel_distance"].values)) == 0.0
+    xr.testing.assert_allclose(mean["mean_travel_distance"], pa["mean_travel_distance"].isel(realization=0, drop=True))
+    rep = realization_report(tmp_path)
+    assert "+-" in rep.read_text()
+    png = tmp_path / "figures" / "realizations.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def _data_equal(a: Path, b: Path) -> list[str]:
+    """Names of the data variables that differ between two netCDF files (values, not attributes)."""
+    with xr.open_dataset(a) as x, xr.open_dataset(b) as y:
+        assert set(x.data_vars) == set(y.data_vars)
+        return [v for v in x.data_vars if not x[v].equals(y[v])]
+
+
+def test_killed_run_resumes_to_identical_results(analysed, tmp_path):
+    """Kill run_all after the DEM of the first sample, start it again (now with --jobs 2): every
+    DEM and analysis product equals the uninterrupted serial run's, value for value."""
+    import signal
+    import time
+
+    ref, _ = analysed
+    script = str(Path(__file__).resolve().parents[1] / "workflows" / "run_all.py")
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, script, "--preset", "ci", "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        t0 = time.time()
+        while not (out / "snapshots_loose.nc").exists():
+            assert proc.poll() is None, "run_all ended before it could be killed"
+            assert time.time() - t0 < 900
+            time.sleep(0.5)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert not (out / "snapshots_dense.nc").exists()
+    for f in out.glob("*.nc"):  # files are renamed into place when complete: whatever exists opens
+        xr.open_dataset(f).close()
+    r = subprocess.run([sys.executable, script, "--preset", "ci", "--out", str(out), "--jobs", "2"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    names = ["preparation.nc"] + [f"{k}_{s}.nc" for k in ("snapshots", "macro") for s in ("loose", "medium", "dense")]
+    names += ["chains.nc", "autocorr.nc", "network_stats.nc", "paths.nc"]
+    for n in names:
+        assert not _data_equal(ref / n, out / n), n
+    nets = sorted(p.name for p in (ref / "network").glob("*.nc"))
+    assert nets == sorted(p.name for p in (out / "network").glob("*.nc"))
+    for n in nets[::7]:
+        assert not _data_equal(ref / "network" / n, out / "network" / n), n

@@ -1,9 +1,17 @@
 #!/usr/bin/env python
 """The whole study in one command: DEM (preparation + triaxial tests), every analysis at every
-snapshot, every figure and the report. Steps whose outputs exist are skipped, so a killed run
-started again carries on.
+snapshot, every figure and the report. Steps whose outputs exist (with the same config) are
+skipped, so a killed run started again carries on and ends with the same files.
 
-    python workflows/run_all.py [--preset paper|quick|ci] [--out DIR] [--set section.key=value ...]
+    python workflows/run_all.py [--preset paper|quick|ci] [--out DIR] [--samples loose,dense]
+                                [--seed S] [--realizations K] [--jobs N] [--set section.key=value ...]
+                                [--dry-run]
+
+With ``--realizations K`` the study is run K times with seeds S, S+1, ... in
+``DIR/realization_<k>/``; ``mesoscales.open_study(DIR)`` stacks them along ``realization`` and the
+report shows means +- one standard deviation. ``--jobs N`` runs the samples' triaxial tests and
+the per-snapshot analyses in N processes. Under ``mpiexec -n N python workflows/run_all.py``
+LAMMPS runs each DEM step on N ranks instead (keep --jobs 1 then).
 """
 from __future__ import annotations
 
@@ -14,40 +22,109 @@ import time
 from pathlib import Path
 
 
+def _fmt(s: float) -> str:
+    return f"{s / 60:.1f} min" if s < 5400 else f"{s / 3600:.1f} h"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--preset", default="paper", help="preset in inputs/ (default: paper)")
+    ap.add_argument("--preset", default="paper", help="preset in inputs/ or a TOML file (default: paper)")
     ap.add_argument("--out", help="results directory (default: results/<preset>)")
+    ap.add_argument("--samples", help="comma-separated subset of the preset's sample names (e.g. loose,dense)")
+    ap.add_argument("--seed", type=int, help="seed of the particle sizes and positions (default: the preset's)")
+    ap.add_argument("--realizations", type=int, default=1, help="independently seeded repeats of the study (default 1)")
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes for the DEM samples and the analyses (default 1)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config value")
     ap.add_argument("--skip-dem", action="store_true", help="analyse an existing results directory only")
+    ap.add_argument("--dry-run", action="store_true", help="print the plan and its estimated cost, run nothing")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(asctime)s %(name)s %(message)s")
 
     from mesoscales.config import ConfigError, load, parse_override
     from mesoscales.dem.engine import DEMError
-    from mesoscales.dem.study import run_dem
-    from mesoscales.study import analyse_study, figures, report
+    from mesoscales.dem.study import estimate_cost, run_dem
+    from mesoscales.study import analyse_study, figures, realization_report, report
 
-    try:
-        cfg = load(args.preset, overrides=dict(parse_override(s) for s in args.set))
-    except ConfigError as exc:
-        print(f"run_all: error: {exc}", file=sys.stderr)
+    def fail(msg: str) -> int:
+        print(f"run_all: error: {msg}", file=sys.stderr)
         return 2
-    out = Path(args.out or f"results/{cfg.name}")
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
+
+    if args.realizations < 1 or args.realizations > 1000:
+        return fail(f"--realizations {args.realizations} must be in [1, 1000]")
+    if args.jobs < 1 or args.jobs > 256:
+        return fail(f"--jobs {args.jobs} must be in [1, 256]")
     try:
-        if not args.skip_dem:
-            run_dem(cfg, out, progress=lambda m: print(f"[{time.perf_counter() - t0:7.1f} s] {m}", flush=True))
-        print(f"[{time.perf_counter() - t0:7.1f} s] DEM done; analysing", flush=True)
-        analyse_study(out, progress=lambda m: print(f"[{time.perf_counter() - t0:7.1f} s] {m}", flush=True))
-        figures(out)
-        rep = report(out)
+        overrides = dict(parse_override(s) for s in args.set)
+        base = load(args.preset, overrides=overrides)
+        if args.samples:
+            want = [s.strip() for s in args.samples.split(",") if s.strip()]
+            names = list(base.preparation.names)
+            bad = [s for s in want if s not in names]
+            if bad or not want:
+                return fail(f"--samples {args.samples!r}: unknown sample(s) {bad}; the preset has {', '.join(names)}")
+            keep = [k for k, n in enumerate(names) if n in want]
+            overrides["preparation.names"] = [names[k] for k in keep]
+            overrides["preparation.void_ratios"] = [base.preparation.void_ratios[k] for k in keep]
+        seed0 = base.sample.seed if args.seed is None else args.seed
+        if not 0 <= seed0 < 2**31 - args.realizations:
+            return fail(f"--seed {seed0} must be in [0, 2**31 - realizations)")
+        cfgs = [load(args.preset, overrides={**overrides, "sample.seed": seed0 + k}) for k in range(args.realizations)]
+    except ConfigError as exc:
+        return fail(str(exc))
+    out = Path(args.out or f"results/{base.name}")
+    dirs = [out] if args.realizations == 1 else [out / f"realization_{k}" for k in range(args.realizations)]
+
+    if args.dry_run:
+        c = estimate_cost(cfgs[0])
+        n = len(cfgs[0].preparation.names)
+        print(f"preset {base.name}: {cfgs[0].sample.n_particles} particles, samples {', '.join(cfgs[0].preparation.names)}, "
+              f"{args.realizations} realization(s), seeds {seed0}..{seed0 + args.realizations - 1}, jobs {args.jobs}")
+        print(f"time step {c['timestep_s']:.3g} s; {c['triaxial_steps']:.3g} steps per triaxial; "
+              f"{c['n_snapshots']} snapshots per realization")
+        total = 0.0
+        for d, cfg in zip(dirs, cfgs):
+            prep = (d / "preparation.nc").exists()
+            done = [s for s in cfg.preparation.names if (d / f"snapshots_{s}.nc").exists()]
+            ana = (d / "paths.nc").exists()
+            t_dem = (0 if prep else c["preparation_s"]) + c["triaxial_s_per_sample"] * (n - len(done)) / min(args.jobs, n)
+            t_ana = 0 if ana else c["analysis_s"] / args.jobs
+            total += t_dem + t_ana
+            print(f"  {d}: preparation {'done' if prep else 'to run'}; triaxial done for {done or 'none'}; "
+                  f"analyses {'done' if ana else 'to run'} -> about {_fmt(t_dem)} DEM + {_fmt(t_ana)} analyses")
+        print(f"estimated total: {_fmt(total)} (rates measured on a 2-core machine, one core per job; "
+              "the preparation estimate is the quick preset's step count)")
+        return 0
+
+    out.mkdir(parents=True, exist_ok=True)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(asctime)s %(name)s %(message)s")
+    logfile = open(out / "run_all.log", "a")
+    t0 = time.perf_counter()
+
+    def progress(msg: str) -> None:
+        line = f"[{time.perf_counter() - t0:7.1f} s] {msg}"
+        print(line, flush=True)
+        logfile.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {line}\n")
+        logfile.flush()
+
+    progress(f"run_all {' '.join(argv if argv is not None else sys.argv[1:])}")
+    try:
+        for d, cfg in zip(dirs, cfgs):
+            d.mkdir(parents=True, exist_ok=True)
+            if len(dirs) > 1:
+                progress(f"{d.name}: seed {cfg.sample.seed}")
+            if not args.skip_dem:
+                run_dem(cfg, d, progress=progress, jobs=args.jobs)
+            progress("DEM done; analysing")
+            analyse_study(d, progress=progress, jobs=args.jobs)
+            figures(d)
+            rep = report(d)
+        if len(dirs) > 1:
+            rep = realization_report(out)
     except DEMError as exc:
         print(f"run_all: DEM failed: {exc}", file=sys.stderr)
+        logfile.write(f"DEM failed: {exc}\n")
         return 3
-    print(f"[{time.perf_counter() - t0:7.1f} s] report: {rep}")
+    progress(f"report: {rep}")
     return 0
 
 

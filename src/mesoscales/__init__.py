@@ -5,4 +5,6 @@ imports LAMMPS.
 """
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+from .results import open_network, open_study  # noqa: E402  (also registers the ds.meso accessor)
+
+__all__ = ["__version__", "open_study", "open_network"]

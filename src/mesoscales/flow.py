@@ -111,7 +111,8 @@ def _imbalance(p, i, j, g, n, interior) -> float:
 
 def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, axis: str = "x", dp: float = 10.0,
                  conductance: str = "pfv", viscosity: float = 1e-3, min_length: float = 0.05,
-                 clamp: tuple[float, float] | None = None, boundary_tol: float = 0.1) -> xr.Dataset:
+                 clamp: tuple[float, float] | None = None, boundary_tol: float = 0.1, solver: str = "auto",
+                 direct_max: int = 150_000) -> xr.Dataset:
     """Solve the flow on a network built by :func:`mesoscales.network.build_network`.
 
     Parameters
@@ -130,11 +131,19 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
         Clamp conductances to [lo, hi] x their median.
     boundary_tol : float
         A pore touches a wall when one of its spheres is within ``boundary_tol`` r_mean of it.
+    solver : {"auto", "direct", "cg"}
+        ``direct``: SuperLU. ``cg``: Jacobi-preconditioned CG, with SuperLU as fallback when the
+        largest interior mass imbalance exceeds 1e-10 of the mean flux. ``auto``: direct up to
+        ``direct_max`` pores, else cg. On DEM networks the conductances span ~8 decades
+        (flat tetrahedra along the walls) and CG misses that bar, so direct is faster up to
+        paper scale.
     """
     if axis not in ("x", "y", "z"):
         raise FlowError(f"axis = {axis!r} must be x, y or z")
     if not np.isfinite(dp) or dp <= 0:
         raise FlowError(f"dp = {dp!r} must be a positive pressure difference [Pa]")
+    if solver not in ("auto", "direct", "cg"):
+        raise FlowError(f"solver = {solver!r} must be 'auto', 'direct' or 'cg'")
     if conductance not in ("pfv", "poiseuille"):
         raise FlowError(f"conductance = {conductance!r} must be 'pfv' or 'poiseuille'")
     a = "xyz".index(axis)
@@ -186,11 +195,12 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
     keep_e = ~dropped[i] & ~dropped[j]
     fixed = np.r_[inlet, outlet]
     vals = np.r_[np.full(inlet.size, dp), np.zeros(outlet.size)]
-    p = solve_network(n, i[keep_e], j[keep_e], g[keep_e], fixed, vals)
-    solver = "cg-jacobi"
-    if _imbalance(p, i[keep_e], j[keep_e], g[keep_e], n, (bc == 0) & ~dropped) > 1e-10:
+    direct = solver == "direct" or (solver == "auto" and n <= direct_max)
+    p = solve_network(n, i[keep_e], j[keep_e], g[keep_e], fixed, vals, direct=direct)
+    used = "direct (superlu)" if direct else "cg-jacobi"
+    if not direct and _imbalance(p, i[keep_e], j[keep_e], g[keep_e], n, (bc == 0) & ~dropped) > 1e-10:
         p = solve_network(n, i[keep_e], j[keep_e], g[keep_e], fixed, vals, direct=True)  # conductance contrasts defeat CG
-        solver = "direct (superlu)"
+        used = "direct (superlu, after cg)"
     p[dropped] = np.nan
     q = np.zeros(cp.shape[0])
     qi = g * (p[i] - p[j])
@@ -225,7 +235,7 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
                "length_floor": min_length * rm, "n_length_floored": n_floored,
                "clamp": "none" if clamp is None else f"[{clamp[0]:g}, {clamp[1]:g}] x median", "n_clamped": n_clamped,
                "n_dropped_clusters": int((~keep_comp).sum()), "n_dropped_pores": int(dropped.sum()),
-               "n_inlet": int(inlet.size), "n_outlet": int(outlet.size), "solver": solver,
+               "n_inlet": int(inlet.size), "n_outlet": int(outlet.size), "solver": used,
                "boundary_rule": f"inlet/outlet: pores with a sphere within {boundary_tol:g} r_mean of the wall"},
     )
     return ds

@@ -15,6 +15,18 @@ def _color(name: str, k: int) -> str:
     return SAMPLE_STYLE.get(name, f"C{k}")
 
 
+def band(ax, x, y: xr.DataArray, dim: str = "realization", *, color=None, label=None, alpha: float = 0.25):
+    """Mean of ``y`` over ``dim`` as a line and +- one standard deviation (ddof = 1) as a shaded
+    band; with a single member only the line. Returns the Axes."""
+    m = y.mean(dim)
+    x = np.asarray(x)
+    ax.plot(x, m.values, color=color, label=label)
+    if y.sizes[dim] > 1:
+        sd = y.std(dim, ddof=1).values
+        ax.fill_between(x, m.values - sd, m.values + sd, color=color, alpha=alpha, lw=0)
+    return ax
+
+
 def plot_deviatoric(macro: xr.Dataset, ax=None):
     """q [kPa] vs |eps_zz| for every sample (Fig. 3, top)."""
     ax = ax or plt.gca()

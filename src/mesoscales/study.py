@@ -43,16 +43,45 @@ def _cached(path: Path, make, attrs: dict) -> tuple[xr.Dataset, float]:
     return xr.load_dataset(path), time.perf_counter() - t
 
 
-def analyse_study(out: str | Path, *, params: dict | None = None, progress=print) -> dict[str, Path]:
-    """Run chains, autocorrelation, network, flow and paths on every snapshot in ``out``."""
+def _snapshot_products(ndir: Path, key: str, pos: np.ndarray, rad: np.ndarray, box: np.ndarray, params: dict,
+                       radii_grid: np.ndarray, attrs: dict) -> tuple[xr.Dataset, xr.Dataset, xr.Dataset, list[float]]:
+    """Network, flow and paths of one snapshot (each read if its file exists, else computed and
+    written); returns them and the seconds spent on each."""
+    from .flow import flow_dataset
+    from .network import build_network
+    from .paths import paths_dataset
+
+    s, e = key.rsplit("_", 1)
+    a = dict(attrs, sample=s, strain=float(e))
+    net, t1 = _cached(ndir / f"network_{key}.nc", lambda: build_network(pos, rad, box=box, core=params["core_network"]),
+                      dict(a, product="network"))
+    fl, t2 = _cached(ndir / f"flow_{key}.nc", lambda: flow_dataset(net, pos, rad, axis=params["axis"], dp=params["dp"],
+                                                                   conductance=params["conductance"]),
+                     dict(a, product="flow"))
+    pa, t3 = _cached(ndir / f"paths_{key}.nc", lambda: paths_dataset(net, fl, rule=params["rule"], radii=radii_grid),
+                     dict(a, product="paths"))
+    return net, fl, pa, [t1, t2, t3]
+
+
+def _snapshot_job(*args) -> list[float]:
+    """:func:`_snapshot_products` in a worker process; returns the timings only."""
+    return _snapshot_products(*args)[3]
+
+
+def analyse_study(out: str | Path, *, params: dict | None = None, progress=print, jobs: int = 1) -> dict[str, Path]:
+    """Run chains, autocorrelation, network, flow and paths on every snapshot in ``out``.
+
+    ``jobs > 1`` computes the per-snapshot networks, flows and paths in that many worker
+    processes (the results are the same files as a serial run's).
+    """
     from .autocorr import autocorr_dataset
     from .chains import chains_dataset
     from .dem.study import open_snapshots
-    from .flow import flow_dataset
-    from .network import build_network, radius_pdfs
-    from .paths import paths_dataset
+    from .network import radius_pdfs
     from .snapshots import select
 
+    if int(jobs) != jobs or jobs < 1:
+        raise ValueError(f"jobs = {jobs!r} must be an integer >= 1")
     out = Path(out)
     params = {"angle_deg": 45.0, "core_autocorr": 0.8, "core_network": 0.83, "axis": "x", "dp": 10.0,
               "conductance": "pfv", "rule": "default", **(params or {})}
@@ -83,34 +112,53 @@ def analyse_study(out: str | Path, *, params: dict | None = None, progress=print
         write_dataset(ac, p)
         timings["autocorr"] = time.perf_counter() - t
     paths["autocorr"] = p
+    if progress:
+        progress("chains and autocorrelation done")
 
     ndir = out / "network"
-    pdf_rows, mean_rows = [], []
+    ndir.mkdir(exist_ok=True)
     rm0 = float(select(snaps, sample=samples[0], strain=float(strains[0]))["radius"].values.mean())
     radii_grid = np.round(np.arange(0, 0.605, 0.01), 10) * rm0  # one grid for the whole study
+
+    def job_args(s, e):
+        snap = select(snaps, sample=s, strain=float(e))
+        return (ndir, _snap_key(s, float(e)), snap["position"].values, snap["radius"].values,
+                snap["wall_position"].values.reshape(3, 2), params, radii_grid, attrs)
+
     t_net = t_flow = t_paths = 0.0
+    todo = [(s, e) for s in samples for e in strains
+            if not all((ndir / f"{k}_{_snap_key(s, float(e))}.nc").exists() for k in ("network", "flow", "paths"))]
+    if jobs > 1 and len(todo) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        t0 = time.perf_counter()
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
+            futs = [ex.submit(_snapshot_job, *job_args(s, e)) for s, e in todo]
+            for k, f in enumerate(as_completed(futs)):
+                tn, tf, tp = f.result()
+                t_net, t_flow, t_paths = t_net + tn, t_flow + tf, t_paths + tp
+                if progress:
+                    el = time.perf_counter() - t0
+                    progress(f"networks {k + 1}/{len(todo)}, {el:.0f} s elapsed, ETA {el * (len(todo) - k - 1) / (k + 1):.0f} s")
+    pdf_rows, mean_rows = [], []
+    t0, n_done = time.perf_counter(), 0
     for s in samples:
         prow, mrow = [], []
         for e in strains:
-            key = _snap_key(s, float(e))
-            snap = select(snaps, sample=s, strain=float(e))
-            pos, rad = snap["position"].values, snap["radius"].values
-            box = snap["wall_position"].values.reshape(3, 2)
-            net, dt = _cached(ndir / f"network_{key}.nc", lambda: build_network(pos, rad, box=box, core=params["core_network"]),
-                              dict(attrs, product="network", sample=s, strain=float(e)))
-            t_net += dt
-            fl, dt = _cached(ndir / f"flow_{key}.nc", lambda: flow_dataset(net, pos, rad, axis=params["axis"], dp=params["dp"],
-                                                                           conductance=params["conductance"]),
-                             dict(attrs, product="flow", sample=s, strain=float(e)))
-            t_flow += dt
-            pa, dt = _cached(ndir / f"paths_{key}.nc", lambda: paths_dataset(net, fl, rule=params["rule"], radii=radii_grid),
-                             dict(attrs, product="paths", sample=s, strain=float(e)))
-            t_paths += dt
+            net, fl, pa, (tn, tf, tp) = _snapshot_products(*job_args(s, e))
+            t_net, t_flow, t_paths = t_net + tn, t_flow + tf, t_paths + tp
+            rad = net["particle_radius"].values
             nonch = chains["chained"].sel(sample=s).sel(strain=e, method="nearest").values == 0
             prow.append(radius_pdfs(net, rad, non_chained=nonch))
             pa = pa.assign_coords(radius_normalized=("radius", pa["radius"].values / rm0))
             mrow.append(pa[["mean_travel_distance", "mean_travel_distance_normalized", "mean_tortuosity",
                             "percolating_fraction", "moving_fraction", "arrest_radius"]])
+            n_done += 1
+            if progress and (tn + tf + tp) > 0:
+                el = time.perf_counter() - t0
+                left = len(samples) * len(strains) - n_done
+                progress(f"network {s} {100 * float(e):.0f} %: {tn + tf + tp:.1f} s, ETA {el * left / n_done:.0f} s")
         pdf_rows.append(xr.concat(prow, dim=xr.DataArray(strains, dims="strain", name="strain")))
         mean_rows.append(xr.concat(mrow, dim=xr.DataArray(strains, dims="strain", name="strain"), combine_attrs="override"))
         if progress:
@@ -240,4 +288,66 @@ def report(out: str | Path) -> Path:
     p = out / "report.md"
     atomic_write_text(p, "\n".join(lines) + "\n")
     atomic_write_text(out / "summary.json", json.dumps(s, indent=1))
+    return p
+
+
+def realization_report(out: str | Path) -> Path:
+    """``report.md`` of a study with several realizations (``realization_<k>/``): the key numbers
+    as mean +- standard deviation over realizations, and four figures with +- one standard
+    deviation bands, so that a difference between samples or strains can be told from noise."""
+    from .io import atomic_write_text
+    from .results import open_study, realization_dirs
+
+    out = Path(out)
+    reals = realization_dirs(out)
+    if not reals:
+        raise FileNotFoundError(f"no realization_<k> directories in {out}")
+    tree = open_study(out, snapshots=False)
+    fdir = out / "figures"
+    fdir.mkdir(exist_ok=True)
+    fig, axs = plotting.plt.subplots(2, 2, figsize=(11, 8))
+    macro = tree["macro"].to_dataset()
+    # records of different realizations end at slightly different strains: put them on one grid
+    grid = np.linspace(0, float(macro["axial_strain"].max()), 101)
+    q = np.stack([[np.interp(grid, macro["axial_strain"].sel(sample=s, realization=k).dropna("record").values,
+                             macro["deviatoric_stress"].sel(sample=s, realization=k).dropna("record").values)
+                   for s in macro["sample"].values] for k in macro["realization"].values])
+    qd = xr.DataArray(q, dims=("realization", "sample", "strain"), coords={"sample": macro["sample"].values})
+    for k, s in enumerate(qd["sample"].values):
+        plotting.band(axs[0, 0], grid * 100, qd.sel(sample=s) / 1e3, color=plotting._color(str(s), k), label=str(s))
+    axs[0, 0].set_xlabel(r"$|\varepsilon_{zz}|$ [%]")
+    axs[0, 0].set_ylabel("q [kPa]")
+    axs[0, 0].legend()
+    axs[0, 0].grid(alpha=0.3)
+    tree["chains"].to_dataset().meso.plot(ax=axs[0, 1])
+    tree["autocorr"].to_dataset().meso.plot(ax=axs[1, 0], axis="z")
+    tree["paths"].to_dataset().meso.plot(ax=axs[1, 1])
+    fig.suptitle(f"{len(reals)} realizations: mean and +- one standard deviation")
+    fig.tight_layout()
+    plotting._save(fig, fdir / "realizations.png")
+    sums = [json.loads((d / "summary.json").read_text()) for d in reals]
+    keys = [("chained_fraction_start", 100, "chained fraction at 0 % [%]"),
+            ("chained_fraction_end", 100, "chained fraction at the end [%]"),
+            ("pore_mode", 1, "pore radius mode / r_mean"), ("constriction_mode", 1, "constriction radius mode / r_mean"),
+            ("arrest_radius_start", 1, "no transport above r / r_mean"), ("max_mean_travel_start", 1, "max D-bar / r_mean")]
+    names = list(sums[0])
+    lines = ["# mesoscales study report: realizations", "", f"Results directory: `{out}`; {len(reals)} realizations "
+             f"({', '.join(d.name for d in reals)}), each with its own report.", "",
+             "## Key numbers, mean +- standard deviation over realizations", "",
+             "| quantity | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for key, f, lab in keys:
+        cells = []
+        for n in names:
+            v = np.array([s[n][key] for s in sums], float) * f
+            cells.append(f"{np.nanmean(v):.3g} +- {np.nanstd(v, ddof=1) if v.size > 1 else float('nan'):.2g}")
+        lines.append(f"| {lab} | " + " | ".join(cells) + " |")
+    for ax_i, ax_n in enumerate("xyz"):
+        cells = []
+        for n in names:
+            v = np.array([s[n]["L_prime_chained_start"][ax_i] for s in sums], float)
+            cells.append(f"{np.nanmean(v):.3g} +- {np.nanstd(v, ddof=1) if v.size > 1 else float('nan'):.2g}")
+        lines.append(f"| L'_{ax_n} / r_mean, chained, 0 % | " + " | ".join(cells) + " |")
+    lines += ["", "## Figures", "", "![realizations](figures/realizations.png)", ""]
+    p = out / "report.md"
+    atomic_write_text(p, "\n".join(lines) + "\n")
     return p

@@ -110,13 +110,53 @@ def run_triaxial(packing: Packing, cfg: Config, out: str | Path, name: str, *,
     return snap_p, macro_p
 
 
-def run_dem(cfg: Config, out: str | Path, *, progress: Callable[[str], None] | None = None) -> list[str]:
-    """Preparation and the triaxial test of every sample; returns the sample names."""
+def _eta_printer(name: str, target: float, progress: Callable[[str], None]) -> Callable[[float], None]:
+    """A triaxial progress callback that reports strain, elapsed time and ETA of one sample."""
+    import time
+
+    t0 = time.perf_counter()
+
+    def report(eps: float) -> None:
+        el = time.perf_counter() - t0
+        eta = el * (target - eps) / eps if eps > 1e-9 else float("nan")
+        progress(f"triaxial {name}: {100 * eps:5.1f} % of {100 * target:g} %, {el:6.0f} s elapsed, ETA {eta:6.0f} s")
+
+    return report
+
+
+def _triaxial_job(packing_path: str, cfg: Config, out: str, name: str, verbose: bool) -> str:
+    """One sample's triaxial in a worker process (module level, so that it pickles)."""
+    cb = _eta_printer(name, cfg.triaxial.strain, lambda m: print(m, flush=True)) if verbose else None
+    run_triaxial(read_packing_text(packing_path), cfg, out, name, progress=cb)
+    return name
+
+
+def run_dem(cfg: Config, out: str | Path, *, progress: Callable[[str], None] | None = None, jobs: int = 1) -> list[str]:
+    """Preparation and the triaxial test of every sample; returns the sample names.
+
+    With ``jobs > 1`` the samples' triaxial tests run in that many worker processes (each its
+    own serial LAMMPS; results are identical to a serial run). Under ``mpiexec -n N`` keep
+    ``jobs = 1``: LAMMPS then runs each test on the N ranks.
+    """
+    if int(jobs) != jobs or jobs < 1:
+        raise ValueError(f"jobs = {jobs!r} must be an integer >= 1")
     paths = run_preparation(cfg, out, progress=progress)
-    for name, p in paths.items():
-        if progress:
-            progress(f"triaxial {name}")
-        run_triaxial(read_packing_text(p), cfg, out, name)
+    if jobs == 1 or len(paths) == 1:
+        for name, p in paths.items():
+            if progress:
+                progress(f"triaxial {name}")
+            cb = _eta_printer(name, cfg.triaxial.strain, progress) if progress else None
+            run_triaxial(read_packing_text(p), cfg, out, name, progress=cb)
+        return list(paths)
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=min(jobs, len(paths)), mp_context=mp.get_context("spawn")) as ex:
+        futs = [ex.submit(_triaxial_job, str(p), cfg, str(out), name, progress is not None) for name, p in paths.items()]
+        for f in futs:
+            name = f.result()
+            if progress:
+                progress(f"triaxial {name} done")
     return list(paths)
 
 
@@ -149,3 +189,31 @@ def open_macro(out: str | Path) -> xr.Dataset:
     files = _ordered(Path(out), "macro")
     parts = [xr.load_dataset(f) for f in files]
     return xr.concat(parts, dim="sample", join="outer", combine_attrs="drop_conflicts")
+
+
+# measured on this project's 2-core reference machine, one core (docs/quick, benchmarks/results):
+RATE_ATOM_STEPS = 1.8e6        # atom-steps / s of a triaxial (quick preset, N = 2000)
+PREP_STEPS = 435_000           # steps of the quick preset's preparation (growth + friction steps)
+ANALYSIS_S_PER_PARTICLE = 7e-4  # s per particle and snapshot: network + flow + paths + autocorrelation
+
+
+def estimate_cost(cfg: Config) -> dict[str, float]:
+    """Rough wall time [s] of a study of ``cfg`` on one core, from its step counts and the rates
+    measured on the reference machine (the preparation's step count does not follow from the
+    config: it is the quick preset's, which is a guess for other sizes)."""
+    import math
+
+    s, t = cfg.sample, cfg.triaxial
+    m_min = s.density * 4 / 3 * math.pi * s.r_min**3
+    dt = t.timestep_factor * math.sqrt(m_min / (2 * cfg.material.young_modulus * s.r_min))
+    tri_steps = t.strain / (t.strain_rate * dt)
+    n_samples = len(cfg.preparation.names)
+    n_snap = int(round(t.strain / t.snapshot_every)) + 1
+    return {
+        "timestep_s": dt,
+        "triaxial_steps": tri_steps,
+        "preparation_s": PREP_STEPS * s.n_particles / RATE_ATOM_STEPS,
+        "triaxial_s_per_sample": 1.1 * tri_steps * s.n_particles / RATE_ATOM_STEPS,  # +10 % consolidation
+        "analysis_s": ANALYSIS_S_PER_PARTICLE * s.n_particles * n_snap * n_samples,
+        "n_snapshots": n_snap * n_samples,
+    }

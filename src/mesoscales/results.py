@@ -1,0 +1,185 @@
+"""Open a results directory as labelled xarray objects, and the ``ds.meso`` accessor.
+
+:func:`open_study` returns an :class:`xarray.DataTree` with one group per product::
+
+    /preparation  /macro  /snapshots  /chains  /autocorr  /network_stats  /paths
+
+A study run with several realizations (``run_all.py --realizations K``) keeps each one in
+``realization_<k>/``; :func:`open_study` then stacks every product along a ``realization``
+dimension (snapshots stay one group per realization, since their contact lists differ in length).
+The per-snapshot networks, flows and paths (``network/``) are opened with :func:`open_network`.
+
+``import mesoscales`` registers the accessor: ``ds.meso.plot()`` draws the standard figure of a
+product (mean and +- one standard deviation band where there is a ``realization`` dimension),
+``ds.meso.mean_std()`` gives the two moments over realizations.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+PRODUCTS = ("preparation", "chains", "autocorr", "network_stats", "paths")
+
+
+def realization_dirs(out: str | Path) -> list[Path]:
+    """The realization sub-directories of a study, in order (empty for a single-realization study)."""
+    out = Path(out)
+    dirs = [d for d in out.glob("realization_*") if d.is_dir() and d.name.split("_")[-1].isdigit()]
+    return sorted(dirs, key=lambda d: int(d.name.split("_")[-1]))
+
+
+def _open_one(out: Path) -> dict[str, xr.Dataset]:
+    from .dem.study import open_macro, open_snapshots
+
+    groups: dict[str, xr.Dataset] = {}
+    for name in PRODUCTS:
+        if (out / f"{name}.nc").exists():
+            groups[name] = xr.load_dataset(out / f"{name}.nc")
+    if list(out.glob("macro_*.nc")):
+        groups["macro"] = open_macro(out)
+    if list(out.glob("snapshots_*.nc")):
+        groups["snapshots"] = open_snapshots(out)
+    return groups
+
+
+def open_study(out: str | Path, *, snapshots: bool = True) -> xr.DataTree:
+    """Every product of a results directory as one DataTree (groups named after the products).
+
+    Parameters
+    ----------
+    out : path
+        A results directory of ``run_all.py`` (or of the ``mesoscales`` commands).
+    snapshots : bool
+        Include the snapshots (the largest product; ``False`` opens the rest only).
+    """
+    out = Path(out)
+    if not out.is_dir():
+        raise FileNotFoundError(f"results directory {out} does not exist")
+    reals = realization_dirs(out)
+    if not reals:
+        groups = _open_one(out)
+        if not snapshots:
+            groups.pop("snapshots", None)
+        if not groups:
+            raise FileNotFoundError(f"no mesoscales products in {out}")
+        return xr.DataTree.from_dict({f"/{k}": v for k, v in groups.items()})
+    parts = [_open_one(d) for d in reals]
+    tree: dict[str, xr.Dataset] = {}
+    k_idx = [int(d.name.split("_")[-1]) for d in reals]
+    for name in set().union(*parts):
+        if name == "snapshots":
+            if snapshots:
+                for k, p in zip(k_idx, parts):
+                    if name in p:
+                        tree[f"/snapshots/realization_{k}"] = p[name]
+            continue
+        have = [(k, p[name]) for k, p in zip(k_idx, parts) if name in p]
+        tree[f"/{name}"] = xr.concat([d for _, d in have], dim=xr.DataArray([k for k, _ in have], dims="realization",
+                                                                              name="realization"),
+                                     join="outer", combine_attrs="drop_conflicts")
+    return xr.DataTree.from_dict(tree)
+
+
+def open_network(out: str | Path, sample: str, strain: float, *, realization: int | None = None) -> dict[str, xr.Dataset]:
+    """The pore network, flow and paths of one snapshot: ``{"network", "flow", "paths"}``."""
+    out = Path(out) if realization is None else Path(out) / f"realization_{realization}"
+    key = f"{sample}_{float(strain):.3f}"
+    res = {}
+    for name in ("network", "flow", "paths"):
+        p = out / "network" / f"{name}_{key}.nc"
+        if not p.exists():
+            raise FileNotFoundError(f"{p} not found (strains are saved every snapshot_every; sample names: "
+                                    f"{sorted({q.stem.split('_')[1] for q in (out / 'network').glob('network_*.nc')})})")
+        res[name] = xr.load_dataset(p)
+    return res
+
+
+@xr.register_dataset_accessor("meso")
+class MesoAccessor:
+    """``ds.meso``: plots and realization statistics of a mesoscales product."""
+
+    def __init__(self, ds: xr.Dataset):
+        self._ds = ds
+
+    @property
+    def product(self) -> str:
+        """The product name (attribute ``product``, or guessed from the variables)."""
+        ds = self._ds
+        if "product" in ds.attrs:
+            p = str(ds.attrs["product"])
+            return "network_stats" if p == "network" and "radius_pdf" in ds else p
+        for var, p in (("deviatoric_stress", "macro"), ("chained_fraction", "chains"), ("autocorrelation", "autocorr"),
+                       ("radius_pdf", "network_stats"), ("mean_travel_distance", "paths")):
+            if var in ds:
+                return p
+        raise ValueError("not a mesoscales product (no 'product' attribute)")
+
+    def mean_std(self, dim: str = "realization") -> tuple[xr.Dataset, xr.Dataset]:
+        """Mean and standard deviation (ddof = 1) over ``dim``; std is NaN with one realization."""
+        ds = self._ds
+        if dim not in ds.dims:
+            return ds, xr.full_like(ds, np.nan)
+        keep = [v for v in ds.data_vars if np.issubdtype(ds[v].dtype, np.number) and dim in ds[v].dims]
+        d = ds[keep]
+        return d.mean(dim), d.std(dim, ddof=1) if ds.sizes[dim] > 1 else xr.full_like(d.mean(dim), np.nan)
+
+    def plot(self, ax=None, **kw):
+        """The standard figure panel of the product; returns the Axes.
+
+        macro: q vs |eps_zz| per sample; chains: ``var`` (default chained_fraction) vs strain;
+        autocorr: L'_``axis`` (default z) / r_mean vs strain, ``phase`` (default chained);
+        network_stats: the four radius PDFs of ``sample`` at ``strain`` (default: first of each);
+        paths: D-bar / r_mean vs r / r_mean at ``strain`` (default the first), per sample.
+        """
+        from . import plotting
+
+        ax = ax or plotting.plt.gca()
+        p = self.product
+        ds = self._ds
+        if p == "macro":
+            if "realization" in ds.dims:
+                for k, s in enumerate(ds["sample"].values):
+                    d = ds.sel(sample=s)
+                    x = d["axial_strain"].mean("realization")
+                    plotting.band(ax, x * 100, d["deviatoric_stress"] / 1e3, "realization", color=plotting._color(str(s), k), label=str(s))
+                ax.set_xlabel(r"$|\varepsilon_{zz}|$ [%]")
+                ax.set_ylabel("q [kPa]")
+                ax.legend()
+                return ax
+            return plotting.plot_deviatoric(ds, ax=ax)
+        if p == "chains":
+            var = kw.get("var", "chained_fraction")
+            return self._per_sample(ax, ds["strain"] * 100, ds[var] * (100 if var == "chained_fraction" else 1),
+                                    r"$|\varepsilon_{zz}|$ [%]", var + (" [%]" if var == "chained_fraction" else ""))
+        if p == "autocorr":
+            d = ds["autocorrelation_length_normalized"].sel(phase=kw.get("phase", "chained"), axis=kw.get("axis", "z"))
+            return self._per_sample(ax, ds["strain"] * 100, d, r"$|\varepsilon_{zz}|$ [%]",
+                                    f"L'_{kw.get('axis', 'z')} / r_mean ({kw.get('phase', 'chained')})")
+        if p == "paths":
+            d = ds["mean_travel_distance_normalized"].sel(strain=kw.get("strain", float(ds["strain"][0])), method="nearest")
+            return self._per_sample(ax, ds["radius_normalized"], d, r"$r / r_{mean}$", r"$\bar D / r_{mean}$")
+        if p == "network_stats":
+            d = ds.sel(sample=kw.get("sample", ds["sample"].values[0])).sel(strain=kw.get("strain", float(ds["strain"][0])),
+                                                                             method="nearest")
+            if "realization" in d.dims:
+                d = d.mean("realization")
+            return plotting.plot_radius_pdfs(d, ax=ax)
+        raise ValueError(f"no standard plot for product {p!r}")
+
+    def _per_sample(self, ax, x, y: xr.DataArray, xlabel: str, ylabel: str):
+        from . import plotting
+
+        for k, s in enumerate(y["sample"].values):
+            ys = y.sel(sample=s)
+            kwargs = dict(color=plotting._color(str(s), k), label=str(s))
+            if "realization" in ys.dims:
+                plotting.band(ax, x, ys, "realization", **kwargs)
+            else:
+                ax.plot(np.asarray(x), ys.values, "o-", ms=3, **kwargs)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        return ax
