@@ -116,6 +116,10 @@ class PreparationConfig:
     pressure_tol: float = 0.03
     unbalanced_tol: float = 0.02
     max_stage_steps: int = 400_000
+    # "error": stop when a target is out of reach; "nearest": prepare it at the nearest reachable
+    # state (the growth end for too-loose targets, the frictionless state for too-dense ones) and
+    # flag it (preparation.nc: target_reached = 0)
+    unreachable: str = "error"
 
     def validate(self) -> None:
         _check("preparation.growth_pressure", self.growth_pressure, 0.0, 1e8, lo_open=True)
@@ -132,6 +136,8 @@ class PreparationConfig:
             raise ConfigError("preparation.names must be unique")
         _check("preparation.void_ratio_tol", self.void_ratio_tol, 1e-4, 0.1)
         _check("preparation.friction_factor", self.friction_factor, 0.05, 0.95)
+        if self.unreachable not in ("error", "nearest"):
+            raise ConfigError(f"preparation.unreachable = {self.unreachable!r} must be 'error' or 'nearest'")
         _check("preparation.pressure_tol", self.pressure_tol, 1e-3, 0.5)
         _check("preparation.unbalanced_tol", self.unbalanced_tol, 1e-4, 0.5)
         _check("preparation.max_stage_steps", self.max_stage_steps, 1000, 1e9)

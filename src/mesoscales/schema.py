@@ -111,6 +111,8 @@ PRODUCTS: dict[str, dict[str, Var]] = {
         "core_void_ratio": _v("sample", "1", "core void ratio reached at the growth pressure"),
         "void_ratio_consolidated": _v("sample", "1", "box void ratio after isotropic consolidation"),
         "friction_at_target": _v("sample", "1", "interparticle friction coefficient when the target was reached"),
+        "target_reached": _v("sample", None, "1 if the void ratio is within preparation.void_ratio_tol of the target, "
+                             "0 if the target was out of reach (preparation.unreachable = nearest)"),
         "stage_friction": _v("stage", "1", "friction coefficient of the preparation stage"),
         "stage_void_ratio": _v("stage", "1", "box void ratio at the end of the stage"),
         "stage_pressure": _v("stage", "Pa", "mean wall pressure at the end of the stage"),

@@ -281,7 +281,18 @@ def report(out: str | Path) -> Path:
             f"{', '.join(f'{x:.2f}' for x in v['L_prime_chained_start'])} / {', '.join(f'{x:.2f}' for x in v['L_prime_chained_end'])} | "
             f"{v['pore_mode']:.2f} / {v['constriction_mode']:.2f} | {v['arrest_radius_start']:.2f} | {v['max_mean_travel_start']:.1f} |")
     lines += ["", "Small samples (the `ci` and `quick` presets) are dominated by their wall layers: compare with the paper "
-              "only at paper scale.", "", "## Figures", ""]
+              "only at paper scale.", ""]
+    if (out / "preparation.nc").exists():
+        with xr.open_dataset(out / "preparation.nc") as prep:
+            lines += ["## Preparation", "", "| sample | target e | box e reached | core e | friction at target | reached |",
+                      "|---|---|---|---|---|---|"]
+            for k, name in enumerate(prep["sample"].values):
+                ok = int(prep["target_reached"].values[k]) if "target_reached" in prep else 1
+                lines.append(f"| {name} | {float(prep['target_void_ratio'][k]):.3f} | {float(prep['void_ratio'][k]):.4f} | "
+                             f"{float(prep['core_void_ratio'][k]):.4f} | {float(prep['friction_at_target'][k]):.3g} | "
+                             f"{'yes' if ok else 'NO: out of reach, nearest state kept'} |")
+            lines.append("")
+    lines += ["## Figures", ""]
     lines += [f"![{f.stem}](figures/{f.name})" for f in figs]
     from .io import atomic_write_text
 

@@ -252,21 +252,24 @@ def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None) -> Pr
     states: list[PreparedState] = []
     try:
         m, _ = _relax_growth(eng, cfg, stages, "growth")
-        if m.void_ratio < pc.void_ratios[0] - pc.void_ratio_tol:
+        if m.void_ratio < pc.void_ratios[0] - pc.void_ratio_tol and pc.unreachable == "error":
             raise DEMError(
                 f"the radius expansion at friction {cfg.material.friction_deg:g} deg already reached e = {m.void_ratio:.4f}, "
-                f"below the loosest target preparation.void_ratios[0] = {pc.void_ratios[0]:g}; lower that target")
+                f"below the loosest target preparation.void_ratios[0] = {pc.void_ratios[0]:g}; lower that target "
+                f"(or set preparation.unreachable = \"nearest\")")
         mu = mu0
         tol = pc.void_ratio_tol
         for name, target in zip(pc.names, pc.void_ratios):
             factor = pc.friction_factor
             tries = 0
             while m.void_ratio > target + tol:
+                if mu == 0.0 and pc.unreachable == "nearest":
+                    break  # the frictionless state is the nearest one
                 if mu == 0.0:
                     raise DEMError(
                         f"target void ratio {target:g} ('{name}') not reachable with sample.n_particles = {cfg.sample.n_particles}: "
                         f"frictionless compaction stopped at e = {m.void_ratio:.4f} (wall layers stay loose in small samples); "
-                        f"use more particles or a larger target")
+                        f"use more particles or a larger target (or set preparation.unreachable = \"nearest\")")
                 saved = (eng.packing(), eng.edges * eng.scale, mu, m)
                 mu_new = mu * factor if mu * factor > 1e-3 else 0.0
                 eng.set_friction(mu_new)
@@ -298,7 +301,8 @@ def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None) -> Pr
                                eng.edges * eng.scale)
             states.append(st)
             if progress:
-                progress(f"prepared {name}: e = {st.void_ratio:.4f} (core {st.core_void_ratio:.4f}) at mu = {mu:.4g}")
+                miss = "" if abs(st.void_ratio - target) <= tol else f" - target {target:g} out of reach, nearest state kept"
+                progress(f"prepared {name}: e = {st.void_ratio:.4f} (core {st.core_void_ratio:.4f}) at mu = {mu:.4g}{miss}")
             log.info("prepared %s: e=%.4f core e=%.4f mu=%.4g", name, st.void_ratio, st.core_void_ratio, mu)
             eng.set_friction(mu)
     finally:

@@ -68,6 +68,8 @@ def run_preparation(cfg: Config, out: str | Path, *, progress: Callable[[str], N
             "void_ratio": ("sample", [s.void_ratio for s in res.states]),
             "core_void_ratio": ("sample", [s.core_void_ratio for s in res.states]),
             "friction_at_target": ("sample", [s.friction for s in res.states]),
+            "target_reached": ("sample", np.array([abs(s.void_ratio - s.target) <= cfg.preparation.void_ratio_tol
+                                                   for s in res.states], dtype=np.int8)),
             "stage_friction": ("stage", [s["friction"] for s in stages]),
             "stage_void_ratio": ("stage", [s["void_ratio"] for s in stages]),
             "stage_pressure": ("stage", [s["pressure"] for s in stages]),
