@@ -157,3 +157,21 @@ def test_cli_bad_input_one_line(tmp_path):
     r = subprocess.run([sys.executable, "-m", "mesoscales.cli", "dem", "--preset", "ci", "--set", "triaxial.strain=1.5",
                         "--out", str(tmp_path / "o")], capture_output=True, text=True)
     assert r.returncode == 2 and "triaxial.strain" in r.stderr and r.stderr.count("\n") == 1
+
+
+def test_unreachable_loose_target_error_or_nearest(lammps_available, tmp_path):
+    """A loose target above what the growth at 35 deg gives (e = 1.2 for 150 spheres): an error
+    naming the parameter by default; with preparation.unreachable = nearest the growth end is
+    kept and flagged target_reached = 0."""
+    from mesoscales.config import load
+    from mesoscales.dem.engine import DEMError
+    from mesoscales.dem.study import run_preparation
+
+    over = {"sample.n_particles": 150, "preparation.void_ratios": [1.2], "preparation.names": ["loose"]}
+    with pytest.raises(DEMError, match=r"preparation\.void_ratios\[0\]"):
+        run_preparation(load("ci", overrides=over), tmp_path / "a")
+    run_preparation(load("ci", overrides={**over, "preparation.unreachable": "nearest"}), tmp_path / "b")
+    with xr.open_dataset(tmp_path / "b" / "preparation.nc") as prep:
+        assert int(prep["target_reached"].sel(sample="loose")) == 0
+        assert float(prep["void_ratio"].sel(sample="loose")) < 1.2 - 0.005
+    assert (tmp_path / "b" / "prepared_loose.txt").exists()
