@@ -131,8 +131,10 @@ def _data_equal(a: Path, b: Path) -> list[str]:
 
 
 def test_killed_run_resumes_to_identical_results(analysed, tmp_path):
-    """Kill run_all after the DEM of the first sample, start it again (now with --jobs 2): every
-    DEM and analysis product equals the uninterrupted serial run's, value for value."""
+    """Kill run_all after the DEM of the first sample, in the middle of the second one's triaxial
+    (after its first checkpoint), start it again (now with --jobs 2): the second sample resumes
+    from its checkpoint, and every DEM and analysis product equals the uninterrupted serial
+    run's, value for value."""
     import signal
     import time
 
@@ -143,14 +145,15 @@ def test_killed_run_resumes_to_identical_results(analysed, tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
         t0 = time.time()
-        while not (out / "snapshots_loose.nc").exists():
+        ck = out / "restart" / "medium" / "checkpoint.json"
+        while not ck.exists():
             assert proc.poll() is None, "run_all ended before it could be killed"
             assert time.time() - t0 < 900
             time.sleep(0.5)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
-    assert not (out / "snapshots_dense.nc").exists()
+    assert (out / "macro_loose.nc").exists() and not (out / "snapshots_medium.nc").exists()
     for f in out.glob("*.nc"):  # files are renamed into place when complete: whatever exists opens
         xr.open_dataset(f).close()
     r = subprocess.run([sys.executable, script, "--preset", "ci", "--out", str(out), "--jobs", "2"],

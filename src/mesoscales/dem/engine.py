@@ -81,6 +81,35 @@ class Engine:
         self.steps = 0
         self._setup(packing, timestep_factor)
 
+    @classmethod
+    def from_restart(cls, path: str, material: MaterialConfig, density: float, *, edges: np.ndarray, walls: WallState,
+                     friction: float, scale: float, dt: float, skin: float, time: float = 0.0, steps: int = 0) -> "Engine":
+        """An engine continuing from a LAMMPS restart file written by :meth:`write_restart`.
+
+        The restart holds the atoms (positions, velocities, spins, radii, masses, types), the
+        groups, the pair style with its coefficients and its contact history; the rest (walls
+        at ``walls``, time step ``dt``, neighbour skin, fixes, computes) is set up as in a new
+        engine, from the state the caller saved with the restart file.
+        """
+        self = cls.__new__(cls)
+        self.mat = material
+        self.density = float(density)
+        self.lmp = _lammps.open_lammps()
+        self.K = _lammps.constants()
+        self.edges = np.asarray(edges, float)
+        self.n_types = len(self.edges) - 1
+        self.scale = float(scale)
+        self._coeff_scale = None
+        self.friction = float(friction)
+        self.walls = WallState(np.asarray(walls.lo, float).copy(), np.asarray(walls.hi, float).copy())
+        self.time = float(time)
+        self.steps = int(steps)
+        self.lmp.commands_list(["atom_modify map array", f"read_restart {path}", "comm_modify vel yes"])
+        self.n = int(self.lmp.get_natoms())
+        self._configure(skin=skin, dt=dt, fresh=False)
+        self.lmp.command("run 0 post no")
+        return self
+
     # ------------------------------------------------------------------ set-up
     def _setup(self, packing: Packing, timestep_factor: float) -> None:
         L = self.lmp
@@ -104,10 +133,23 @@ class Engine:
         if L.get_natoms() != self.n:
             raise DEMError(f"LAMMPS created {L.get_natoms()} of {self.n} atoms")
         self._set_per_atom_radius(packing.radii)
+        r_min = float(packing.radii.min())
+        m_min = self.density * 4.0 / 3.0 * math.pi * r_min**3
+        # the stiffest particle-particle spring on a smallest mass (wall groups may be up to
+        # sqrt(10^(1/wall_types)) stiffer; factor 0.3 leaves a margin of ~5 to the critical step)
+        dt = timestep_factor * math.sqrt(m_min / (2 * self.mat.young_modulus * r_min))
+        self._configure(skin=0.2 * r_min, dt=dt, fresh=True)
+
+    def _configure(self, *, skin: float, dt: float, fresh: bool) -> None:
+        """Everything a restart file does not hold: pair coefficients (and the pair style when
+        ``fresh``), neighbour settings, integrator, damping, wall groups, computes, time step and
+        walls; ends with a set-up run (forces and wall contacts of the current state)."""
+        L = self.lmp
+        self.skin = float(skin)
         L.commands_list([
-            "pair_style granular",
+            *(["pair_style granular"] if fresh else []),
             *self._pair_coeffs(),
-            f"neighbor {0.2 * packing.radii.min():.6g} bin",
+            f"neighbor {skin:.17g} bin",
             "neigh_modify delay 0 every 1 check yes",
             "fix integrate all nve/sphere",
         ])
@@ -123,7 +165,7 @@ class Engine:
             L.command(f"fix cundall all damping/cundall {self.mat.cundall_damping:g} {self.mat.cundall_damping:g}")
         self.n_wall = self.mat.wall_types
         per = self.n_types // self.n_wall
-        for g in range(self.n_wall):
+        for g in range(self.n_wall):  # (a restart file holds the groups; re-defining them adds nothing)
             L.command(f"group wg{g + 1} type {g * per + 1}:{(g + 1) * per}")
         L.commands_list([
             "compute cpl all pair/local dist force fx fy fz p1 p2 p3 cutoff radius",
@@ -131,12 +173,8 @@ class Engine:
             "compute ke all ke",
             "thermo_style custom step atoms ke",
         ])
-        r_min = float(packing.radii.min())
-        m_min = self.density * 4.0 / 3.0 * math.pi * r_min**3
-        # the stiffest particle-particle spring on a smallest mass (wall groups may be up to
-        # sqrt(10^(1/wall_types)) stiffer; factor 0.3 leaves a margin of ~5 to the critical step)
-        self.dt = timestep_factor * math.sqrt(m_min / (2 * self.mat.young_modulus * r_min))
-        L.command(f"timestep {self.dt:.10g}")
+        self.dt = float(dt)
+        L.command(f"timestep {self.dt:.17g}")
         self._wall_fixes: list[tuple[str, int]] = []
         self._define_walls()
         self._place_walls()

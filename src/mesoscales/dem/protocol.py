@@ -6,8 +6,11 @@ logged along every stage: inertial number, kinetic/elastic energy ratio and unba
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import math
+import os
 import time as _time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -19,7 +22,7 @@ from ..generate import cloud, core_void_ratio, radii_uniform, uniformity_coeffic
 from ..io import Packing
 from ..snapshots import Contacts, snapshot_dataset
 from .contact import normal_stiffness
-from .engine import DEMError, Engine
+from .engine import DEMError, Engine, WallState
 
 log = logging.getLogger("mesoscales.dem")
 
@@ -348,40 +351,120 @@ def consolidate(eng: Engine, cfg: Config) -> Measure:
         k += 1
 
 
+CHECKPOINT = "checkpoint.json"
+
+
+def _identity(packing: Packing, cfg: Config, friction: float | None, edges: np.ndarray | None) -> str:
+    """Hash of what a triaxial test depends on: the input packing, the config and the options."""
+    h = hashlib.sha256()
+    for a in (packing.positions, packing.radii, packing.box):
+        h.update(np.ascontiguousarray(a, float).tobytes())
+    h.update(cfg.to_json().encode())
+    h.update(repr((friction, None if edges is None else np.asarray(edges, float).tolist())).encode())
+    return h.hexdigest()
+
+
+def _write_json_atomic(path: str, data: dict) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as fh:
+        json.dump(data, fh)
+    os.replace(tmp, path)
+
+
+def _load_checkpoint(restart_dir: str | None, ident: str) -> dict | None:
+    """The checkpoint of an interrupted test with the same identity, if its files are all there."""
+    if restart_dir is None:
+        return None
+    p = os.path.join(restart_dir, CHECKPOINT)
+    try:
+        with open(p) as fh:
+            ck = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    if ck.get("identity") != ident:
+        return None
+    files = [ck["restart"]] + [os.path.join(restart_dir, f) for f in ck["snapshot_files"]]
+    return ck if all(os.path.exists(f) for f in files) else None
+
+
+def _engine_from_checkpoint(ck: dict, cfg: Config) -> Engine:
+    return Engine.from_restart(ck["restart"], cfg.material, cfg.sample.density, edges=np.array(ck["edges"]),
+                               walls=WallState(np.array(ck["walls_lo"]), np.array(ck["walls_hi"])),
+                               friction=ck["friction"], scale=ck["scale"], dt=ck["dt"], skin=ck["skin"],
+                               time=ck["time"], steps=ck["steps"])
+
+
+def clear_checkpoint(restart_dir: str) -> None:
+    """Forget an interrupted test (its restart files stay)."""
+    p = os.path.join(restart_dir, CHECKPOINT)
+    if os.path.exists(p):
+        os.unlink(p)
+    for f in os.listdir(restart_dir) if os.path.isdir(restart_dir) else []:
+        if f.startswith("snapshot_") and f.endswith(".nc"):
+            os.unlink(os.path.join(restart_dir, f))
+
+
 def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, edges: np.ndarray | None = None,
              progress: Callable[[float], None] | None = None, restart_dir: str | None = None) -> TriaxialResult:
     """Consolidate ``packing`` isotropically, then shear it (drained triaxial along z).
 
     Returns the snapshots (every ``triaxial.snapshot_every`` of |eps_zz|, 0 included) and the
     macroscopic records (every ``triaxial.log_every``).
+
+    With ``restart_dir``, a LAMMPS restart file and a checkpoint of the Python state (records,
+    servo, snapshots so far) are written at every snapshot, and a test of the same packing and
+    config that was interrupted resumes from its last checkpoint (positions, velocities, spins,
+    contact history, wall positions and servo state). Every run continues from its own restart
+    file at each checkpoint, so an interrupted and resumed test is identical to an uninterrupted
+    one (without ``restart_dir`` the run never stops, and differs from both at roundoff level,
+    which a small sample amplifies chaotically).
     """
+    import xarray as xr
+
     tc = cfg.triaxial
     t_start = _time.perf_counter()
     mu = math.tan(math.radians(cfg.material.friction_deg)) if friction is None else friction
-    eng = Engine(packing, cfg.material, cfg.sample.density, timestep_factor=tc.timestep_factor, edges=edges, friction=mu)
+    ident = _identity(packing, cfg, friction, edges)
+    ck = _load_checkpoint(restart_dir, ident)
+    if ck is None:
+        eng = Engine(packing, cfg.material, cfg.sample.density, timestep_factor=tc.timestep_factor, edges=edges, friction=mu)
+    else:
+        log.info("triaxial: resuming from %s", ck["restart"])
+        eng = _engine_from_checkpoint(ck, cfg)
     try:
-        m = consolidate(eng, cfg)
-        e_cons = m.void_ratio
-        L0 = eng.walls.lengths.copy()
-        t0 = eng.time
-        d_mean = 2 * float(eng.radii().mean())
-        rho = cfg.sample.density
-        recs: dict[str, list[float]] = {k: [] for k in (
-            "axial_strain", "time", "stress_xx", "stress_yy", "stress_zz", "mean_stress", "deviatoric_stress",
-            "strain_xx", "strain_yy", "strain_zz", "volumetric_strain", "void_ratio", "coordination_number",
-            "mechanical_coordination_number", "inertial_number", "kinetic_elastic_ratio", "unbalanced_force_ratio",
-            "lateral_stress_error")}
-        snaps = []
         n_snap = int(round(tc.strain / tc.snapshot_every))
         snap_targets = [round(k * tc.snapshot_every, 10) for k in range(n_snap + 1)]
         n_log = int(round(tc.strain / tc.log_every))
         log_targets = [k * tc.log_every for k in range(n_log + 1)]
-        vz = tc.strain_rate * L0[2] / 2  # each z wall moves inwards at this speed
-        next_snap = 0
-        next_log = 0
         M = tc.chunk_steps
         servo = WallServo((0, 1), np.full(3, tc.confining), gain=tc.servo_gain, max_rate=tc.max_wall_rate,
                           integral_chunks=tc.servo_integral_chunks)
+        if ck is None:
+            m = consolidate(eng, cfg)
+            e_cons = m.void_ratio
+            L0 = eng.walls.lengths.copy()
+            t0 = eng.time
+            recs: dict[str, list[float]] = {k: [] for k in (
+                "axial_strain", "time", "stress_xx", "stress_yy", "stress_zz", "mean_stress", "deviatoric_stress",
+                "strain_xx", "strain_yy", "strain_zz", "volumetric_strain", "void_ratio", "coordination_number",
+                "mechanical_coordination_number", "inertial_number", "kinetic_elastic_ratio", "unbalanced_force_ratio",
+                "lateral_stress_error")}
+            snaps = []
+            snap_files: list[str] = []
+            next_snap = 0
+            next_log = 0
+            wall_before = 0.0
+        else:
+            e_cons, L0, t0 = ck["consolidated_void_ratio"], np.array(ck["L0"]), ck["t0"]
+            recs = ck["records"]
+            snap_files = list(ck["snapshot_files"])
+            snaps = [xr.load_dataset(os.path.join(restart_dir, f)) for f in snap_files]
+            next_snap, next_log = ck["next_snap"], ck["next_log"]
+            servo.v_int = np.array(ck["v_int"])
+            wall_before = ck["wall_time"]
+        d_mean = 2 * float(eng.radii().mean())
+        rho = cfg.sample.density
+        vz = tc.strain_rate * L0[2] / 2  # each z wall moves inwards at this speed
         while True:
             eps_z = (L0[2] - eng.walls.lengths[2]) / L0[2]
             at_log = next_log < len(log_targets) and eps_z >= log_targets[next_log] - 1e-12
@@ -413,9 +496,31 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                         particle_id=np.arange(1, eng.n + 1), wall_position=eng.walls.as_vector(), wall_force=F,
                         contacts=m.contacts, strain=snap_targets[next_snap], axial_strain=eps_z, time=eng.time - t0,
                         box_void_ratio=m.void_ratio, core_void_ratio=core_void_ratio(pk.positions, pk.radii, pk.box)))
+                    restart = None
                     if restart_dir is not None:
-                        eng.write_restart(f"{restart_dir}/strain_{snap_targets[next_snap]:.4f}.restart")
+                        restart = f"{restart_dir}/strain_{snap_targets[next_snap]:.4f}.restart"
+                        eng.write_restart(restart)
                     next_snap += 1
+                    if restart is not None and next_snap < len(snap_targets):
+                        name = f"snapshot_{next_snap - 1:03d}.nc"
+                        tmp = os.path.join(restart_dir, f".{name}.tmp{os.getpid()}")
+                        snaps[-1].to_netcdf(tmp)
+                        os.replace(tmp, os.path.join(restart_dir, name))
+                        snap_files.append(name)
+                        ck = {
+                            "identity": ident, "restart": restart, "snapshot_files": snap_files, "records": recs,
+                            "next_snap": next_snap, "next_log": next_log, "L0": L0.tolist(), "t0": t0,
+                            "consolidated_void_ratio": e_cons, "v_int": servo.v_int.tolist(), "edges": eng.edges.tolist(),
+                            "walls_lo": eng.walls.lo.tolist(), "walls_hi": eng.walls.hi.tolist(), "friction": eng.friction,
+                            "scale": eng.scale, "dt": eng.dt, "skin": eng.skin, "time": eng.time, "steps": eng.steps,
+                            "wall_time": wall_before + _time.perf_counter() - t_start}
+                        _write_json_atomic(os.path.join(restart_dir, CHECKPOINT), ck)
+                        # carry on from the restart file, exactly as a resumed run would: the
+                        # restart stores full-step velocities, so the first step's damping forces
+                        # differ from those of a run that never stopped; re-reading it here makes
+                        # an interrupted-and-resumed test identical to an uninterrupted one
+                        eng.close()
+                        eng = _engine_from_checkpoint(ck, cfg)
                     if progress:
                         progress(eps_z)
             if next_snap >= len(snap_targets):
@@ -429,6 +534,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
             eng.set_walls(lo_new, hi_new)
             eng.run(steps)
         rec = {k: np.asarray(v) for k, v in recs.items()}
-        return TriaxialResult(snaps, rec, e_cons, _time.perf_counter() - t_start, eng.steps)
+        res = TriaxialResult(snaps, rec, e_cons, wall_before + _time.perf_counter() - t_start, eng.steps)
+        return res
     finally:
         eng.close()

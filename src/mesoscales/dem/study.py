@@ -25,7 +25,7 @@ from ..config import Config
 from ..io import Packing, provenance, read_packing_text, write_dataset, write_packing_text
 from ..snapshots import concat_strains
 from . import _lammps
-from .protocol import prepare, triaxial
+from .protocol import clear_checkpoint, prepare, triaxial
 
 log = logging.getLogger("mesoscales.dem")
 
@@ -95,6 +95,9 @@ def run_triaxial(packing: Packing, cfg: Config, out: str | Path, name: str, *,
         return snap_p, macro_p
     rdir = out / "restart" / name
     rdir.mkdir(parents=True, exist_ok=True)
+    if force:
+        clear_checkpoint(str(rdir))
+    # a test of the same packing and config killed mid-way resumes from its last checkpoint
     res = triaxial(packing, cfg, progress=progress, restart_dir=str(rdir))
     attrs = _attrs(cfg, sample_name=name, consolidated_void_ratio=res.consolidated_void_ratio,
                    dem_wall_time_s=res.wall_time, dem_steps=res.steps)
@@ -109,6 +112,7 @@ def run_triaxial(packing: Packing, cfg: Config, out: str | Path, name: str, *,
     macro = xr.Dataset({k: (("sample", "record"), v[None]) for k, v in rec.items()},
                        coords={"sample": [name], "record": np.arange(n)}, attrs=dict(attrs, product="macro"))
     write_dataset(macro, macro_p)
+    clear_checkpoint(str(rdir))
     return snap_p, macro_p
 
 
