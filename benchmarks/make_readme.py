@@ -25,9 +25,44 @@ if (res / "analysis.json").exists():
               f"| flow + paths (61 radii) | {a['flow_paths']['time_s']:.2f} | {a['flow_paths']['target_s']} | solver: {a['flow_paths']['solver']} |", ""]
 if (res / "autocorr_voxel.json").exists():
     v = json.loads((res / "autocorr_voxel.json").read_text())
-    lines += [f"## Autocorrelation voxel convergence (`autocorr_voxel.py`, N = {v['n_particles']}, {v['sample']})", "",
-              "| voxel / r_min | time [s] | max rel. change of L' vs finest |", "|---|---|---|"]
-    lines += [f"| {r['voxel_over_rmin']} | {r['time_s']:.2f} | {100 * r['max_rel_diff_vs_finest']:.2f} % |" for r in v["rows"]]
-    lines += ["", "![voxel convergence](results/autocorr_voxel.png)", ""]
+    lines += [f"## Autocorrelation sampling convergence (`autocorr_voxel.py`, N = {v['n_particles']}, {v['sample']})", "",
+              f"Default: voxel {v['default']['voxel_over_rmin']:.2f} r_min, lines {v['default']['line_spacing_over_rmean']:.2f} r_mean apart.", ""]
+    for key in ("voxel_sweep", "line_sweep"):
+        sw = v[key]
+        lines += [f"| {sw['knob']} | time [s] | max rel. change of L' vs finest |", "|---|---|---|"]
+        lines += [f"| {r['value']} | {r['time_s']:.2f} | {100 * r['max_rel_diff_vs_finest']:.2f} % |" for r in sw["rows"]]
+        lines.append("")
+    lines += ["![sampling convergence](results/autocorr_voxel.png)", ""]
+if (res / "speed_accuracy_dem.json").exists():
+    d = json.loads((res / "speed_accuracy_dem.json").read_text())
+    lines += [f"## DEM speed vs accuracy (`speed_accuracy.py dem`, N = {d['n_particles']}, {d['sample']}, to {100 * d['strain']:g} %)", "",
+              f"Reference: {d['reference']['label']}, {d['reference']['time_s']:.0f} s. Error: {d['error_measure']}.", "",
+              "| run | time [s] | max q error | rms q error | mean q (2-10 %) [kPa] | mean unbalanced force ratio |",
+              "|---|---|---|---|---|---|"]
+    rows = [d["reference"]] + d["rows"]
+    lines += [f"| {r['label']} | {r['time_s']:.1f} | {100 * r.get('max_error', 0):.1f} % | {100 * r.get('rms_error', 0):.1f} % | "
+              f"{r.get('q_mean_2_10', float('nan')) / 1e3:.0f} | {r.get('mean_unbalanced_force_ratio', float('nan')):.3f} |" for r in rows]
+    lines += ["", "![DEM knobs](results/speed_accuracy_dem.png)", ""]
+if (res / "speed_accuracy_analysis.json").exists():
+    d = json.loads((res / "speed_accuracy_analysis.json").read_text())
+    lines += [f"## Analysis knobs (`speed_accuracy.py analysis`, N = {d['n_particles']}, {d['sample']} at {d['strain']:g})", "",
+              "| network core fraction | core pores | mean pore radius / r_mean | mean constriction radius / r_mean | network [s] |",
+              "|---|---|---|---|---|"]
+    lines += [f"| {r['core']} | {r['n_core_pores']} | {r['pore_mean']:.3f} | {r['constriction_mean']:.3f} | {r['network_s']:.2f} |"
+              for r in d["core"]]
+    lines += ["", "| conductance | path rule | flow + paths [s] | permeability [m2] | max rel. change of D-bar vs pfv/default (D-bar > 0.5 r_mean) |",
+              "|---|---|---|---|---|"]
+    lines += [f"| {r['conductance']} | {r['rule']} | {r['flow_s'] + r['paths_s']:.2f} | {r['permeability']:.3g} | "
+              f"{100 * r['D_bar_max_rel_diff_vs_pfv_default']:.0f} % |" for r in d["models"]]
+    lines += ["", "![analysis knobs](results/speed_accuracy_analysis.png)", ""]
+if (res / "speed_accuracy_size.json").exists():
+    rows = json.loads((res / "speed_accuracy_size.json").read_text())
+    lines += ["## Particle count vs result (`speed_accuracy.py size`)", "",
+              "| N | sample | chained fraction 0 % | pore mode | constriction mode | L'_z chained 0 % | max D-bar |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        for s_, v in r["summary"].items():
+            lines.append(f"| {r['n_particles']} | {s_} | {100 * v['chained_fraction_start']:.1f} % | {v['pore_mode']:.2f} | "
+                         f"{v['constriction_mode']:.2f} | {v['L_prime_chained_start'][2]:.2f} | {v['max_mean_travel_start']:.1f} |")
+    lines += ["", "![particle count](results/speed_accuracy_size.png)", ""]
 (here / "README.md").write_text("\n".join(lines) + "\n")
 print((here / "README.md").read_text())

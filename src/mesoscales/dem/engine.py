@@ -21,6 +21,9 @@ from . import _lammps
 from .contact import assign_types, bin_edges, normal_stiffness, pair_coeff_commands, representative_radii
 
 
+_FLAKY_RESTART = ("box size << cutoff", "Too many neighbor bins")
+
+
 class DEMError(RuntimeError):
     """The DEM failed (lost particles, servo instability, unreachable target)."""
 
@@ -83,15 +86,36 @@ class Engine:
 
     @classmethod
     def from_restart(cls, path: str, material: MaterialConfig, density: float, *, edges: np.ndarray, walls: WallState,
-                     friction: float, scale: float, dt: float, skin: float, time: float = 0.0, steps: int = 0) -> "Engine":
+                     friction: float, scale: float, dt: float, skin: float, wall_init: np.ndarray | None = None,
+                     time: float = 0.0, steps: int = 0) -> "Engine":
         """An engine continuing from a LAMMPS restart file written by :meth:`write_restart`.
 
         The restart holds the atoms (positions, velocities, spins, radii, masses, types), the
         groups, the pair style with its coefficients and its contact history; the rest (walls
         at ``walls``, time step ``dt``, neighbour skin, fixes, computes) is set up as in a new
-        engine, from the state the caller saved with the restart file.
+        engine, from the state the caller saved with the restart file. ``wall_init`` must be the
+        wall planes' reference positions of the engine that wrote the file (its ``wall_init``):
+        the restart carries each wall region's last displacement, from which LAMMPS takes the
+        wall velocity of the first step, so the regions must be displaced in the same frame.
+
+        About 1 set-up in 100 from a restart file fails in LAMMPS 2024.8.29 with a corrupt
+        neighbour cutoff ("box size << cutoff" or "Too many neighbor bins"; the same file reads
+        fine the next time): such a set-up is retried in a fresh instance, up to 5 times.
         """
+        for attempt in range(5):
+            try:
+                return cls._from_restart(path, material, density, edges=edges, walls=walls, friction=friction,
+                                         scale=scale, dt=dt, skin=skin, wall_init=wall_init, time=time, steps=steps)
+            except Exception as exc:  # LAMMPS raises a bare Exception
+                if not any(m in str(exc) for m in _FLAKY_RESTART) or attempt == 4:
+                    raise
+        raise AssertionError("unreachable")
+
+    @classmethod
+    def _from_restart(cls, path, material, density, *, edges, walls, friction, scale, dt, skin, wall_init, time,
+                      steps) -> "Engine":
         self = cls.__new__(cls)
+        self._wall_init = None if wall_init is None else np.asarray(wall_init, float).copy()
         self.mat = material
         self.density = float(density)
         self.lmp = _lammps.open_lammps()
@@ -104,10 +128,17 @@ class Engine:
         self.walls = WallState(np.asarray(walls.lo, float).copy(), np.asarray(walls.hi, float).copy())
         self.time = float(time)
         self.steps = int(steps)
-        self.lmp.commands_list(["atom_modify map array", f"read_restart {path}", "comm_modify vel yes"])
-        self.n = int(self.lmp.get_natoms())
-        self._configure(skin=skin, dt=dt, fresh=False)
-        self.lmp.command("run 0 post no")
+        try:
+            # step counter back to 0 (time kept): at step > 0 a new moving region takes its first
+            # velocity from a stale previous displacement, which gave the walls a spurious
+            # speed of ~100 m/s (and ~1e4 N damping forces) in the first step after a restart
+            self.lmp.commands_list(["atom_modify map array", f"read_restart {path}", "comm_modify vel yes"])
+            self.lmp.command(f"reset_timestep 0 time {float(self.lmp.get_thermo('time')):.17g}")
+            self.n = int(self.lmp.get_natoms())
+            self._configure(skin=skin, dt=dt, fresh=False)
+        except Exception:
+            self.close()
+            raise
         return self
 
     # ------------------------------------------------------------------ set-up
@@ -146,9 +177,12 @@ class Engine:
         walls; ends with a set-up run (forces and wall contacts of the current state)."""
         L = self.lmp
         self.skin = float(skin)
+        # after read_restart the pair style (and its contact history) comes from the restart;
+        # re-issuing pair_style there breaks the walls' first forces, so only the coefficients
+        # are re-issued (the same text as the run that wrote the file)
+        pair = (["pair_style granular"] if fresh else []) + self._pair_coeffs()
         L.commands_list([
-            *(["pair_style granular"] if fresh else []),
-            *self._pair_coeffs(),
+            *pair,
             f"neighbor {skin:.17g} bin",
             "neigh_modify delay 0 every 1 check yes",
             "fix integrate all nve/sphere",
@@ -208,11 +242,13 @@ class Engine:
         p0, u, t0 internal variables set from Python before each chunk (continuous motion, no
         fix re-creation: re-creating ``fix wall/gran ... contacts`` leaks memory in LAMMPS)."""
         L = self.lmp
-        self._wall_init = self.walls.as_vector()
+        if getattr(self, "_wall_init", None) is None:
+            self._wall_init = self.walls.as_vector()
+        cur = self.walls.as_vector()  # = the reference positions, except when resuming from a restart
         L.command("variable wt0 internal 0.0")
         for f, name in enumerate(("xlo", "xhi", "ylo", "yhi", "zlo", "zhi")):
             a, side = divmod(f, 2)
-            L.commands_list([f"variable p0_{name} internal {self._wall_init[f]:.17g}", f"variable u_{name} internal 0.0",
+            L.commands_list([f"variable p0_{name} internal {cur[f]:.17g}", f"variable u_{name} internal 0.0",
                              f"variable D_{name} equal v_p0_{name}+v_u_{name}*(time-v_wt0)-{self._wall_init[f]:.17g}"])
             L.command(wall_region_command(f, self._wall_init[f], f"D_{name}"))
 

@@ -391,7 +391,7 @@ def _engine_from_checkpoint(ck: dict, cfg: Config) -> Engine:
     return Engine.from_restart(ck["restart"], cfg.material, cfg.sample.density, edges=np.array(ck["edges"]),
                                walls=WallState(np.array(ck["walls_lo"]), np.array(ck["walls_hi"])),
                                friction=ck["friction"], scale=ck["scale"], dt=ck["dt"], skin=ck["skin"],
-                               time=ck["time"], steps=ck["steps"])
+                               wall_init=np.array(ck["wall_init"]), time=ck["time"], steps=ck["steps"])
 
 
 def clear_checkpoint(restart_dir: str) -> None:
@@ -511,7 +511,8 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                             "identity": ident, "restart": restart, "snapshot_files": snap_files, "records": recs,
                             "next_snap": next_snap, "next_log": next_log, "L0": L0.tolist(), "t0": t0,
                             "consolidated_void_ratio": e_cons, "v_int": servo.v_int.tolist(), "edges": eng.edges.tolist(),
-                            "walls_lo": eng.walls.lo.tolist(), "walls_hi": eng.walls.hi.tolist(), "friction": eng.friction,
+                            "walls_lo": eng.walls.lo.tolist(), "walls_hi": eng.walls.hi.tolist(),
+                            "wall_init": eng._wall_init.tolist(), "friction": eng.friction,
                             "scale": eng.scale, "dt": eng.dt, "skin": eng.skin, "time": eng.time, "steps": eng.steps,
                             "wall_time": wall_before + _time.perf_counter() - t_start}
                         _write_json_atomic(os.path.join(restart_dir, CHECKPOINT), ck)

@@ -124,8 +124,8 @@ def _eta_printer(name: str, target: float, progress: Callable[[str], None]) -> C
 
     def report(eps: float) -> None:
         el = time.perf_counter() - t0
-        eta = el * (target - eps) / eps if eps > 1e-9 else float("nan")
-        progress(f"triaxial {name}: {100 * eps:5.1f} % of {100 * target:g} %, {el:6.0f} s elapsed, ETA {eta:6.0f} s")
+        eta = f"{el * max(target - eps, 0.0) / eps:6.0f} s" if eps > 1e-9 else "     ?"
+        progress(f"triaxial {name}: {100 * eps:5.1f} % of {100 * target:g} %, {el:6.0f} s elapsed, ETA {eta}")
 
     return report
 
