@@ -10,8 +10,7 @@ skipped, so a killed run started again carries on and ends with the same files.
 With ``--realizations K`` the study is run K times with seeds S, S+1, ... in
 ``DIR/realization_<k>/``; ``mesoscales.open_study(DIR)`` stacks them along ``realization`` and the
 report shows means +- one standard deviation. ``--jobs N`` runs the samples' triaxial tests and
-the per-snapshot analyses in N processes. Under ``mpiexec -n N python workflows/run_all.py``
-LAMMPS runs each DEM step on N ranks instead (keep --jobs 1 then).
+the per-snapshot analyses in N processes (LAMMPS on several MPI ranks is not supported yet).
 """
 from __future__ import annotations
 

@@ -261,7 +261,14 @@ def summary(out: str | Path) -> dict:
             "constriction_mode": float(x[int(np.argmax(pdf.sel(quantity="constriction").values))]),
             "arrest_radius_start": float(m["arrest_radius"].isel(strain=0)) / float(chains["radius"].sel(sample=s).isel(strain=0).mean()),
             "max_mean_travel_start": float(np.nanmax(D)) if np.isfinite(D).any() else float("nan"),
+            "rev_size_chained_start": [float(v) for v in (ac["rev_size"].sel(sample=s, phase="chained").isel(strain=0).values
+                                                          / float(ac.attrs.get("r_mean", 1.0)))],
         }
+        # transport length over detachment length, per particle radius (the paper: up to ~10)
+        Lm = float(np.nanmean(L.isel(strain=0).values))
+        rn = m["radius_normalized"].values
+        res[s]["scale_separation_start"] = {f"{r:.1f}": float(np.interp(r, rn, D) / Lm) if np.isfinite(Lm) else float("nan")
+                                            for r in (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)}
     return res
 
 
@@ -281,7 +288,16 @@ def report(out: str | Path) -> Path:
             f"{', '.join(f'{x:.2f}' for x in v['L_prime_chained_start'])} / {', '.join(f'{x:.2f}' for x in v['L_prime_chained_end'])} | "
             f"{v['pore_mode']:.2f} / {v['constriction_mode']:.2f} | {v['arrest_radius_start']:.2f} | {v['max_mean_travel_start']:.1f} |")
     lines += ["", "Small samples (the `ci` and `quick` presets) are dominated by their wall layers: compare with the paper "
-              "only at paper scale.", ""]
+              "only at paper scale.", "",
+              "## Scale separation: transport length D-bar(r) over detachment length L' (chained, mean of x, y, z), at 0 %", "",
+              "The paper: the transport length is up to about ten times the detachment one.", "",
+              "| sample | " + " | ".join(f"r = {r} r_mean" for r in ("0.0", "0.1", "0.2", "0.3", "0.4", "0.5")) + " | REV box (D^2 = 1e-4), chained [r_mean] |",
+              "|---|---|---|---|---|---|---|---|"]
+    for name, v in s.items():
+        sep = v["scale_separation_start"]
+        lines.append(f"| {name} | " + " | ".join(f"{sep[k]:.1f}" for k in ("0.0", "0.1", "0.2", "0.3", "0.4", "0.5"))
+                     + " | " + " x ".join(f"{x:.0f}" for x in v["rev_size_chained_start"]) + " |")
+    lines.append("")
     if (out / "preparation.nc").exists():
         with xr.open_dataset(out / "preparation.nc") as prep:
             lines += ["## Preparation", "", "| sample | target e | box e reached | core e | friction at target | reached |",
