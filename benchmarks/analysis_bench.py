@@ -8,10 +8,13 @@
 
 The packing is a dense random polydisperse cloud (radii 1:10, overlapping), not a DEM sample: the
 costs scale with the number of tetrahedra and contacts, which are of the same order.
+With ``python benchmarks/analysis_bench.py RESULTS_DIR [SAMPLE]`` the same costs are also measured
+on the first snapshot of a DEM sample (key ``dem_snapshot``).
 Writes benchmarks/results/analysis.json.
 """
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -62,9 +65,43 @@ def main():
     t_f, fl = timed(lambda: flow_dataset(net, pos, r), repeat=1)
     t_p, _ = timed(lambda: paths_dataset(net, fl), repeat=1)
     res["flow_paths"] = {"flow_s": t_f, "paths_s": t_p, "time_s": t_f + t_p, "solver": fl.attrs["solver"], "target_s": 2.0}
+    if len(sys.argv) > 1:
+        res["dem_snapshot"] = real(sys.argv[1], sys.argv[2] if len(sys.argv) > 2 else None)
     out = Path(__file__).parent / "results" / "analysis.json"
     out.write_text(json.dumps(res, indent=1))
     print(json.dumps(res, indent=1))
+
+
+def real(results, sample=None):
+    from mesoscales.autocorr import analyse_phases
+    from mesoscales.chains import chains_dataset
+    from mesoscales.dem.study import open_snapshots
+    from mesoscales.flow import flow_dataset
+    from mesoscales.network import build_network
+    from mesoscales.paths import paths_dataset
+    from mesoscales.snapshots import select
+
+    snaps = open_snapshots(results)
+    sample = sample or str(snaps["sample"].values[0])
+    snap = select(snaps, sample=sample, strain=float(snaps["strain"].values[0]))
+    pos, r = snap["position"].values, snap["radius"].values
+    box = snap["wall_position"].values.reshape(3, 2)
+    X = pos - pos.mean(0)
+    out = {"results": str(results), "sample": sample, "n_particles": int(r.size)}
+    out["qhull_baseline_s"], _ = timed(lambda: ConvexHull(np.c_[X, (X**2).sum(1) - r**2], qhull_options="Qt"))
+    out["network_s"], net = timed(lambda: build_network(pos, r, box=box))
+    out["n_pores"] = int(net.sizes["pore"])
+    t = time.perf_counter()
+    ch = chains_dataset(snaps.sel(sample=[sample]).isel(strain=[0]))
+    out["chains_s"] = time.perf_counter() - t
+    c = ch["chained"].values.reshape(-1)[: r.size].astype(bool)
+    out["autocorr_s"], _ = timed(lambda: analyse_phases(pos, r, box, {"chained": c, "non_chained": ~c}), repeat=2)
+    out["flow_s"], fl = timed(lambda: flow_dataset(net, pos, r))
+    out["flow_solver"] = fl.attrs["solver"]
+    out["paths_s"], _ = timed(lambda: paths_dataset(net, fl))
+    out["flow_paths_s"] = out["flow_s"] + out["paths_s"]
+    print(json.dumps(out, indent=1), flush=True)
+    return out
 
 
 if __name__ == "__main__":

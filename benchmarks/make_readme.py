@@ -23,6 +23,15 @@ if (res / "analysis.json").exists():
               f"| chains ({a['chains']['n_contacts']} contacts) | {a['chains']['time_s']:.3f} | {a['chains']['target_s']} | |",
               f"| autocorrelation, 2 phases x 3 axes | {a['autocorr']['time_s']:.1f} | {a['autocorr']['target_s']} | voxel {a['autocorr']['voxel']:.3g} |",
               f"| flow + paths (61 radii) | {a['flow_paths']['time_s']:.2f} | {a['flow_paths']['target_s']} | solver: {a['flow_paths']['solver']} |", ""]
+    if "dem_snapshot" in a:
+        d = a["dem_snapshot"]
+        lines += [f"On a DEM snapshot ({d['n_particles']} spheres, `{d['results']}`, {d['sample']}, first strain):", "",
+                  "| analysis | time [s] | target [s] |", "|---|---|---|",
+                  f"| network ({d['n_pores']} pores) | {d['network_s']:.2f} | 1.5 (bare qhull {d['qhull_baseline_s']:.2f} s, "
+                  f"ratio {d['network_s'] / d['qhull_baseline_s']:.1f}) |",
+                  f"| chains (one snapshot) | {d['chains_s']:.2f} | 0.5 |",
+                  f"| autocorrelation, 2 phases x 3 axes | {d['autocorr_s']:.2f} | 3 |",
+                  f"| flow ({d['flow_solver']}) + paths | {d['flow_s']:.2f} + {d['paths_s']:.2f} | 2 |", ""]
 if (res / "autocorr_voxel.json").exists():
     v = json.loads((res / "autocorr_voxel.json").read_text())
     lines += [f"## Autocorrelation sampling convergence (`autocorr_voxel.py`, N = {v['n_particles']}, {v['sample']})", "",

@@ -21,9 +21,6 @@ from . import _lammps
 from .contact import assign_types, bin_edges, normal_stiffness, pair_coeff_commands, representative_radii
 
 
-_FLAKY_RESTART = ("box size << cutoff", "Too many neighbor bins")
-
-
 class DEMError(RuntimeError):
     """The DEM failed (lost particles, servo instability, unreachable target)."""
 
@@ -97,19 +94,9 @@ class Engine:
         wall planes' reference positions of the engine that wrote the file (its ``wall_init``):
         the restart carries each wall region's last displacement, from which LAMMPS takes the
         wall velocity of the first step, so the regions must be displaced in the same frame.
-
-        About 1 set-up in 100 from a restart file fails in LAMMPS 2024.8.29 with a corrupt
-        neighbour cutoff ("box size << cutoff" or "Too many neighbor bins"; the same file reads
-        fine the next time): such a set-up is retried in a fresh instance, up to 5 times.
         """
-        for attempt in range(5):
-            try:
-                return cls._from_restart(path, material, density, edges=edges, walls=walls, friction=friction,
-                                         scale=scale, dt=dt, skin=skin, wall_init=wall_init, time=time, steps=steps)
-            except Exception as exc:  # LAMMPS raises a bare Exception
-                if not any(m in str(exc) for m in _FLAKY_RESTART) or attempt == 4:
-                    raise
-        raise AssertionError("unreachable")
+        return cls._from_restart(path, material, density, edges=edges, walls=walls, friction=friction,
+                                 scale=scale, dt=dt, skin=skin, wall_init=wall_init, time=time, steps=steps)
 
     @classmethod
     def _from_restart(cls, path, material, density, *, edges, walls, friction, scale, dt, skin, wall_init, time,
@@ -177,10 +164,12 @@ class Engine:
         walls; ends with a set-up run (forces and wall contacts of the current state)."""
         L = self.lmp
         self.skin = float(skin)
-        # after read_restart the pair style (and its contact history) comes from the restart;
-        # re-issuing pair_style there breaks the walls' first forces, so only the coefficients
-        # are re-issued (the same text as the run that wrote the file)
-        pair = (["pair_style granular"] if fresh else []) + self._pair_coeffs()
+        # after read_restart too: re-defining pair granular (same style) keeps its contact history
+        # (tangential springs come back exactly) and recomputes its cutoffs; with the restart's
+        # own pair state, about 1 set-up in 100 got a corrupt neighbour cutoff in LAMMPS
+        # 2024.8.29 ("box size << cutoff", "Too many neighbor bins") and the others a
+        # process-dependent one, which changed the neighbour lists' order and so the results
+        pair = ["pair_style granular", *self._pair_coeffs()]
         L.commands_list([
             *pair,
             f"neighbor {skin:.17g} bin",
