@@ -23,12 +23,15 @@ def macro(ci_study):
 
 def test_products_validate_and_carry_provenance(ci_study):
     out, cfg = ci_study
-    for f in sorted(out.glob("*.nc")):
+    dem = [f for f in sorted(out.glob("*.nc")) if f.name.split("_")[0] in ("preparation.nc", "snapshots", "macro")]
+    assert len(dem) == 7
+    for f in dem:  # (the analyses of test_study may share this directory)
         with xr.open_dataset(f) as ds:
             schema.validate(ds)
             assert json.loads(ds.attrs["config"]) == json.loads(cfg.to_json())
             assert ds.attrs["lammps_version"].startswith("2024")
     assert len(list((out / "restart").glob("*/*.restart"))) == 3 * (round(cfg.triaxial.strain / cfg.triaxial.snapshot_every) + 1)
+    assert not list((out / "restart").glob("*/checkpoint.json"))  # finished tests forget their checkpoints
 
 
 def test_target_void_ratios_reached(ci_study):
