@@ -79,6 +79,7 @@ class Engine:
         self.walls = WallState(packing.box[:, 0].astype(float).copy(), packing.box[:, 1].astype(float).copy())
         self.time = 0.0
         self.steps = 0
+        self._wall_init = None  # wall reference positions, set by _define_walls
         self._setup(packing, timestep_factor)
 
     @classmethod
@@ -231,7 +232,7 @@ class Engine:
         p0, u, t0 internal variables set from Python before each chunk (continuous motion, no
         fix re-creation: re-creating ``fix wall/gran ... contacts`` leaks memory in LAMMPS)."""
         L = self.lmp
-        if getattr(self, "_wall_init", None) is None:
+        if self._wall_init is None:
             self._wall_init = self.walls.as_vector()
         cur = self.walls.as_vector()  # = the reference positions, except when resuming from a restart
         L.command("variable wt0 internal 0.0")

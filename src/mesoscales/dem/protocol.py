@@ -535,7 +535,6 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
             eng.set_walls(lo_new, hi_new)
             eng.run(steps)
         rec = {k: np.asarray(v) for k, v in recs.items()}
-        res = TriaxialResult(snaps, rec, e_cons, wall_before + _time.perf_counter() - t_start, eng.steps)
-        return res
+        return TriaxialResult(snaps, rec, e_cons, wall_before + _time.perf_counter() - t_start, eng.steps)
     finally:
         eng.close()
