@@ -29,6 +29,9 @@ schema.register("flow", {
 })
 
 
+SOLVERS = ("auto", "cholmod", "superlu", "direct", "cg")
+
+
 class FlowError(ValueError):
     """The network cannot carry the flow problem."""
 
@@ -59,12 +62,26 @@ def boundary_pores(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, ax
 
 
 def solve_network(n: int, i: np.ndarray, j: np.ndarray, g: np.ndarray, fixed: np.ndarray, values: np.ndarray, *,
-                  rtol: float = 1e-12, direct: bool = False) -> np.ndarray:
+                  rtol: float = 1e-12, method: str = "cholmod") -> tuple[np.ndarray, str]:
     """Pressures of a conductance network with Dirichlet pores ``fixed`` at ``values``.
 
-    Every cluster must hold at least one fixed pore (checked by the caller). Solved by
-    Jacobi-preconditioned CG on the interior pores (symmetric positive definite), with a direct
-    solve as fallback if CG does not reach ``rtol``.
+    Every cluster must hold at least one fixed pore (checked by the caller); the interior system
+    is then symmetric positive definite.
+
+    Parameters
+    ----------
+    method : {"cholmod", "superlu", "cg"}
+        ``cholmod``: sparse Cholesky (CHOLMOD through cholespy, fill-reducing ordering), falling
+        back to SuperLU if the factorisation finds the matrix not positive definite (round-off
+        with extreme conductance contrasts). ``superlu``: scipy's LU. ``cg``:
+        Jacobi-preconditioned CG to ``rtol``, with SuperLU as fallback if it does not converge.
+
+    Returns
+    -------
+    p : ndarray of shape (n,)
+        Pressures (NaN on pores without any conducting link).
+    used : str
+        The solver that produced ``p``.
     """
     p = np.full(n, np.nan)
     p[fixed] = values
@@ -75,7 +92,7 @@ def solve_network(n: int, i: np.ndarray, j: np.ndarray, g: np.ndarray, fixed: np
     idx[free] = np.arange(free.sum())
     nf = int(free.sum())
     if nf == 0:
-        return p
+        return p, "none (no free pore)"
     ff = free[i] & free[j]
     A = sp.coo_matrix((np.r_[-g[ff], -g[ff], diag[free]],
                        (np.r_[idx[i[ff]], idx[j[ff]], np.arange(nf)], np.r_[idx[j[ff]], idx[i[ff]], np.arange(nf)])),
@@ -85,20 +102,42 @@ def solve_network(n: int, i: np.ndarray, j: np.ndarray, g: np.ndarray, fixed: np
     np.add.at(b, idx[i[fi]], g[fi] * p[j[fi]])
     fj = free[j] & ~free[i]
     np.add.at(b, idx[j[fj]], g[fj] * p[i[fj]])
-    d = A.diagonal()
-    M = sp.diags(1.0 / d)
-    if direct:
+    if method == "cholmod":
+        try:
+            p[free] = _cholmod_solve(A, b)
+            return p, "cholmod (cholespy)"
+        except ValueError:  # not positive definite in floating point
+            p[free] = spla.spsolve(A.tocsc(), b)
+            return p, "superlu (after cholmod failed)"
+    if method == "superlu":
         p[free] = spla.spsolve(A.tocsc(), b)
-        return p
+        return p, "superlu"
+    M = sp.diags(1.0 / A.diagonal())
     x0 = np.full(nf, float(np.mean(values)))
     try:
         x, info = spla.cg(A, b, x0=x0, rtol=rtol, atol=0.0, M=M, maxiter=20 * nf)
     except TypeError:  # scipy < 1.12
         x, info = spla.cg(A, b, x0=x0, tol=rtol, M=M, maxiter=20 * nf)
+    used = "cg-jacobi"
     if info != 0 or np.linalg.norm(A @ x - b) > 1e3 * rtol * max(np.linalg.norm(b), 1e-300):
         x = spla.spsolve(A.tocsc(), b)
+        used = "superlu (after cg)"
     p[free] = x
-    return p
+    return p, used
+
+
+def _cholmod_solve(A: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
+    """x = A^-1 b for a symmetric positive definite CSR matrix (CHOLMOD's supernodal Cholesky)."""
+    from cholespy import CholeskySolverD, MatrixType
+
+    if A.shape[0] == 1:
+        return b / A.diagonal()
+    A = A.tocsr()
+    solver = CholeskySolverD(A.shape[0], A.indptr.astype(np.int32), A.indices.astype(np.int32),
+                             np.ascontiguousarray(A.data, dtype=np.float64), MatrixType.CSR)
+    x = np.zeros_like(b)
+    solver.solve(np.ascontiguousarray(b, dtype=np.float64), x)
+    return x
 
 
 def _imbalance(p, i, j, g, n, interior) -> float:
@@ -111,8 +150,7 @@ def _imbalance(p, i, j, g, n, interior) -> float:
 
 def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, axis: str = "x", dp: float = 10.0,
                  conductance: str = "pfv", viscosity: float = 1e-3, min_length: float = 0.05,
-                 clamp: tuple[float, float] | None = None, boundary_tol: float = 0.1, solver: str = "auto",
-                 direct_max: int = 150_000) -> xr.Dataset:
+                 clamp: tuple[float, float] | None = None, boundary_tol: float = 0.1, solver: str = "auto") -> xr.Dataset:
     """Solve the flow on a network built by :func:`mesoscales.network.build_network`.
 
     Parameters
@@ -131,19 +169,19 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
         Clamp conductances to [lo, hi] x their median.
     boundary_tol : float
         A pore touches a wall when one of its spheres is within ``boundary_tol`` r_mean of it.
-    solver : {"auto", "direct", "cg"}
-        ``direct``: SuperLU. ``cg``: Jacobi-preconditioned CG, with SuperLU as fallback when the
-        largest interior mass imbalance exceeds 1e-10 of the mean flux. ``auto``: direct up to
-        ``direct_max`` pores, else cg. On DEM networks the conductances span ~8 decades
-        (flat tetrahedra along the walls) and CG misses that bar, so direct is faster up to
-        paper scale.
+    solver : {"auto", "cholmod", "superlu", "direct", "cg"}
+        ``cholmod`` (``auto``): sparse Cholesky (CHOLMOD via cholespy), SuperLU if it finds the
+        matrix not positive definite. ``superlu`` (alias ``direct``): scipy's LU, ~8x slower at
+        paper scale. ``cg``: Jacobi-preconditioned CG, redone with SuperLU when the largest
+        interior mass imbalance exceeds 1e-10 of the mean link flux: on DEM networks the
+        conductances span ~8 decades (flat tetrahedra along the walls) and CG often misses that.
     """
     if axis not in ("x", "y", "z"):
         raise FlowError(f"axis = {axis!r} must be x, y or z")
     if not np.isfinite(dp) or dp <= 0:
         raise FlowError(f"dp = {dp!r} must be a positive pressure difference [Pa]")
-    if solver not in ("auto", "direct", "cg"):
-        raise FlowError(f"solver = {solver!r} must be 'auto', 'direct' or 'cg'")
+    if solver not in SOLVERS:
+        raise FlowError(f"solver = {solver!r} must be one of {', '.join(map(repr, SOLVERS))}")
     if conductance not in ("pfv", "poiseuille"):
         raise FlowError(f"conductance = {conductance!r} must be 'pfv' or 'poiseuille'")
     a = "xyz".index(axis)
@@ -195,12 +233,12 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
     keep_e = ~dropped[i] & ~dropped[j]
     fixed = np.r_[inlet, outlet]
     vals = np.r_[np.full(inlet.size, dp), np.zeros(outlet.size)]
-    direct = solver == "direct" or (solver == "auto" and n <= direct_max)
-    p = solve_network(n, i[keep_e], j[keep_e], g[keep_e], fixed, vals, direct=direct)
-    used = "direct (superlu)" if direct else "cg-jacobi"
-    if not direct and _imbalance(p, i[keep_e], j[keep_e], g[keep_e], n, (bc == 0) & ~dropped) > 1e-10:
-        p = solve_network(n, i[keep_e], j[keep_e], g[keep_e], fixed, vals, direct=True)  # conductance contrasts defeat CG
-        used = "direct (superlu, after cg)"
+    method = {"auto": "cholmod", "direct": "superlu"}.get(solver, solver)
+    ek = (i[keep_e], j[keep_e], g[keep_e])
+    p, used = solve_network(n, *ek, fixed, vals, method=method)
+    if used == "cg-jacobi" and _imbalance(p, *ek, n, (bc == 0) & ~dropped) > 1e-10:
+        p, _ = solve_network(n, *ek, fixed, vals, method="superlu")  # conductance contrasts defeat CG
+        used = "superlu (after cg)"
     p[dropped] = np.nan
     q = np.zeros(cp.shape[0])
     qi = g * (p[i] - p[j])

@@ -112,22 +112,37 @@ def walk(succ: np.ndarray, x: np.ndarray, start: np.ndarray, in_core: np.ndarray
     dict with ``distance``, ``end``, ``steps``, ``percolating`` of shape (n_radius, n_start).
     """
     nr, n = succ.shape
-    self_idx = np.broadcast_to(np.arange(n), (nr, n))
     nxt = np.where(in_core[None, :], succ, -1)  # non-core pores are terminals
-    term = nxt < 0
-    J = np.where(term, self_idx, nxt)
-    D = np.where(term, 0.0, np.linalg.norm(x[J] - x[None, :, :], axis=-1))
-    S = (~term).astype(np.int64)
-    rows = np.arange(nr)[:, None]
+    term = (nxt < 0).ravel()
+    it = np.int32 if nr * n < 2**31 else np.int64  # int32 halves the memory traffic of the gathers
+    cols = np.broadcast_to(np.arange(n, dtype=it), (nr, n)).ravel()
+    base = np.repeat(np.arange(nr, dtype=it) * it(n), n)
+    # J, D, S live on the flat (radius, pore) index; terminals point at themselves
+    J = np.where(term, cols, nxt.ravel().astype(it)) + base
+    D = np.zeros(nr * n)
+    mv = np.flatnonzero(~term)
+    a, b = J[mv] - base[mv], cols[mv]
+    d2 = np.zeros(mv.size)
+    for c in range(3):  # 1-D takes: much faster than fancy indexing of (n, 3) rows
+        xc = np.ascontiguousarray(x[:, c])
+        d2 += (xc.take(a) - xc.take(b)) ** 2
+    D[mv] = np.sqrt(d2)
+    S = (~term).astype(it)
+    act = mv[~term.take(J.take(mv))]  # entries whose pointer is not yet a terminal
     for _ in range(int(np.ceil(np.log2(n + 1))) + 2):
-        JJ = J[rows, J]
-        if np.array_equal(JJ, J):
+        if act.size == 0:
             break
-        D = D + D[rows, J]
-        S = S + S[rows, J]
-        J = JJ
+        Ja = J.take(act)
+        # every right-hand side is gathered before its scatter: a synchronous doubling round
+        D[act] = D.take(act) + D.take(Ja)
+        S[act] = S.take(act) + S.take(Ja)
+        J[act] = J.take(Ja)
+        act = act[~term.take(J.take(act))]
     else:  # pragma: no cover - impossible with strictly decreasing pressure
         raise PathError("paths did not terminate (a cycle in the successor graph)")
+    J = (J - base).reshape(nr, n)
+    D = D.reshape(nr, n)
+    S = S.reshape(nr, n)
     end = J[:, start]
     return {"distance": D[:, start], "end": end, "steps": S[:, start], "percolating": ~in_core[end]}
 
