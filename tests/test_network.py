@@ -1,6 +1,6 @@
 """Pore network: closed forms (regular tetrahedron, three touching circles), fallbacks, closed
 throats, slivers; the pore radius against a brute-force optimiser; the triangulation against the
-empty-orthosphere property checked by brute force."""
+empty-orthosphere property checked by brute force and against CGAL's Regular_triangulation_3."""
 import numpy as np
 import pytest
 from scipy.optimize import minimize
@@ -127,6 +127,34 @@ def test_triangulation_is_regular_empty_orthosphere():
 
     used = np.setdiff1d(np.arange(len(rad)), tri["hidden"])
     assert tri["volume"].sum() == pytest.approx(ConvexHull(pos[used]).volume, rel=1e-9)
+
+
+def test_triangulation_matches_cgal():
+    """Our lifted-hull regular triangulation against CGAL's Regular_triangulation_3 (weights r^2),
+    code we did not write, on 10,000 random spheres whose radii (1:10) hide ~10 % of them: the
+    same tetrahedra (as vertex sets) and the same hidden spheres, exactly."""
+    from CGAL.CGAL_Kernel import Point_3, Weighted_point_3
+    from CGAL.CGAL_Triangulation_3 import Regular_triangulation_3
+
+    rng = np.random.default_rng(1)
+    pos = rng.random((10_000, 3))
+    rad = rng.uniform(0.005, 0.05, 10_000)
+    tri = regular_triangulation(pos, rad)
+    T = Regular_triangulation_3()
+    T.insert([Weighted_point_3(Point_3(*map(float, p)), float(w)) for p, w in zip(pos, rad**2)])
+    index = {tuple(p): k for k, p in enumerate(pos.tolist())}
+
+    def vid(v):
+        q = v.point().point()
+        return index[(q.x(), q.y(), q.z())]
+
+    cgal = {tuple(sorted(vid(c.vertex(k)) for k in range(4))) for c in T.finite_cells()}
+    ours = {tuple(t) for t in np.sort(tri["tets"], 1).tolist()}
+    assert len(ours) == len(tri["tets"]) > 50_000
+    assert ours == cgal
+    cgal_vertices = {vid(v) for v in T.finite_vertices()}
+    assert len(tri["hidden"]) > 500
+    assert set(tri["hidden"].tolist()) == set(range(len(rad))) - cgal_vertices
 
 
 def test_hidden_sphere_reported():

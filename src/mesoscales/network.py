@@ -210,16 +210,6 @@ def barycentric(p: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.concatenate([1 - lam.sum(-1, keepdims=True), lam], axis=-1)
 
 
-def _clearance(p: np.ndarray, r: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """min_i (|x - p_i| - r_i) for candidate points x (m, k, 3), spheres p (m, 4, 3), r (m, 4) -> (m, k)."""
-    out = None
-    for i in range(p.shape[1]):  # a loop over the 4 spheres: reductions over a tiny last axis are slow
-        diff = x - p[:, None, i, :]
-        d = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2 + diff[..., 2] ** 2) - r[:, None, i]
-        out = d if out is None else np.minimum(out, d)
-    return out
-
-
 def _plane_equidistant(o: np.ndarray, e1: np.ndarray, e2: np.ndarray, q: np.ndarray, rq: np.ndarray):
     """Points x = o + s e1 + t e2 with |x - q_k| - rq_k = R for three spheres k (any position).
 
@@ -272,29 +262,6 @@ def constriction_radii(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.nda
     return rad, cen, closed
 
 
-def _edge_equidistant(a: np.ndarray, b: np.ndarray, q: np.ndarray, rq: np.ndarray):
-    """Points x = a + t (b - a) with |x - q0| - r0 = |x - q1| - r1 (two roots). a, b (m, 3); q (m, 2, 3)."""
-    # |x - q0| = |x - q1| + (r0 - r1) = |x - q1| + D; square twice
-    ab = b - a
-    D = rq[:, 0] - rq[:, 1]
-    d0 = a - q[:, 0]
-    d1 = a - q[:, 1]
-    # f_k(t) = |d_k + t ab|^2 = A t^2 + 2 B_k t + C_k
-    A = (ab * ab).sum(-1)
-    B0, B1 = (d0 * ab).sum(-1), (d1 * ab).sum(-1)
-    C0, C1 = (d0 * d0).sum(-1), (d1 * d1).sum(-1)
-    # f0 - f1 - D^2 = 2 D sqrt(f1) -> (2 (B0-B1) t + (C0-C1) - D^2)^2 = 4 D^2 (A t^2 + 2 B1 t + C1)
-    g1 = 2 * (B0 - B1)
-    g0 = C0 - C1 - D * D
-    qa = g1 * g1 - 4 * D * D * A
-    qb = 2 * g1 * g0 - 8 * D * D * B1
-    qc = g0 * g0 - 4 * D * D * C1
-    roots, _ = _smallest_positive_root(qa, qb, qc)
-    with np.errstate(invalid="ignore"):
-        x = a[:, None, :] + roots[..., None] * ab[:, None, :]
-    return x, roots
-
-
 def pore_radius(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Largest sphere centred in each tetrahedron overlapping none of its spheres.
 
@@ -325,54 +292,139 @@ _TRIPLES = tuple(itertools.combinations(range(4), 3))
 _EDGES = tuple(itertools.combinations(range(4), 2))
 
 
-_FT = np.array([(f, t) for f in range(4) for t in range(4)])  # (face, triple) combinations
-_EP = np.array([(e, q) for e in range(6) for q in range(6)])  # (edge, pair) combinations
+_F = np.array(_FACES)  # (4, 3): the vertices of face f (the face opposite vertex f)
+_T = np.array(_TRIPLES)  # (4, 3)
+_E = np.array(_EDGES)  # (6, 2)
+_FTf, _FTt = np.repeat(np.arange(4), 4), np.tile(np.arange(4), 4)  # (face, triple) combinations
+_EPe, _EPq = np.repeat(np.arange(6), 6), np.tile(np.arange(6), 6)  # (edge, pair) combinations
 
 
 def _boundary_max(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """max over the boundary of T of the clearance, from the candidate points of faces and edges
-    (all face/triple and edge/pair combinations solved in two batched calls)."""
+    """max over the boundary of T of the clearance min_k (|x - p_k| - r_k), from its candidate
+    points: on each face, the points equidistant (in clearance) from three of the four spheres
+    (16 face/triple combinations); on each edge, those equidistant from two (36 edge/pair
+    combinations); and the centroid, always admissible. Everything is computed in scalar
+    coordinates: the face frames' plane coordinates and heights of the four vertices, and the
+    edge parameter t with |a + t (b - a) - p_k|^2 = A t^2 + 2 B_k t + C_k.
+    """
     m = p.shape[0]
-    faces = np.array(_FACES)
-    triples = np.array(_TRIPLES)
-    edges = np.array(_EDGES)
-    # faces: plane frames
-    fo = p[:, faces[:, 0]]  # (m, 4, 3)
-    f1 = p[:, faces[:, 1]] - fo
-    f2 = p[:, faces[:, 2]] - fo
-    e1 = f1 / np.linalg.norm(f1, axis=-1, keepdims=True)
+    # ---- faces: frame (o, e1, e2) of each face and every vertex's plane coordinates
+    o = p[:, _F[:, 0]]  # (m, 4, 3)
+    f1 = p[:, _F[:, 1]] - o
+    f2 = p[:, _F[:, 2]] - o
+    l1 = np.sqrt((f1 * f1).sum(-1))  # (m, 4)
+    e1 = f1 / l1[..., None]
     nrm = np.cross(f1, f2)
-    nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+    nrm /= np.sqrt((nrm * nrm).sum(-1))[..., None]
     e2 = np.cross(nrm, e1)
-    F, T = _FT[:, 0], _FT[:, 1]
-    q = p[:, triples[T]]  # (m, 16, 3, 3)
-    rq = r[:, triples[T]]  # (m, 16, 3)
-    xf, _, _, st = _plane_equidistant(fo[:, F].reshape(-1, 3), e1[:, F].reshape(-1, 3), e2[:, F].reshape(-1, 3),
-                                      q.reshape(-1, 3, 3), rq.reshape(-1, 3))
-    # inside the face triangle (o, o + f1, o + f2), from the plane coordinates: f1 = |f1| e1,
-    # f2 = (f2.e1) e1 + (f2.e2) e2, so the barycentric coordinates are triangular
-    l1n = np.linalg.norm(f1, axis=-1)[:, F].reshape(-1, 1)
-    a2 = (f2 * e1).sum(-1)[:, F].reshape(-1, 1)
-    b2 = (f2 * e2).sum(-1)[:, F].reshape(-1, 1)
+    d = p[:, None, :, :] - o[:, :, None, :]  # (m, face, vertex, 3)
+    S = np.einsum("mfkc,mfc->mfk", d, e1)  # plane coordinates of the 4 vertices
+    Tt = np.einsum("mfkc,mfc->mfk", d, e2)
+    H2 = np.maximum((d * d).sum(-1) - S * S - Tt * Tt, 0.0)  # squared heights over the plane
+    NK = S * S + Tt * Tt + H2
+    # the (face, triple) combinations, gathered to (m, 16, 3)
+    tri = _T[_FTt]  # (16, 3)
+    fidx = _FTf[:, None]
+    s_k = S[:, fidx, tri]
+    t_k = Tt[:, fidx, tri]
+    n_k = NK[:, fidx, tri]
+    r_k = r[:, tri]
+    # |x - q_k|^2 = s^2 + t^2 - 2 s s_k - 2 t t_k + n_k = (R + r_k)^2 ; differences k - 0 linear
+    a11 = -2 * (s_k[..., 1] - s_k[..., 0])
+    a12 = -2 * (t_k[..., 1] - t_k[..., 0])
+    a21 = -2 * (s_k[..., 2] - s_k[..., 0])
+    a22 = -2 * (t_k[..., 2] - t_k[..., 0])
+    b1 = r_k[..., 1] ** 2 - r_k[..., 0] ** 2 - (n_k[..., 1] - n_k[..., 0])
+    b2 = r_k[..., 2] ** 2 - r_k[..., 0] ** 2 - (n_k[..., 2] - n_k[..., 0])
+    c1 = 2 * (r_k[..., 1] - r_k[..., 0])
+    c2 = 2 * (r_k[..., 2] - r_k[..., 0])
+    det = a11 * a22 - a12 * a21
+    scale = np.maximum(np.maximum(np.abs(a11), np.abs(a12)), np.maximum(np.abs(a21), np.abs(a22))) ** 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        idet = 1.0 / np.where(np.abs(det) > 1e-12 * np.maximum(scale, 1e-300), det, np.nan)
+    us = (a22 * b1 - a12 * b2) * idet
+    ut = (a11 * b2 - a21 * b1) * idet
+    vs = (a22 * c1 - a12 * c2) * idet
+    vt = (a11 * c2 - a21 * c1) * idet
+    ws = us - s_k[..., 0]
+    wt = ut - t_k[..., 0]
+    h2 = n_k[..., 0] - s_k[..., 0] ** 2 - t_k[..., 0] ** 2
+    qa = vs * vs + vt * vt - 1
+    qb = 2 * (vs * ws + vt * wt - r_k[..., 0])
+    qc = ws * ws + wt * wt + h2 - r_k[..., 0] ** 2
+    R, _ = _smallest_positive_root(qa, qb, qc)  # (m, 16, 2)
+    cs = us[..., None] + vs[..., None] * R  # candidate plane coordinates
+    ct = ut[..., None] + vt[..., None] * R
+    # inside the face triangle: vertices (0,0), (l1, 0), (a2, b2)
+    fa = _F[_FTf]  # the face's own vertices (16, 3)
+    a2 = S[:, _FTf, fa[:, 2]][..., None]
+    b2f = Tt[:, _FTf, fa[:, 2]][..., None]
+    l1f = l1[:, _FTf][..., None]
     with np.errstate(invalid="ignore", divide="ignore"):
-        lam2 = st[..., 1] / b2
-        lam1 = (st[..., 0] - lam2 * a2) / l1n
+        lam2 = ct / b2f
+        lam1 = (cs - lam2 * a2) / l1f
         okf = (lam1 >= -1e-9) & (lam2 >= -1e-9) & (lam1 + lam2 <= 1 + 1e-9)
-    xf = np.where(okf[..., None], xf, np.nan).reshape(m, -1, 3)
-    E, Q = _EP[:, 0], _EP[:, 1]
-    a = p[:, edges[E, 0]].reshape(-1, 3)
-    b = p[:, edges[E, 1]].reshape(-1, 3)
-    qe = p[:, edges[Q]].reshape(-1, 2, 3)
-    re = r[:, edges[Q]].reshape(-1, 2)
-    xe, t = _edge_equidistant(a, b, qe, re)
-    with np.errstate(invalid="ignore"):
-        xe = np.where(((t >= 0) & (t <= 1))[..., None], xe, np.nan).reshape(m, -1, 3)
-    X = np.concatenate([p.mean(1, keepdims=True), xf, xe], axis=1)  # centroid: always admissible
-    ok = np.isfinite(X[..., 0]) & np.isfinite(X[..., 1]) & np.isfinite(X[..., 2])
-    val = np.where(ok, _clearance(p, r, np.nan_to_num(X)), -np.inf)
-    best = np.argmax(val, axis=1)
+    # clearance of each candidate to all 4 spheres, in the face frame
+    Sf = S[:, _FTf]
+    Tf = Tt[:, _FTf]
+    Hf = H2[:, _FTf]
+    dmin = None
+    for k in range(4):  # a loop over the 4 spheres: reductions over a tiny last axis are slow
+        dk = np.sqrt((cs - Sf[..., k, None]) ** 2 + (ct - Tf[..., k, None]) ** 2 + Hf[..., k, None]) - r[:, None, None, k]
+        dmin = dk if dmin is None else np.minimum(dmin, dk)
+    valf = np.where(okf, dmin, -np.inf)  # (m, 16, 2)
+    # ---- edges: x = a + t (b - a); |x - p_k|^2 = A t^2 + 2 B_k t + C_k
+    ea = p[:, _E[:, 0]]
+    ab = p[:, _E[:, 1]] - ea  # (m, 6, 3)
+    A = (ab * ab).sum(-1)  # (m, 6)
+    de = ea[:, :, None, :] - p[:, None, :, :]  # (m, 6, 4, 3)
+    B = np.einsum("mekc,mec->mek", de, ab)
+    C = (de * de).sum(-1)
+    pr = _E[_EPq]  # (36, 2) pair of spheres
+    ei = _EPe[:, None]
+    B0 = B[:, ei, pr[:, :1]][..., 0]
+    B1 = B[:, ei, pr[:, 1:]][..., 0]
+    C0 = C[:, ei, pr[:, :1]][..., 0]
+    C1 = C[:, ei, pr[:, 1:]][..., 0]
+    Dr = r[:, pr[:, 0]] - r[:, pr[:, 1]]
+    Ae = A[:, _EPe]
+    g1 = 2 * (B0 - B1)
+    g0 = C0 - C1 - Dr * Dr
+    qa = g1 * g1 - 4 * Dr * Dr * Ae
+    qb = 2 * g1 * g0 - 8 * Dr * Dr * B1
+    qc = g0 * g0 - 4 * Dr * Dr * C1
+    te, _ = _smallest_positive_root(qa, qb, qc)  # (m, 36, 2)
+    oke = (te >= 0) & (te <= 1)
+    Be = B[:, _EPe]
+    Ce = C[:, _EPe]
+    tt = np.where(oke, te, 0.0)
+    att = Ae[..., None] * tt * tt
+    dmin = None
+    for k in range(4):
+        dk = np.sqrt(np.maximum(att + 2 * Be[..., k, None] * tt + Ce[..., k, None], 0.0)) - r[:, None, None, k]
+        dmin = dk if dmin is None else np.minimum(dmin, dk)
+    vale = np.where(oke, dmin, -np.inf)  # (m, 36, 2)
+    # ---- centroid (always admissible)
+    cen = p.mean(1)
+    dc = cen[:, None, :] - p
+    valc = (np.sqrt((dc * dc).sum(-1)) - r).min(-1)
+    vf = valf.reshape(m, -1)
+    ve = vale.reshape(m, -1)
+    kf = np.argmax(vf, 1)
+    ke = np.argmax(ve, 1)
     rows = np.arange(m)
-    return val[rows, best], X[rows, best]
+    bf = vf[rows, kf]
+    be = ve[rows, ke]
+    best = np.maximum(np.maximum(bf, be), valc)
+    # centre of the winner
+    fcomb = kf // 2
+    fi = _FTf[fcomb]
+    xf = o[rows, fi] + cs.reshape(m, -1)[rows, kf][:, None] * e1[rows, fi] + ct.reshape(m, -1)[rows, kf][:, None] * e2[rows, fi]
+    ecomb = ke // 2
+    eidx = _EPe[ecomb]
+    xe = ea[rows, eidx] + te.reshape(m, -1)[rows, ke][:, None] * ab[rows, eidx]
+    X = np.where((best == valc)[:, None], cen, np.where((best == bf)[:, None], xf, xe))
+    return best, X
 
 
 def triangle_angles(p: np.ndarray) -> np.ndarray:
