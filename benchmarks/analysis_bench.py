@@ -31,6 +31,30 @@ def timed(f, repeat=3):
     return best, out
 
 
+def cgal_triangulation(pos, r):
+    """CGAL's Regular_triangulation_3 (weights r^2), insertion only (the cell extraction through
+    the Python bindings is a per-cell loop, not counted)."""
+    from CGAL.CGAL_Kernel import Point_3, Weighted_point_3
+    from CGAL.CGAL_Triangulation_3 import Regular_triangulation_3
+
+    pts = [Weighted_point_3(Point_3(*map(float, p)), float(w)) for p, w in zip(pos, r**2)]
+    T = Regular_triangulation_3()
+    T.insert(pts)
+    return T.number_of_finite_cells()
+
+
+def baselines(pos, r, net):
+    """Triangulation baselines in the same run: bare qhull, our regular triangulation, CGAL's."""
+    from mesoscales.network import regular_triangulation
+
+    X = pos - pos.mean(0)
+    t_q, _ = timed(lambda: ConvexHull(np.c_[X, (X**2).sum(1) - r**2], qhull_options="Qt"))
+    t_t, _ = timed(lambda: regular_triangulation(pos, r))
+    t_c, n_c = timed(lambda: cgal_triangulation(pos, r))
+    assert n_c == net.sizes["pore"], "CGAL and our triangulation differ"
+    return {"qhull_baseline_s": t_q, "triangulation_s": t_t, "cgal_triangulation_s": t_c}
+
+
 def main():
     from mesoscales.autocorr import analyse_phases
     from mesoscales.chains import find_chains
@@ -45,10 +69,9 @@ def main():
     pos = rng.uniform(0, side, (n, 3))
     box = np.stack([(pos - r[:, None]).min(0), (pos + r[:, None]).max(0)], 1)
     res = {"cores": os.cpu_count(), "n_particles": n}
-    X = pos - pos.mean(0)
-    t_q, _ = timed(lambda: ConvexHull(np.c_[X, (X**2).sum(1) - r**2], qhull_options="Qt"))
-    t_n, net = timed(lambda: build_network(pos, r, box=box), repeat=1)
-    res["network"] = {"time_s": t_n, "qhull_baseline_s": t_q, "ratio": t_n / t_q, "n_pores": net.sizes["pore"], "target_s": 1.5}
+    t_n, net = timed(lambda: build_network(pos, r, box=box), repeat=3)
+    res["network"] = {"time_s": t_n, "n_pores": net.sizes["pore"], "target_s": 1.5, **baselines(pos, r, net)}
+    res["network"]["ratio"] = t_n / res["network"]["qhull_baseline_s"]
     # contacts: touching pairs of a shrunk copy (~2.5 per particle)
     tree = cKDTree(pos)
     pairs = tree.query_pairs(1.2, output_type="ndarray")
@@ -62,9 +85,12 @@ def main():
     ch = rng.uniform(size=n) < 0.3
     t_a, _ = timed(lambda: analyse_phases(pos, r, box, {"chained": ch, "non_chained": ~ch}), repeat=1)
     res["autocorr"] = {"time_s": t_a, "voxel": float(r.min() / 2), "target_s": 3.0}
-    t_f, fl = timed(lambda: flow_dataset(net, pos, r), repeat=1)
-    t_p, _ = timed(lambda: paths_dataset(net, fl), repeat=1)
-    res["flow_paths"] = {"flow_s": t_f, "paths_s": t_p, "time_s": t_f + t_p, "solver": fl.attrs["solver"], "target_s": 2.0}
+    t_f, fl = timed(lambda: flow_dataset(net, pos, r), repeat=2)
+    t_s, fs = timed(lambda: flow_dataset(net, pos, r, solver="superlu"), repeat=1)
+    t_p, _ = timed(lambda: paths_dataset(net, fl), repeat=2)
+    res["flow_paths"] = {"flow_s": t_f, "paths_s": t_p, "time_s": t_f + t_p, "solver": fl.attrs["solver"], "target_s": 2.0,
+                         "flow_superlu_s": t_s, "max_pressure_diff_vs_superlu_pa": float(np.nanmax(np.abs(
+                             fl["pore_pressure"].values - fs["pore_pressure"].values)))}
     if len(sys.argv) > 1:
         res["dem_snapshot"] = real(sys.argv[1], sys.argv[2] if len(sys.argv) > 2 else None)
     out = Path(__file__).parent / "results" / "analysis.json"
@@ -86,11 +112,10 @@ def real(results, sample=None):
     snap = select(snaps, sample=sample, strain=float(snaps["strain"].values[0]))
     pos, r = snap["position"].values, snap["radius"].values
     box = snap["wall_position"].values.reshape(3, 2)
-    X = pos - pos.mean(0)
     out = {"results": str(results), "sample": sample, "n_particles": int(r.size)}
-    out["qhull_baseline_s"], _ = timed(lambda: ConvexHull(np.c_[X, (X**2).sum(1) - r**2], qhull_options="Qt"))
     out["network_s"], net = timed(lambda: build_network(pos, r, box=box))
     out["n_pores"] = int(net.sizes["pore"])
+    out.update(baselines(pos, r, net))
     t = time.perf_counter()
     ch = chains_dataset(snaps.sel(sample=[sample]).isel(strain=[0]))
     out["chains_s"] = time.perf_counter() - t
@@ -98,6 +123,7 @@ def real(results, sample=None):
     out["autocorr_s"], _ = timed(lambda: analyse_phases(pos, r, box, {"chained": c, "non_chained": ~c}), repeat=2)
     out["flow_s"], fl = timed(lambda: flow_dataset(net, pos, r))
     out["flow_solver"] = fl.attrs["solver"]
+    out["flow_superlu_s"], _ = timed(lambda: flow_dataset(net, pos, r, solver="superlu"), repeat=1)
     out["paths_s"], _ = timed(lambda: paths_dataset(net, fl))
     out["flow_paths_s"] = out["flow_s"] + out["paths_s"]
     print(json.dumps(out, indent=1), flush=True)

@@ -19,19 +19,23 @@ if (res / "analysis.json").exists():
     lines += ["## Analyses at N = 10,000 (`analysis_bench.py`, synthetic dense polydisperse cloud)", "",
               "| analysis | time [s] | target [s] | baseline |", "|---|---|---|---|",
               f"| network ({a['network']['n_pores']} pores) | {a['network']['time_s']:.2f} | {a['network']['target_s']} | "
-              f"bare qhull {a['network']['qhull_baseline_s']:.2f} s, ratio {a['network']['ratio']:.1f} (target 10) |",
+              f"bare qhull {a['network']['qhull_baseline_s']:.2f} s, ratio {a['network']['ratio']:.1f} (target 10); "
+              f"triangulation alone {a['network']['triangulation_s']:.2f} s, CGAL's {a['network']['cgal_triangulation_s']:.2f} s |",
               f"| chains ({a['chains']['n_contacts']} contacts) | {a['chains']['time_s']:.3f} | {a['chains']['target_s']} | |",
               f"| autocorrelation, 2 phases x 3 axes | {a['autocorr']['time_s']:.1f} | {a['autocorr']['target_s']} | voxel {a['autocorr']['voxel']:.3g} |",
-              f"| flow + paths (61 radii) | {a['flow_paths']['time_s']:.2f} | {a['flow_paths']['target_s']} | solver: {a['flow_paths']['solver']} |", ""]
+              f"| flow + paths (61 radii) | {a['flow_paths']['flow_s']:.2f} + {a['flow_paths']['paths_s']:.2f} | {a['flow_paths']['target_s']} | "
+              f"solver: {a['flow_paths']['solver']}; SuperLU {a['flow_paths']['flow_superlu_s']:.2f} s "
+              f"(pressures within {a['flow_paths']['max_pressure_diff_vs_superlu_pa']:.1e} Pa of 10 Pa) |", ""]
     if "dem_snapshot" in a:
         d = a["dem_snapshot"]
         lines += [f"On a DEM snapshot ({d['n_particles']} spheres, `{d['results']}`, {d['sample']}, first strain):", "",
                   "| analysis | time [s] | target [s] |", "|---|---|---|",
                   f"| network ({d['n_pores']} pores) | {d['network_s']:.2f} | 1.5 (bare qhull {d['qhull_baseline_s']:.2f} s, "
-                  f"ratio {d['network_s'] / d['qhull_baseline_s']:.1f}) |",
+                  f"ratio {d['network_s'] / d['qhull_baseline_s']:.1f}; triangulation {d['triangulation_s']:.2f} s, "
+                  f"CGAL {d['cgal_triangulation_s']:.2f} s) |",
                   f"| chains (one snapshot) | {d['chains_s']:.2f} | 0.5 |",
                   f"| autocorrelation, 2 phases x 3 axes | {d['autocorr_s']:.2f} | 3 |",
-                  f"| flow ({d['flow_solver']}) + paths | {d['flow_s']:.2f} + {d['paths_s']:.2f} | 2 |", ""]
+                  f"| flow ({d['flow_solver']}) + paths | {d['flow_s']:.2f} + {d['paths_s']:.2f} | 2 (SuperLU: {d['flow_superlu_s']:.2f} s) |", ""]
 if (res / "autocorr_voxel.json").exists():
     v = json.loads((res / "autocorr_voxel.json").read_text())
     lines += [f"## Autocorrelation sampling convergence (`autocorr_voxel.py`, N = {v['n_particles']}, {v['sample']})", "",

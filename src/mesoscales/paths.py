@@ -33,6 +33,7 @@ schema.register("paths", {
     "mean_travel_distance_normalized": Var(("sample", "strain", "radius"), "1", "D-bar(r) / r_mean"),
     "mean_tortuosity": Var(("sample", "strain", "radius"), "1", "T-bar(r): mean tortuosity of the non-percolating paths"),
     "percolating_fraction": Var(("sample", "strain", "radius"), "1", "fraction of the paths that percolate, P(r)"),
+    "n_non_percolating": Var(("sample", "strain", "radius"), "1", "number of non-percolating paths behind D-bar(r) and T-bar(r)"),
     "moving_fraction": Var(("sample", "strain", "radius"), "1", "fraction of the core pores from which a particle of radius r moves"),
     "arrest_radius": Var(("sample", "strain"), "m", "smallest radius on the grid for which no core pore lets a particle move"),
 })
@@ -196,6 +197,7 @@ def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None
             "mean_travel_distance_normalized": (("radius",), dbar / rm),
             "mean_tortuosity": (("radius",), tbar),
             "percolating_fraction": (("radius",), perc),
+            "n_non_percolating": (("radius",), cnt.astype(np.int64)),
             "moving_fraction": (("radius",), moving),
             "arrest_radius": ((), arrest),
         },

@@ -394,18 +394,27 @@ def _draw_box(ax, b):
             ax.plot(*zip(s, e), color="0.5", lw=0.6)
 
 
-def plot_travel(paths_by_strain: list, ax=None, *, grain_range=(0.18, 1.82)):
+def plot_travel(paths_by_strain: list, ax=None, *, grain_range=(0.18, 1.82), min_paths: int = 30):
     """Fig. 15 panel: D-bar / r_mean (solid) and T-bar (dashed, right axis) vs r / r_mean; line
-    width grows with strain; the grains' radius range shaded."""
+    width grows with strain; the grains' radius range shaded. Radii whose means rest on fewer
+    than ``min_paths`` non-percolating paths are not drawn (small radii percolate from almost
+    every core pore, so their means are noise)."""
     ax = ax or plt.gca()
     ax2 = ax.twinx()
+    masked = False
     for k, (e, pa) in enumerate(paths_by_strain):
         w = 0.6 + 2.4 * k / max(len(paths_by_strain) - 1, 1)
-        ax.plot(pa["radius_normalized"], pa["mean_travel_distance_normalized"], "-", color="tab:blue", lw=w,
+        D = np.asarray(pa["mean_travel_distance_normalized"], float)
+        T = np.asarray(pa["mean_tortuosity"], float)
+        if "n_non_percolating" in pa:
+            few = np.asarray(pa["n_non_percolating"]) < min_paths
+            masked |= bool(few.any())
+            D, T = np.where(few, np.nan, D), np.where(few, np.nan, T)
+        ax.plot(pa["radius_normalized"], D, "-", color="tab:blue", lw=w,
                 label=f"{e * 100:.0f} %" if k in (0, len(paths_by_strain) - 1) else None)
-        ax2.plot(pa["radius_normalized"], pa["mean_tortuosity"], "--", color="tab:red", lw=w)
+        ax2.plot(pa["radius_normalized"], T, "--", color="tab:red", lw=w)
     ax.axvspan(grain_range[0], min(grain_range[1], 0.6), color="0.9", zorder=0)
-    ax.set_xlabel(r"$r / r_{mean}$")
+    ax.set_xlabel(r"$r / r_{mean}$" + (f"  (gaps: < {min_paths} non-percolating paths)" if masked else ""))
     ax.set_ylabel(r"$\bar D / r_{mean}$ (solid)")
     ax2.set_ylabel(r"$\bar T$ (dashed)")
     ax.legend(fontsize=7)
@@ -413,11 +422,11 @@ def plot_travel(paths_by_strain: list, ax=None, *, grain_range=(0.18, 1.82)):
     return ax
 
 
-def fig15(paths_by_sample: dict, path=None):
+def fig15(paths_by_sample: dict, path=None, *, min_paths: int = 30):
     names = list(paths_by_sample)
     fig, axs = plt.subplots(1, len(names), figsize=(5.2 * len(names), 4), squeeze=False)
     for ax, n in zip(axs[0], names):
-        plot_travel(paths_by_sample[n], ax=ax)
+        plot_travel(paths_by_sample[n], ax=ax, min_paths=min_paths)
         ax.set_title(n)
     fig.tight_layout()
     return _save(fig, path)

@@ -16,6 +16,9 @@ from .io import provenance, write_dataset
 
 log = logging.getLogger("mesoscales.study")
 
+# D-bar(r), T-bar(r) resting on fewer non-percolating paths are left out of the key numbers and Fig. 15
+MIN_PATHS = 30
+
 PAPER = {
     "chained_fraction_start": "23-31 %",
     "chained_fraction_critical": "24-25 %",
@@ -153,7 +156,7 @@ def analyse_study(out: str | Path, *, params: dict | None = None, progress=print
             prow.append(radius_pdfs(net, rad, non_chained=nonch))
             pa = pa.assign_coords(radius_normalized=("radius", pa["radius"].values / rm0))
             mrow.append(pa[["mean_travel_distance", "mean_travel_distance_normalized", "mean_tortuosity",
-                            "percolating_fraction", "moving_fraction", "arrest_radius"]])
+                            "percolating_fraction", "n_non_percolating", "moving_fraction", "arrest_radius"]])
             n_done += 1
             if progress and (tn + tf + tp) > 0:
                 el = time.perf_counter() - t0
@@ -217,7 +220,7 @@ def figures(out: str | Path) -> list[Path]:
     plotting.fig14(net, pa, fl["pore_pressure"].values, np.asarray(net.attrs["box"]), path=fdir / "fig14_paths.png")
     means = xr.load_dataset(out / "paths.nc")
     pb = {str(s): [(float(e), means.sel(sample=s, strain=e)) for e in strains] for s in means["sample"].values}
-    plotting.fig15(pb, fdir / "fig15_travel_distance.png")
+    plotting.fig15(pb, fdir / "fig15_travel_distance.png", min_paths=MIN_PATHS)
     fig, ax = plotting.plt.subplots(figsize=(6, 5))
     plotting.plot_pressure_slice(net, fl, ax=ax)
     plotting._save(fig, fdir / "pressure_slice.png")
@@ -253,6 +256,8 @@ def summary(out: str | Path) -> dict:
         m = means.sel(sample=s)
         pdf = stats["radius_pdf"].sel(sample=s).isel(strain=0)
         D = m["mean_travel_distance_normalized"].isel(strain=0).values
+        if "n_non_percolating" in m:  # means over fewer than MIN_PATHS paths are noise: left out
+            D = np.where(m["n_non_percolating"].isel(strain=0).values >= MIN_PATHS, D, np.nan)
         res[s] = {
             "chained_fraction_start": float(cf[0]), "chained_fraction_end": float(cf[-1]),
             "L_prime_chained_start": [float(v) for v in L.isel(strain=0).values],
@@ -261,6 +266,7 @@ def summary(out: str | Path) -> dict:
             "constriction_mode": float(x[int(np.argmax(pdf.sel(quantity="constriction").values))]),
             "arrest_radius_start": float(m["arrest_radius"].isel(strain=0)) / float(chains["radius"].sel(sample=s).isel(strain=0).mean()),
             "max_mean_travel_start": float(np.nanmax(D)) if np.isfinite(D).any() else float("nan"),
+            "max_mean_travel_radius_start": float(m["radius_normalized"].values[int(np.nanargmax(D))]) if np.isfinite(D).any() else float("nan"),
             "rev_size_chained_start": [float(v) for v in (ac["rev_size"].sel(sample=s, phase="chained").isel(strain=0).values
                                                           / float(ac.attrs.get("r_mean", 1.0)))],
         }
