@@ -3,7 +3,10 @@
 The pinned wheel ``lammps==2024.8.29.3.0`` bundles its own MPICH (in ``lammps.libs``) and
 imports as is. The newer ``2025.7.22.x`` wheels link ``libmpi.so.12`` from the separate ``mpich``
 wheel, which the loader does not find in-process; :func:`_preload_mpi` makes either work by
-preloading it from ``sys.prefix/lib`` with RTLD_GLOBAL when it is there.
+preloading it from ``sys.prefix/lib`` with RTLD_GLOBAL when it is there - but only for a wheel
+without its own MPI: preloading the ``mpich`` wheel's library next to the bundled one (as when
+``mpich`` is installed for its ``mpiexec``) mixes two MPI libraries, and LAMMPS then ran out of
+memory in the first ``run``.
 """
 from __future__ import annotations
 
@@ -17,7 +20,20 @@ class LammpsUnavailable(RuntimeError):
     """The LAMMPS Python module cannot be imported."""
 
 
+def _bundles_mpi() -> bool:
+    """Whether the installed lammps wheel carries its own libmpi (in ``lammps.libs``)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("lammps")
+    if spec is None or not spec.submodule_search_locations:
+        return False
+    libs = os.path.join(os.path.dirname(list(spec.submodule_search_locations)[0]), "lammps.libs")
+    return os.path.isdir(libs) and any(f.startswith("libmpi") for f in os.listdir(libs))
+
+
 def _preload_mpi() -> None:
+    if _bundles_mpi():
+        return
     for lib in ("libmpi.so.12", "libmpi.so"):
         path = os.path.join(sys.prefix, "lib", lib)
         if os.path.exists(path):
