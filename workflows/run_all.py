@@ -10,7 +10,8 @@ skipped, so a killed run started again carries on and ends with the same files.
 With ``--realizations K`` the study is run K times with seeds S, S+1, ... in
 ``DIR/realization_<k>/``; ``mesoscales.open_study(DIR)`` stacks them along ``realization`` and the
 report shows means +- one standard deviation. ``--jobs N`` runs the samples' triaxial tests and
-the per-snapshot analyses in N processes (LAMMPS on several MPI ranks is not supported yet).
+the per-snapshot analyses in N processes. Under ``mpiexec -n N python workflows/run_all.py`` the DEM
+runs LAMMPS on the N ranks (every rank runs it; rank 0 writes the files and does the analyses).
 """
 from __future__ import annotations
 
@@ -40,6 +41,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from mesoscales.config import ConfigError, load, parse_override
+    from mesoscales.dem._lammps import world
     from mesoscales.dem.engine import DEMError
     from mesoscales.dem.study import estimate_cost, run_dem
     from mesoscales.study import analyse_study, figures, realization_report, report
@@ -94,6 +96,17 @@ def main(argv=None) -> int:
               "the preparation estimate is the quick preset's step count)")
         return 0
 
+    rank, n_ranks = world()
+    if n_ranks > 1 and args.jobs > 1:
+        return fail(f"--jobs {args.jobs}: under mpiexec the DEM runs on the {n_ranks} MPI ranks; leave --jobs at 1")
+    if rank > 0:  # under mpiexec: every rank runs the DEM (LAMMPS splits the atoms), rank 0 does the rest
+        try:
+            for d, cfg in zip(dirs, cfgs):
+                if not args.skip_dem:
+                    run_dem(cfg, d)
+        except DEMError:
+            return 3
+        return 0
     out.mkdir(parents=True, exist_ok=True)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(asctime)s %(name)s %(message)s")
     logfile = open(out / "run_all.log", "a")
@@ -105,7 +118,8 @@ def main(argv=None) -> int:
         logfile.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {line}\n")
         logfile.flush()
 
-    progress(f"run_all {' '.join(argv if argv is not None else sys.argv[1:])}")
+    progress(f"run_all {' '.join(argv if argv is not None else sys.argv[1:])}"
+             + (f" (DEM on {n_ranks} MPI ranks)" if n_ranks > 1 else ""))
     try:
         for d, cfg in zip(dirs, cfgs):
             d.mkdir(parents=True, exist_ok=True)

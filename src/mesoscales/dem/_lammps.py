@@ -44,6 +44,21 @@ def _preload_mpi() -> None:
             return
 
 
+def world() -> tuple[int, int]:
+    """(rank, size) of this process in its MPI job, from the launcher's environment (MPICH's
+    Hydra and PMI-based launchers, Open MPI); (0, 1) when not started by an MPI launcher. Known
+    before LAMMPS starts, so that only rank 0 writes files and prints."""
+    for r, s in (("PMI_RANK", "PMI_SIZE"), ("OMPI_COMM_WORLD_RANK", "OMPI_COMM_WORLD_SIZE")):
+        if r in os.environ and s in os.environ:
+            return int(os.environ[r]), int(os.environ[s])
+    return 0, 1
+
+
+def is_root() -> bool:
+    """True in a serial run and on MPI rank 0."""
+    return world()[0] == 0
+
+
 @lru_cache(maxsize=1)
 def module():
     """The imported ``lammps`` package."""
@@ -76,7 +91,8 @@ def constants():
 
 @lru_cache(maxsize=1)
 def version() -> str:
-    """LAMMPS version as ``YYYYMMDD`` plus the wheel version."""
+    """LAMMPS version as ``YYYYMMDD`` plus the wheel version (cached). The first call opens a
+    LAMMPS instance, which under MPI is a collective call: make it on every rank."""
     lmp = open_lammps()
     try:
         v = str(lmp.version())

@@ -1,10 +1,14 @@
 """A LAMMPS granular system between six frictionless planar walls, driven from Python in chunks.
 
-Walls are ``fix wall/gran ... xplane lo hi`` (one per axis and per radius type, so the wall
-stiffness 2 E r follows the particle's type), re-created at their new positions before each chunk
-of ``run M``: 1.6x cheaper than moving region walls (see ``shared/lammps_notes.md``). Per-face
-forces are summed from the fixes' ``contacts`` per-atom arrays (force on the particle, contact
-point), never from a block region.
+Walls are moving ``region plane`` + ``fix wall/gran/region`` pairs (one fix per face and wall
+group, so the wall stiffness 2 E r follows the particle's size), displaced continuously by
+internal variables set before each chunk of ``run M``. Per-face forces are summed from the
+fixes' ``contacts`` per-atom arrays (force on the particle, contact point).
+
+Under ``mpiexec -n N`` every rank runs the same Python code and LAMMPS splits the atoms: per-atom
+arrays and the wall contacts are gathered to every rank (ordered by atom id), the pair contacts
+(a local compute) reach rank 0 through ``write_dump``, and scalars that only rank 0 can compute
+are broadcast with :meth:`Engine.broadcast`, so that every rank takes the same decisions.
 """
 from __future__ import annotations
 
@@ -19,6 +23,9 @@ from ..schema import WALL_NAMES
 from ..snapshots import Contacts
 from . import _lammps
 from .contact import assign_types, bin_edges, normal_stiffness, pair_coeff_commands, representative_radii
+
+
+_BCAST_WIDTH = 8  # columns of the per-atom broadcast channel (a flag and 7 values)
 
 
 class DEMError(RuntimeError):
@@ -71,6 +78,7 @@ class Engine:
         self.n = packing.n
         self.lmp = _lammps.open_lammps()
         self.K = _lammps.constants()
+        self._init_parallel()
         self.edges = edges if edges is not None else bin_edges(packing.radii.min(), packing.radii.max(), material.n_types)
         self.n_types = len(self.edges) - 1
         self.scale = 1.0  # current radius / radius at construction (uniform radius changes)
@@ -108,6 +116,7 @@ class Engine:
         self.density = float(density)
         self.lmp = _lammps.open_lammps()
         self.K = _lammps.constants()
+        self._init_parallel()
         self.edges = np.asarray(edges, float)
         self.n_types = len(self.edges) - 1
         self.scale = float(scale)
@@ -130,6 +139,15 @@ class Engine:
         return self
 
     # ------------------------------------------------------------------ set-up
+    def _init_parallel(self) -> None:
+        self.rank = int(self.lmp.extract_setting("world_rank"))
+        self.nprocs = int(self.lmp.extract_setting("world_size"))
+        env = _lammps.world()
+        if (self.rank, self.nprocs) != env:
+            self.close()
+            raise DEMError(f"LAMMPS runs as rank {self.rank} of {self.nprocs}, the MPI environment says rank "
+                           f"{env[0]} of {env[1]}: start every rank with the same mpiexec")
+
     def _setup(self, packing: Packing, timestep_factor: float) -> None:
         L = self.lmp
         span = packing.box[:, 1] - packing.box[:, 0]
@@ -191,6 +209,8 @@ class Engine:
         per = self.n_types // self.n_wall
         for g in range(self.n_wall):  # (a restart file holds the groups; re-defining them adds nothing)
             L.command(f"group wg{g + 1} type {g * per + 1}:{(g + 1) * per}")
+        if self.nprocs > 1:  # the channel of broadcast(): a per-atom array of rank 0's atoms
+            L.command("fix mesobc all property/atom " + " ".join(f"d_mesobc{k}" for k in range(_BCAST_WIDTH)))
         L.commands_list([
             "compute cpl all pair/local dist force fx fy fz p1 p2 p3 cutoff radius",
             "compute cpp all property/local patom1 patom2 cutoff radius",
@@ -322,7 +342,11 @@ class Engine:
         return int(self.lmp.extract_global("nlocal"))
 
     def per_atom(self, name: str) -> np.ndarray:
-        """Per-atom array sorted by id (copy), shape (n,) or (n, 3)."""
+        """Per-atom array sorted by id (copy), shape (n,) or (n, 3); gathered from all ranks under MPI."""
+        if self.nprocs > 1:
+            count = 3 if name in ("x", "v", "f", "omega", "torque") else 1
+            arr = np.ctypeslib.as_array(self.lmp.gather_atoms(name, 1, count)).copy()
+            return arr.reshape(-1, 3) if count == 3 else arr
         nl = self.nlocal()
         arr = np.array(self.lmp.numpy.extract_atom(name)[:nl])
         out = np.empty_like(arr)
@@ -333,6 +357,8 @@ class Engine:
         return self.per_atom("radius")
 
     def solid_volume(self) -> float:
+        if self.nprocs > 1:
+            return float((4.0 / 3.0 * math.pi * self.radii() ** 3).sum())
         nl = self.nlocal()
         r = self.lmp.numpy.extract_atom("radius")[:nl]
         return float((4.0 / 3.0 * math.pi * r**3).sum())
@@ -340,21 +366,53 @@ class Engine:
     def kinetic_energy(self) -> float:
         return float(self.lmp.numpy.extract_compute("ke", self.K.STYLE_GLOBAL, self.K.TYPE_SCALAR))
 
-    def wall_contacts_raw(self):
-        """Per wall fix: (face 0..5, contacts array (nlocal, 8)) - flag, force on particle, point, radius."""
+    def broadcast(self, values) -> np.ndarray:
+        """Rank 0's ``values`` (at most 8 floats) on every rank; the values themselves in serial.
+
+        Rank 0 writes them into per-atom properties of one of its atoms, every other entry is 0,
+        and the sums of the gathered properties are exact copies.
+        """
+        v = np.asarray(values, float).ravel()
+        if self.nprocs == 1:
+            return v
+        if v.size > _BCAST_WIDTH - 1:
+            raise ValueError(f"broadcast of {v.size} values: at most {_BCAST_WIDTH - 1}")
         nl = self.nlocal()
+        head = np.r_[1.0, v]
+        tot = np.zeros(head.size)
+        for k in range(head.size):  # one gather per value (8 properties exist)
+            col = self.lmp.numpy.extract_atom(f"d_mesobc{k}")
+            if nl:
+                col[:nl] = 0.0
+                if self.rank == 0:
+                    col[0] = head[k]
+            tot[k] = np.ctypeslib.as_array(self.lmp.gather(f"d_mesobc{k}", 1, 1)).sum()
+        if tot[0] != 1.0:
+            raise DEMError("MPI rank 0 owns no particle, so it cannot broadcast: run on fewer ranks")
+        return tot[1:1 + v.size].copy()
+
+    def wall_contacts_raw(self) -> tuple[np.ndarray, list[tuple[int, np.ndarray]]]:
+        """Atom ids and, per wall fix, (face 0..5, contacts array of shape (len(ids), 8)): flag,
+        force on the particle, contact point, radius. Local atoms in serial, all atoms (by id)
+        gathered to every rank under MPI."""
         out = []
+        if self.nprocs > 1:
+            for fid, a in self._wall_fixes:
+                arr = np.ctypeslib.as_array(self.lmp.gather(f"f_{fid}", 1, 8)).reshape(-1, 8).copy()
+                out.append((a, arr))
+            return np.arange(1, self.n + 1, dtype=np.int64), out
+        nl = self.nlocal()
         for fid, a in self._wall_fixes:
             arr = self.lmp.numpy.extract_fix(fid, self.K.STYLE_ATOM, self.K.TYPE_ARRAY)
             out.append((a, np.asarray(arr)[:nl]))
-        return out
+        return self.ids(), out
 
     def wall_forces(self) -> tuple[np.ndarray, np.ndarray]:
         """Outward normal force on each wall (xlo, xhi, ylo, yhi, zlo, zhi) [N] and the summed
         contact stiffness on each wall [N/m]."""
         F = np.zeros(6)
         K = np.zeros(6)
-        for (fid, f), (_, arr) in zip(self._wall_fixes, self.wall_contacts_raw()):
+        for (fid, f), (_, arr) in zip(self._wall_fixes, self.wall_contacts_raw()[1]):
             on = arr[:, 0] != 0
             if not on.any():
                 continue
@@ -373,18 +431,44 @@ class Engine:
         return 0.5 * (F[0::2] + F[1::2]) / area
 
     def pair_contacts(self) -> dict[str, np.ndarray]:
-        """Particle-particle contacts from ``compute pair/local``: ids, branch x_i - x_j, normal and tangential force on i."""
-        rows = self.lmp.extract_compute("cpl", self.K.STYLE_LOCAL, self.K.SIZE_ROWS)
-        A = I = None
-        if rows:
-            A = self.lmp.numpy.extract_compute("cpl", self.K.STYLE_LOCAL, self.K.TYPE_ARRAY)
-            I = self.lmp.numpy.extract_compute("cpp", self.K.STYLE_LOCAL, self.K.TYPE_ARRAY)
-        if A is None or I is None or np.size(A) == 0:
-            z = np.zeros((0, 3))
-            return {"id_i": np.zeros(0, np.int64), "id_j": np.zeros(0, np.int64), "dist": np.zeros(0), "fn": z, "ft": z, "fn_signed": np.zeros(0)}
-        A = np.array(A).reshape(-1, 8)
-        I = np.array(I).reshape(-1, 2).astype(np.int64)
+        """Particle-particle contacts from ``compute pair/local``: ids, branch x_i - x_j, normal and
+        tangential force on i. Under MPI the table is written by ``write_dump`` and read on rank 0;
+        the other ranks get an empty table."""
+        if self.nprocs > 1:
+            rows = self._dumped_pair_contacts()
+            A, I = rows[:, :8], rows[:, 8:10].astype(np.int64)
+        else:
+            n_rows = self.lmp.extract_compute("cpl", self.K.STYLE_LOCAL, self.K.SIZE_ROWS)
+            A = I = None
+            if n_rows:
+                A = self.lmp.numpy.extract_compute("cpl", self.K.STYLE_LOCAL, self.K.TYPE_ARRAY)
+                I = self.lmp.numpy.extract_compute("cpp", self.K.STYLE_LOCAL, self.K.TYPE_ARRAY)
+            if A is None or I is None or np.size(A) == 0:
+                A, I = np.zeros((0, 8)), np.zeros((0, 2), np.int64)
+            A = np.array(A).reshape(-1, 8)
+            I = np.array(I).reshape(-1, 2).astype(np.int64)
         return {"id_i": I[:, 0], "id_j": I[:, 1], "dist": A[:, 0], "fn_signed": A[:, 1], "fn": A[:, 2:5], "ft": A[:, 5:8]}
+
+    def _dumped_pair_contacts(self) -> np.ndarray:
+        """(rows, 10) pair/local columns and the two atom ids, on rank 0 (empty elsewhere)."""
+        import os
+        import tempfile
+
+        fd, path = tempfile.mkstemp(prefix="mesoscales_contacts_", suffix=".txt")  # rank 0's name is the one used
+        os.close(fd)
+        try:
+            self.lmp.command(f"write_dump all local {path} c_cpl[*] c_cpp[*] modify format float %.17g")
+            if self.rank != 0:
+                return np.zeros((0, 10))
+            with open(path) as fh:
+                head = [next(fh) for _ in range(9)]
+                n_rows = int(head[3])
+                rows = np.loadtxt(fh, ndmin=2) if n_rows else np.zeros((0, 10))
+            if rows.shape != (n_rows, 10):
+                raise DEMError(f"contact dump {path}: {rows.shape} values for {n_rows} contacts")
+            return rows
+        finally:
+            os.unlink(path)
 
     def contacts(self) -> Contacts:
         """The full contact table (particles and walls), indices 0-based by id."""
@@ -405,8 +489,8 @@ class Engine:
         ft = [pc["ft"]]
         br = [branch]
         pt = [point]
-        ids = self.ids()
-        for f, arr in self.wall_contacts_raw():
+        ids, walls = self.wall_contacts_raw()
+        for f, arr in walls:
             on = np.flatnonzero(arr[:, 0] != 0)
             if on.size == 0:
                 continue

@@ -88,12 +88,13 @@ def measure(eng: Engine, cfg: Config, *, full: bool = True) -> Measure:
     e = v_box / eng.solid_volume() - 1.0
     if not full:
         return Measure(stress, float(stress.mean()), e, float("nan"), float("nan"), float("nan"), float("nan"), None)  # type: ignore[arg-type]
-    c = eng.contacts()
+    c = eng.contacts()  # under MPI: the whole table on rank 0, empty on the others
     radii = eng.radii()
     unb = unbalanced_ratio(c, eng.n)
     el = elastic_energy(c, radii, cfg.material.young_modulus, cfg.material.stiffness_ratio)
     ke = eng.kinetic_energy()
     z, zm = coordination(c, eng.n)
+    unb, el, z, zm = eng.broadcast([unb, el, z, zm])  # every rank takes rank 0's decisions
     pos = eng.per_atom("x")
     out = ((pos < eng.walls.lo - radii[:, None]) | (pos > eng.walls.hi + radii[:, None])).any(1)
     if out.any():
@@ -396,12 +397,12 @@ def _engine_from_checkpoint(ck: dict, cfg: Config) -> Engine:
 
 def clear_checkpoint(restart_dir: str) -> None:
     """Forget an interrupted test (its restart files stay)."""
-    p = os.path.join(restart_dir, CHECKPOINT)
-    if os.path.exists(p):
-        os.unlink(p)
-    for f in os.listdir(restart_dir) if os.path.isdir(restart_dir) else []:
-        if f.startswith("snapshot_") and f.endswith(".nc"):
-            os.unlink(os.path.join(restart_dir, f))
+    for f in [CHECKPOINT] + (os.listdir(restart_dir) if os.path.isdir(restart_dir) else []):
+        if f == CHECKPOINT or (f.startswith("snapshot_") and f.endswith(".nc")):
+            try:  # every MPI rank clears, so that none can still find the checkpoint afterwards
+                os.unlink(os.path.join(restart_dir, f))
+            except FileNotFoundError:
+                pass
 
 
 def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, edges: np.ndarray | None = None,
@@ -503,9 +504,10 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                     next_snap += 1
                     if restart is not None and next_snap < len(snap_targets):
                         name = f"snapshot_{next_snap - 1:03d}.nc"
-                        tmp = os.path.join(restart_dir, f".{name}.tmp{os.getpid()}")
-                        snaps[-1].to_netcdf(tmp)
-                        os.replace(tmp, os.path.join(restart_dir, name))
+                        if eng.rank == 0:  # under MPI rank 0 writes, every rank keeps the same state
+                            tmp = os.path.join(restart_dir, f".{name}.tmp{os.getpid()}")
+                            snaps[-1].to_netcdf(tmp)
+                            os.replace(tmp, os.path.join(restart_dir, name))
                         snap_files.append(name)
                         ck = {
                             "identity": ident, "restart": restart, "snapshot_files": snap_files, "records": recs,
@@ -515,7 +517,8 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                             "wall_init": eng._wall_init.tolist(), "friction": eng.friction,
                             "scale": eng.scale, "dt": eng.dt, "skin": eng.skin, "time": eng.time, "steps": eng.steps,
                             "wall_time": wall_before + _time.perf_counter() - t_start}
-                        _write_json_atomic(os.path.join(restart_dir, CHECKPOINT), ck)
+                        if eng.rank == 0:
+                            _write_json_atomic(os.path.join(restart_dir, CHECKPOINT), ck)
                         # carry on from the restart file, exactly as a resumed run would: the
                         # restart stores full-step velocities, so the first step's damping forces
                         # differ from those of a run that never stopped; re-reading it here makes

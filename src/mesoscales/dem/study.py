@@ -49,14 +49,25 @@ def run_preparation(cfg: Config, out: str | Path, *, progress: Callable[[str], N
     Returns the paths of the prepared packings by sample name. Skipped when the outputs exist with
     the same config.
     """
-    out = Path(out)
+    return {n: p for n, (p, _) in _prepared(cfg, Path(out), progress=progress, force=force).items()}
+
+
+def _prepared(cfg: Config, out: Path, *, progress: Callable[[str], None] | None = None,
+              force: bool = False) -> dict[str, tuple[Path, Packing]]:
+    """:func:`run_preparation` with the packings: read from the files when the step is skipped,
+    else kept from the run (the text files hold them exactly, %.17g), so that MPI ranks other
+    than 0, which write nothing, never read a file that rank 0 may still be writing."""
+    _lammps.version()  # opens a LAMMPS instance once: under MPI a collective, so every rank here
     names = list(cfg.preparation.names)
     paths = {n: out / f"prepared_{n}.txt" for n in names}
     prep_nc = out / "preparation.nc"
     if not force and prep_nc.exists() and all(p.exists() for p in paths.values()) and _config_matches(prep_nc, cfg):
         log.info("preparation: outputs exist, skipped")
-        return paths
+        return {n: (p, read_packing_text(p)) for n, p in paths.items()}
     res = prepare(cfg, progress=progress)
+    packings = {st.name: (paths[st.name], st.packing) for st in res.states}
+    if not _lammps.is_root():
+        return packings
     for st in res.states:
         write_packing_text(paths[st.name], st.packing,
                            header=f"mesoscales prepared sample '{st.name}': e = {st.void_ratio:.5f} at "
@@ -82,13 +93,14 @@ def run_preparation(cfg: Config, out: str | Path, *, progress: Callable[[str], N
     )
     ds.attrs["product"] = "preparation"
     write_dataset(ds, prep_nc)
-    return paths
+    return packings
 
 
 def run_triaxial(packing: Packing, cfg: Config, out: str | Path, name: str, *,
                  progress: Callable[[float], None] | None = None, force: bool = False) -> tuple[Path, Path]:
     """Consolidate and shear one packing; write ``snapshots_<name>.nc`` and ``macro_<name>.nc``."""
     out = Path(out)
+    _lammps.version()  # see _prepared
     snap_p, macro_p = out / f"snapshots_{name}.nc", out / f"macro_{name}.nc"
     if not force and snap_p.exists() and macro_p.exists() and _config_matches(macro_p, cfg):
         log.info("triaxial %s: outputs exist, skipped", name)
@@ -99,6 +111,8 @@ def run_triaxial(packing: Packing, cfg: Config, out: str | Path, name: str, *,
         clear_checkpoint(str(rdir))
     # a test of the same packing and config killed mid-way resumes from its last checkpoint
     res = triaxial(packing, cfg, progress=progress, restart_dir=str(rdir))
+    if not _lammps.is_root():  # under MPI rank 0 writes the products (and then clears the checkpoint)
+        return snap_p, macro_p
     attrs = _attrs(cfg, sample_name=name, consolidated_void_ratio=res.consolidated_void_ratio,
                    dem_wall_time_s=res.wall_time, dem_steps=res.steps)
     snaps = concat_strains(res.snapshots).expand_dims(sample=[name])
@@ -146,13 +160,16 @@ def run_dem(cfg: Config, out: str | Path, *, progress: Callable[[str], None] | N
     """
     if int(jobs) != jobs or jobs < 1:
         raise ValueError(f"jobs = {jobs!r} must be an integer >= 1")
-    paths = run_preparation(cfg, out, progress=progress)
+    if jobs > 1 and _lammps.world()[1] > 1:
+        raise ValueError(f"jobs = {jobs}: under mpiexec the DEM runs on the MPI ranks; use jobs = 1")
+    prepared = _prepared(cfg, Path(out), progress=progress)
+    paths = {n: p for n, (p, _) in prepared.items()}
     if jobs == 1 or len(paths) == 1:
-        for name, p in paths.items():
+        for name, (_, packing) in prepared.items():
             if progress:
                 progress(f"triaxial {name}")
             cb = _eta_printer(name, cfg.triaxial.strain, progress) if progress else None
-            run_triaxial(read_packing_text(p), cfg, out, name, progress=cb)
+            run_triaxial(packing, cfg, out, name, progress=cb)
         return list(paths)
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
