@@ -41,10 +41,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from mesoscales.config import ConfigError, load, parse_override
-    from mesoscales.dem._lammps import world
+    from mesoscales.dem._lammps import barrier, world
     from mesoscales.dem.engine import DEMError
     from mesoscales.dem.study import estimate_cost, run_dem
-    from mesoscales.study import analyse_study, figures, realization_report, report
 
     def fail(msg: str) -> int:
         print(f"run_all: error: {msg}", file=sys.stderr)
@@ -99,14 +98,27 @@ def main(argv=None) -> int:
     rank, n_ranks = world()
     if n_ranks > 1 and args.jobs > 1:
         return fail(f"--jobs {args.jobs}: under mpiexec the DEM runs on the {n_ranks} MPI ranks; leave --jobs at 1")
+    barrier()
     if rank > 0:  # under mpiexec: every rank runs the DEM (LAMMPS splits the atoms), rank 0 does the rest
+        code = 0
         try:
             for d, cfg in zip(dirs, cfgs):
                 if not args.skip_dem:
                     run_dem(cfg, d)
         except DEMError:
-            return 3
-        return 0
+            code = 3
+        barrier()  # a rank that exits ends the others: wait for rank 0's analyses
+        return code
+    code = _main_root(args, out, dirs, cfgs, argv, n_ranks)  # an exception ends every rank (mpiexec)
+    barrier()
+    return code
+
+
+def _main_root(args, out, dirs, cfgs, argv, n_ranks) -> int:
+    from mesoscales.dem.engine import DEMError
+    from mesoscales.dem.study import run_dem
+    from mesoscales.study import analyse_study, figures, realization_report, report
+
     out.mkdir(parents=True, exist_ok=True)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(asctime)s %(name)s %(message)s")
     logfile = open(out / "run_all.log", "a")

@@ -60,6 +60,22 @@ def is_root() -> bool:
 
 
 @lru_cache(maxsize=1)
+def _sync_instance():
+    """A one-atom LAMMPS instance whose gathers serve as an MPI barrier."""
+    lmp = open_lammps()
+    lmp.commands_list(["units lj", "atom_style atomic", "region b block 0 1 0 1 0 1", "create_box 1 b",
+                       "create_atoms 1 single 0.5 0.5 0.5", "mass 1 1.0"])
+    return lmp
+
+
+def barrier() -> None:
+    """Wait for every MPI rank (no-op in a serial run). Every rank must call it equally often;
+    under mpiexec a rank that exits ends the others, so ranks that finish early wait here."""
+    if world()[1] > 1:
+        _sync_instance().gather_atoms("x", 1, 3)
+
+
+@lru_cache(maxsize=1)
 def module():
     """The imported ``lammps`` package."""
     _preload_mpi()

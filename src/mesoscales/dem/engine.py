@@ -470,9 +470,56 @@ class Engine:
         finally:
             os.unlink(path)
 
-    def contacts(self) -> Contacts:
-        """The full contact table (particles and walls), indices 0-based by id."""
-        pc = self.pair_contacts()
+    def _serial_pair_contacts(self) -> dict[str, np.ndarray]:
+        """Under MPI: the pair contacts of the current state as a serial LAMMPS reports them, from
+        a restart file read by a serial process (see ``_serial_contacts``); on rank 0 (empty
+        elsewhere). Collective (it writes a restart file)."""
+        import dataclasses
+        import json
+        import os
+        import shutil
+        import subprocess
+        import sys
+        import tempfile
+
+        from ._serial_contacts import serial_environment
+
+        d = tempfile.mkdtemp(prefix="mesoscales_serial_")  # rank 0's name is the one used
+        try:
+            restart = os.path.join(d, "state.restart")
+            self.write_restart(restart)
+            if self.rank != 0:
+                return self._empty_pair_contacts()
+            params = {"material": dataclasses.asdict(self.mat), "density": self.density, "edges": self.edges.tolist(),
+                      "walls_lo": self.walls.lo.tolist(), "walls_hi": self.walls.hi.tolist(), "friction": self.friction,
+                      "scale": self.scale, "dt": self.dt, "skin": self.skin, "wall_init": self._wall_init.tolist(),
+                      "time": self.time, "steps": self.steps}
+            pj, out = os.path.join(d, "params.json"), os.path.join(d, "contacts.npz")
+            with open(pj, "w") as fh:
+                json.dump(params, fh)
+            r = subprocess.run([sys.executable, "-m", "mesoscales.dem._serial_contacts", restart, pj, out],
+                               env=serial_environment(), capture_output=True, text=True)
+            if r.returncode != 0:
+                raise DEMError(f"serial contact recomputation failed: {r.stderr.strip()[-2000:]}")
+            with np.load(out) as z:
+                return {k: z[k] for k in z.files}
+        finally:
+            shutil.rmtree(d, ignore_errors=True)
+
+    @staticmethod
+    def _empty_pair_contacts() -> dict[str, np.ndarray]:
+        z = np.zeros((0, 3))
+        return {"id_i": np.zeros(0, np.int64), "id_j": np.zeros(0, np.int64), "dist": np.zeros(0), "fn_signed": np.zeros(0),
+                "fn": z, "ft": z}
+
+    def contacts(self, *, exact: bool = False) -> Contacts:
+        """The full contact table (particles and walls), indices 0-based by id.
+
+        Under MPI the table is on rank 0 only (empty elsewhere); LAMMPS misreports the forces of
+        pairs straddling two subdomains there, which ``exact=True`` avoids by recomputing the
+        pair contacts in a serial process from a restart file (for snapshots; seconds at N = 10,000).
+        """
+        pc = self._serial_pair_contacts() if (exact and self.nprocs > 1) else self.pair_contacts()
         pos = self.per_atom("x")
         rad = self.radii()
         i = pc["id_i"] - 1

@@ -495,7 +495,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                     snaps.append(snapshot_dataset(
                         position=pk.positions, velocity=eng.per_atom("v"), radius=pk.radii,
                         particle_id=np.arange(1, eng.n + 1), wall_position=eng.walls.as_vector(), wall_force=F,
-                        contacts=m.contacts, strain=snap_targets[next_snap], axial_strain=eps_z, time=eng.time - t0,
+                        contacts=eng.contacts(exact=True) if eng.nprocs > 1 else m.contacts, strain=snap_targets[next_snap], axial_strain=eps_z, time=eng.time - t0,
                         box_void_ratio=m.void_ratio, core_void_ratio=core_void_ratio(pk.positions, pk.radii, pk.box)))
                     restart = None
                     if restart_dir is not None:

@@ -1,0 +1,120 @@
+"""The DEM under ``mpiexec -n 2`` (the mpich wheel's launcher, a test dependency).
+
+Domain decomposition changes the order of the force sums, so a 2-rank run equals the serial run
+to round-off at first and drifts apart chaotically later; the tests compare where the two must
+agree (the same state and a short servo sequence) and check that a whole run_all under 2 ranks
+writes one complete, valid set of products.
+"""
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+ROOT = Path(__file__).resolve().parents[1]
+
+ENGINE_SCRIPT = r'''
+import json, sys
+import numpy as np
+from mesoscales.config import MaterialConfig
+from mesoscales.io import Packing
+from mesoscales.dem.engine import Engine
+from mesoscales.dem.protocol import WallServo, measure
+from mesoscales.config import load
+
+cfg = load("ci")
+m = 6
+g = (np.arange(m) - (m - 1) / 2) * 1.97e-3
+pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+rng = np.random.default_rng(0)
+pos += rng.uniform(-2e-5, 2e-5, pos.shape)
+r = 1e-3 * rng.uniform(0.985, 1.0, len(pos))
+h = m / 2 * 1.97e-3
+eng = Engine(Packing(pos, r, np.array([[-h, h]] * 3)), cfg.material, cfg.sample.density)
+out = {"rank": eng.rank, "nprocs": eng.nprocs, "bcast": eng.broadcast([1.5, -2.25, float(eng.rank)]).tolist(),
+       "stress": [], "unbalanced": []}
+servo = WallServo((0, 1, 2), np.full(3, 2e5), gain=0.5, max_rate=20.0)
+for k in range(4):
+    mm = measure(eng, cfg, full=True)
+    out["stress"].append(mm.stress.tolist())
+    out["unbalanced"].append(mm.unbalanced)
+    servo.update(eng, 100)
+    eng.run(100)
+c = eng.contacts(exact=True)  # the snapshot table: recomputed serially under MPI
+pp = c.j >= 0
+i, j, f = c.i[pp], c.j[pp], c.force[pp]
+sw = i > j  # each pair as (min, max) with the force on the first
+i, j, f = np.where(sw, j, i), np.where(sw, i, j), np.where(sw[:, None], -f, f)
+o = np.lexsort((j, i))
+out.update(n_contacts=int(pp.sum()), pairs=np.c_[i, j][o].tolist(), force=f[o].tolist(),
+           n_wall=int((~pp).sum()), wall_force=np.sort(np.linalg.norm(c.force[~pp], axis=1)).tolist())
+eng.close()
+if out["rank"] == 0 or out["nprocs"] == 1:
+    with open(sys.argv[1], "w") as fh:
+        json.dump(out, fh)
+'''
+
+
+def _mpiexec() -> str:
+    exe = shutil.which("mpiexec", path=os.path.dirname(sys.executable))
+    if exe is None:
+        pytest.fail("mpiexec not found next to the Python interpreter (pip install mpich, a test dependency)")
+    return exe
+
+
+def _run(cmd, **kw):
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT, **kw)
+    assert r.returncode == 0, f"{' '.join(map(str, cmd))} failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+    return r
+
+
+def test_two_ranks_match_serial_engine(tmp_path, lammps_available):
+    """Same 216-sphere packing, same servo sequence: rank 0's values reach every rank exactly;
+    the wall stresses agree to 1e-9 over 400 steps (round-off: 2 ranks sum the forces in another
+    order, and the difference grows chaotically from 1e-16); the snapshot contact table after
+    those steps (recomputed serially from a restart under MPI) has the same pairs and forces to
+    1e-6 of the largest (3e-8 seen; the misreported straddling pairs were off by 5e-2); the
+    logged unbalanced-force ratio, from ``compute pair/local`` as it is, within 10 %."""
+    script = tmp_path / "engine_run.py"
+    script.write_text(ENGINE_SCRIPT)
+    _run([sys.executable, str(script), str(tmp_path / "serial.json")])
+    _run([_mpiexec(), "-n", "2", sys.executable, str(script), str(tmp_path / "mpi.json")])
+    s = json.loads((tmp_path / "serial.json").read_text())
+    m = json.loads((tmp_path / "mpi.json").read_text())
+    assert (s["nprocs"], m["nprocs"]) == (1, 2) and m["rank"] == 0
+    assert m["bcast"] == [1.5, -2.25, 0.0]  # rank 0's values, exactly
+    assert np.allclose(m["stress"], s["stress"], rtol=1e-9)
+    assert m["n_contacts"] == s["n_contacts"] > 100 and m["pairs"] == s["pairs"]
+    scale = np.abs(s["force"]).max()
+    assert np.abs(np.array(m["force"]) - s["force"]).max() < 1e-6 * scale
+    assert m["n_wall"] == s["n_wall"] > 10
+    assert np.allclose(m["wall_force"], s["wall_force"], rtol=1e-6)
+    assert np.allclose(m["unbalanced"], s["unbalanced"], rtol=0.1)
+
+
+def test_run_all_under_two_ranks(tmp_path, lammps_available):
+    """``mpiexec -n 2 python workflows/run_all.py``: one loose ci sample to 2 % strain. Rank 0
+    writes every product once (valid netCDF, the report), the log names the 2 ranks, and a
+    second run finds everything done (idempotent under MPI too)."""
+    out = tmp_path / "study"
+    cmd = [_mpiexec(), "-n", "2", sys.executable, "workflows/run_all.py", "--preset", "ci", "--out", str(out),
+           "--samples", "loose", "--set", "triaxial.strain=0.02", "--set", "triaxial.snapshot_every=0.01"]
+    _run(cmd)
+    log = (out / "run_all.log").read_text()
+    assert "DEM on 2 MPI ranks" in log
+    for f in ("preparation.nc", "snapshots_loose.nc", "macro_loose.nc", "paths.nc", "chains.nc"):
+        with xr.open_dataset(out / f) as ds:
+            assert ds.attrs["product"]
+    with xr.open_dataset(out / "snapshots_loose.nc") as sn:
+        assert sn.sizes["strain"] == 3 and sn.sizes["contact"] > 100
+    assert (out / "report.md").exists()
+    assert not list((out / "restart" / "loose").glob("checkpoint*"))  # cleared after success
+    assert not list(out.glob("**/*.tmp*"))  # nothing half-written
+    mtime = (out / "snapshots_loose.nc").stat().st_mtime
+    _run(cmd)
+    assert (out / "snapshots_loose.nc").stat().st_mtime == mtime
