@@ -83,6 +83,8 @@ def solve_network(n: int, i: np.ndarray, j: np.ndarray, g: np.ndarray, fixed: np
     used : str
         The solver that produced ``p``.
     """
+    if method not in ("cholmod", "superlu", "cg"):
+        raise FlowError(f"method = {method!r} must be 'cholmod', 'superlu' or 'cg'")
     p = np.full(n, np.nan)
     p[fixed] = values
     diag = np.bincount(i, g, n) + np.bincount(j, g, n)
@@ -171,7 +173,7 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
         A pore touches a wall when one of its spheres is within ``boundary_tol`` r_mean of it.
     solver : {"auto", "cholmod", "superlu", "direct", "cg"}
         ``cholmod`` (``auto``): sparse Cholesky (CHOLMOD via cholespy), SuperLU if it finds the
-        matrix not positive definite. ``superlu`` (alias ``direct``): scipy's LU, ~8x slower at
+        matrix not positive definite. ``superlu`` (alias ``direct``): scipy's LU, 5-7x slower at
         paper scale. ``cg``: Jacobi-preconditioned CG, redone with SuperLU when the largest
         interior mass imbalance exceeds 1e-10 of the mean link flux: on DEM networks the
         conductances span ~8 decades (flat tetrahedra along the walls) and CG often misses that.

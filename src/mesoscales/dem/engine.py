@@ -7,7 +7,8 @@ fixes' ``contacts`` per-atom arrays (force on the particle, contact point).
 
 Under ``mpiexec -n N`` every rank runs the same Python code and LAMMPS splits the atoms: per-atom
 arrays and the wall contacts are gathered to every rank (ordered by atom id), the pair contacts
-(a local compute) reach rank 0 through ``write_dump``, and scalars that only rank 0 can compute
+(a local compute) reach rank 0 through ``write_dump`` (for snapshots: recomputed by a serial
+process from a restart file, see ``_serial_contacts``), and scalars that only rank 0 can compute
 are broadcast with :meth:`Engine.broadcast`, so that every rank takes the same decisions.
 """
 from __future__ import annotations
@@ -367,7 +368,7 @@ class Engine:
         return float(self.lmp.numpy.extract_compute("ke", self.K.STYLE_GLOBAL, self.K.TYPE_SCALAR))
 
     def broadcast(self, values) -> np.ndarray:
-        """Rank 0's ``values`` (at most 8 floats) on every rank; the values themselves in serial.
+        """Rank 0's ``values`` (at most 7 floats) on every rank; the values themselves in serial.
 
         Rank 0 writes them into per-atom properties of one of its atoms, every other entry is 0,
         and the sums of the gathered properties are exact copies.
