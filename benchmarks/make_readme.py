@@ -14,6 +14,16 @@ if (res / "dem.json").exists():
     lines += [f"| {r['n']} | {r['steps']} | {r['ours_atom_steps_per_s']:.3g} | {r['plain_lmp_atom_steps_per_s']:.3g} | {r['ratio']:.2f} |"
               for r in d["runs"]]
     lines.append("")
+if (res / "dem_mpi.json").exists():
+    d = json.loads((res / "dem_mpi.json").read_text())
+    lines += ["## DEM on MPI ranks (`dem_mpi.py`, servo loop on a prepared packing)", "",
+              f"cores: {d['cores']}; packing `{d['packing']}`; speed-up of 2 ranks: {d['speedup_2_ranks']:.2f}x", "",
+              "| ranks | N | atom-steps/s | servo per 100-step chunk [s] | logged measure [s] | snapshot contact table [s] |",
+              "|---|---|---|---|---|---|"]
+    lines += [f"| {r['ranks']} | {r['n_particles']} | {r['atom_steps_per_s']:.3g} | {r['servo_s_per_chunk']:.4f} | "
+              f"{r['measure_s']:.3f} | {r['snapshot_contacts_s']:.3f} |" for r in d["runs"]]
+    lines += ["", "Under MPI the snapshot table is recomputed by a serial process from a restart file (LAMMPS' "
+              "`compute pair/local` misreports pairs straddling two subdomains).", ""]
 if (res / "analysis.json").exists():
     a = json.loads((res / "analysis.json").read_text())
     lines += ["## Analyses at N = 10,000 (`analysis_bench.py`, synthetic dense polydisperse cloud)", "",
