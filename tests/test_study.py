@@ -167,3 +167,26 @@ def test_killed_run_resumes_to_identical_results(analysed, tmp_path):
     assert nets == sorted(p.name for p in (out / "network").glob("*.nc"))
     for n in nets[::7]:
         assert not _data_equal(ref / "network" / n, out / "network" / n), n
+
+
+def test_dask_client_computes_the_same_files(analysed, tmp_path):
+    """``analyse_study(client=...)`` on a local dask cluster of 2 worker processes: the
+    per-snapshot networks, flows and paths equal the serial run's, value for value."""
+    import shutil
+
+    from distributed import Client, LocalCluster
+
+    from mesoscales.study import analyse_study
+
+    out, _ = analysed
+    for f in ("preparation.nc", "snapshots_loose.nc", "macro_loose.nc"):
+        shutil.copy(out / f, tmp_path / f)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        analyse_study(tmp_path, progress=None, client=client)
+    made = sorted((tmp_path / "network").glob("*.nc"))
+    assert len(made) == 3 * xr.open_dataset(tmp_path / "snapshots_loose.nc").sizes["strain"]
+    for f in made:
+        with xr.open_dataset(f) as a, xr.open_dataset(out / "network" / f.name) as b:
+            for v in a.data_vars:
+                assert np.array_equal(a[v].values, b[v].values, equal_nan=a[v].dtype.kind == "f"), (f.name, v)

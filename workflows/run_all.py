@@ -34,6 +34,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, help="seed of the particle sizes and positions (default: the preset's)")
     ap.add_argument("--realizations", type=int, default=1, help="independently seeded repeats of the study (default 1)")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes for the DEM samples and the analyses (default 1)")
+    ap.add_argument("--dask", metavar="SCHEDULER", help="address of a dask scheduler: the per-snapshot analyses run on "
+                    "its workers (which must see --out); needs pip install 'mesoscales[dask]'")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config value")
     ap.add_argument("--skip-dem", action="store_true", help="analyse an existing results directory only")
     ap.add_argument("--dry-run", action="store_true", help="print the plan and its estimated cost, run nothing")
@@ -115,10 +117,6 @@ def main(argv=None) -> int:
 
 
 def _main_root(args, out, dirs, cfgs, argv, n_ranks) -> int:
-    from mesoscales.dem.engine import DEMError
-    from mesoscales.dem.study import run_dem
-    from mesoscales.study import analyse_study, figures, realization_report, report
-
     out.mkdir(parents=True, exist_ok=True)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(asctime)s %(name)s %(message)s")
     logfile = open(out / "run_all.log", "a")
@@ -132,6 +130,23 @@ def _main_root(args, out, dirs, cfgs, argv, n_ranks) -> int:
 
     progress(f"run_all {' '.join(argv if argv is not None else sys.argv[1:])}"
              + (f" (DEM on {n_ranks} MPI ranks)" if n_ranks > 1 else ""))
+    client = None
+    if args.dask:
+        from distributed import Client
+
+        client = Client(args.dask)
+    try:
+        return _run_study(args, out, dirs, cfgs, progress, logfile, client)
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _run_study(args, out, dirs, cfgs, progress, logfile, client) -> int:
+    from mesoscales.dem.engine import DEMError
+    from mesoscales.dem.study import run_dem
+    from mesoscales.study import analyse_study, figures, realization_report, report
+
     try:
         for d, cfg in zip(dirs, cfgs):
             d.mkdir(parents=True, exist_ok=True)
@@ -139,8 +154,8 @@ def _main_root(args, out, dirs, cfgs, argv, n_ranks) -> int:
                 progress(f"{d.name}: seed {cfg.sample.seed}")
             if not args.skip_dem:
                 run_dem(cfg, d, progress=progress, jobs=args.jobs)
-            progress("DEM done; analysing")
-            analyse_study(d, progress=progress, jobs=args.jobs)
+            progress("DEM done; analysing" + (f" on the dask cluster at {args.dask}" if args.dask else ""))
+            analyse_study(d, progress=progress, jobs=args.jobs, client=client)
             figures(d)
             rep = report(d)
         if len(dirs) > 1:

@@ -71,11 +71,14 @@ def _snapshot_job(*args) -> list[float]:
     return _snapshot_products(*args)[3]
 
 
-def analyse_study(out: str | Path, *, params: dict | None = None, progress=print, jobs: int = 1) -> dict[str, Path]:
+def analyse_study(out: str | Path, *, params: dict | None = None, progress=print, jobs: int = 1,
+                  client=None) -> dict[str, Path]:
     """Run chains, autocorrelation, network, flow and paths on every snapshot in ``out``.
 
     ``jobs > 1`` computes the per-snapshot networks, flows and paths in that many worker
-    processes (the results are the same files as a serial run's).
+    processes; a dask ``distributed.Client`` given as ``client`` computes them on its cluster
+    instead (its workers must see ``out``: they write the per-snapshot files). Either way the
+    results are the same files as a serial run's.
     """
     from .autocorr import autocorr_dataset
     from .chains import chains_dataset
@@ -131,12 +134,14 @@ def analyse_study(out: str | Path, *, params: dict | None = None, progress=print
     t_net = t_flow = t_paths = 0.0
     todo = [(s, e) for s in samples for e in strains
             if not all((ndir / f"{k}_{_snap_key(s, float(e))}.nc").exists() for k in ("network", "flow", "paths"))]
-    if jobs > 1 and len(todo) > 1:
+    if (jobs > 1 or client is not None) and len(todo) > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         t0 = time.perf_counter()
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
+        pool = (client.get_executor() if client is not None
+                else ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")))
+        with pool as ex:
             futs = [ex.submit(_snapshot_job, *job_args(s, e)) for s, e in todo]
             for k, f in enumerate(as_completed(futs)):
                 tn, tf, tp = f.result()
