@@ -24,6 +24,14 @@ if (res / "dem_mpi.json").exists():
               f"{r['measure_s']:.3f} | {r['snapshot_contacts_s']:.3f} |" for r in d["runs"]]
     lines += ["", "Under MPI the snapshot table is recomputed by a serial process from a restart file (LAMMPS' "
               "`compute pair/local` misreports pairs straddling two subdomains).", ""]
+if (res / "dem_scaling.json").exists():
+    d = json.loads((res / "dem_scaling.json").read_text())
+    lines += ["## DEM cost vs particle count (`dem_scaling.py`, one core, servo loop)", "",
+              "| packing | N | atom-steps/s |", "|---|---|---|"]
+    lines += [f"| {r['packing']} | {r['n_particles']} | {r['atom_steps_per_s']:.3g} |" for r in d["runs"]]
+    lines += ["", f"Rates differ by {d['max_over_min_rate']:.2f}x over the range: the cost per atom-step grows with N "
+              "(cache: at N = 8e4 the per-atom arrays leave the CPU caches; the 777-sphere sub-cube also has fewer "
+              "contacts per sphere), i.e. slightly faster than linear.", "", "![DEM scaling](results/dem_scaling.png)", ""]
 if (res / "analysis.json").exists():
     a = json.loads((res / "analysis.json").read_text())
     lines += ["## Analyses at N = 10,000 (`analysis_bench.py`, synthetic dense polydisperse cloud)", "",
