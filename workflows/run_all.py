@@ -76,8 +76,11 @@ def main(argv=None) -> int:
     out = Path(args.out or f"results/{base.name}")
     dirs = [out] if args.realizations == 1 else [out / f"realization_{k}" for k in range(args.realizations)]
 
+    rank, n_ranks = world()
     if args.dry_run:
-        c = estimate_cost(cfgs[0])
+        if rank > 0:
+            return 0
+        c = estimate_cost(cfgs[0], ranks=n_ranks)
         n = len(cfgs[0].preparation.names)
         print(f"preset {base.name}: {cfgs[0].sample.n_particles} particles, samples {', '.join(cfgs[0].preparation.names)}, "
               f"{args.realizations} realization(s), seeds {seed0}..{seed0 + args.realizations - 1}, jobs {args.jobs}")
@@ -93,11 +96,11 @@ def main(argv=None) -> int:
             total += t_dem + t_ana
             print(f"  {d}: preparation {'done' if prep else 'to run'}; triaxial done for {done or 'none'}; "
                   f"analyses {'done' if ana else 'to run'} -> about {_fmt(t_dem)} DEM + {_fmt(t_ana)} analyses")
-        print(f"estimated total: {_fmt(total)} (rates measured on a 2-core machine, one core per job; "
-              "the preparation estimate is the quick preset's step count)")
+        print(f"estimated total: {_fmt(total)} (rates measured on a 2-core machine, one core per job"
+              + (f", the DEM on {n_ranks} MPI ranks" if n_ranks > 1 else "") + "; "
+              "the preparation's step count is a typical measured one)")
         return 0
 
-    rank, n_ranks = world()
     if n_ranks > 1 and args.jobs > 1:
         return fail(f"--jobs {args.jobs}: under mpiexec the DEM runs on the {n_ranks} MPI ranks; leave --jobs at 1")
     barrier()

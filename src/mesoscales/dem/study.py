@@ -214,16 +214,18 @@ def open_macro(out: str | Path) -> xr.Dataset:
     return xr.concat(parts, dim="sample", join="outer", combine_attrs="drop_conflicts")
 
 
-# measured on this project's 2-core reference machine, one core (docs/quick, benchmarks/results):
-RATE_ATOM_STEPS = 1.8e6        # atom-steps / s of a triaxial (quick preset, N = 2000)
-PREP_STEPS = 435_000           # steps of the quick preset's preparation (growth + friction steps)
-ANALYSIS_S_PER_PARTICLE = 7e-4  # s per particle and snapshot: network + flow + paths + autocorrelation
+# measured on this project's 2-core reference machine, one core, the other one busy (2026-12-15:
+# quick preset and a 10,000-sphere medium sample; benchmarks/results)
+RATE_ATOM_STEPS = 2.8e6        # atom-steps / s of preparation and triaxial (2.2e6 at N = 2000, 3.1e6 at N = 1e4)
+PREP_STEPS = 450_000           # steps of a preparation (quick preset 415k, N = 1e4 to e = 0.70: 474k)
+MPI_EFFICIENCY = 0.93          # speed-up per rank under mpiexec (2 ranks: 1.86x, benchmarks/dem_mpi.py)
+ANALYSIS_S_PER_PARTICLE = 5e-4  # s per particle and snapshot: network + flow + paths + autocorrelation + I/O
 
 
-def estimate_cost(cfg: Config) -> dict[str, float]:
-    """Rough wall time [s] of a study of ``cfg`` on one core, from its step counts and the rates
-    measured on the reference machine (the preparation's step count does not follow from the
-    config: it is the quick preset's, which is a guess for other sizes)."""
+def estimate_cost(cfg: Config, *, ranks: int = 1) -> dict[str, float]:
+    """Rough wall time [s] of a study of ``cfg`` on one core (or ``ranks`` MPI ranks for the
+    DEM), from its step counts and the rates measured on the reference machine (the
+    preparation's step count does not follow from the config: it is a measured typical one)."""
     import math
 
     s, t = cfg.sample, cfg.triaxial
@@ -232,11 +234,12 @@ def estimate_cost(cfg: Config) -> dict[str, float]:
     tri_steps = t.strain / (t.strain_rate * dt)
     n_samples = len(cfg.preparation.names)
     n_snap = int(round(t.strain / t.snapshot_every)) + 1
+    rate = RATE_ATOM_STEPS * (ranks * MPI_EFFICIENCY if ranks > 1 else 1.0)
     return {
         "timestep_s": dt,
         "triaxial_steps": tri_steps,
-        "preparation_s": PREP_STEPS * s.n_particles / RATE_ATOM_STEPS,
-        "triaxial_s_per_sample": 1.1 * tri_steps * s.n_particles / RATE_ATOM_STEPS,  # +10 % consolidation
+        "preparation_s": PREP_STEPS * s.n_particles / rate,
+        "triaxial_s_per_sample": 1.1 * tri_steps * s.n_particles / rate,  # +10 % consolidation
         "analysis_s": ANALYSIS_S_PER_PARTICLE * s.n_particles * n_snap * n_samples,
         "n_snapshots": n_snap * n_samples,
     }
