@@ -25,6 +25,10 @@ E_MIN_PSD = 0.35
 below e ~ 0.4 (solid fraction ~ 0.72), so a smaller target cannot be reached by compaction."""
 
 
+BOUNDARIES = ("walls", "periodic")
+TOP_LEVEL = ("name", "boundary")
+
+
 class ConfigError(ValueError):
     """A configuration value is missing, unknown or out of range."""
 
@@ -158,6 +162,10 @@ class TriaxialConfig:
     chunk_steps: int = 50
     timestep_factor: float = 0.3
     max_wall_rate: float = 20.0
+    # periodic cell (boundary = "periodic"): fix deform/pressure gain k [1/s] of the stress-held
+    # axes, dL/dt = L k (sigma_t - sigma) / sigma_t (lammps_notes.md 4: 100/s held the lateral
+    # stress within 0.3 % rms)
+    periodic_gain: float = 100.0
 
     def validate(self) -> None:
         _check("triaxial.confining", self.confining, 0.0, 1e9, lo_open=True)
@@ -170,6 +178,7 @@ class TriaxialConfig:
         _check("triaxial.chunk_steps", self.chunk_steps, 1, 100_000)
         _check("triaxial.timestep_factor", self.timestep_factor, 0.0, 1.0, lo_open=True)
         _check("triaxial.max_wall_rate", self.max_wall_rate, 0.0, 1e4, lo_open=True)
+        _check("triaxial.periodic_gain", self.periodic_gain, 0.0, 1e5, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -181,8 +190,13 @@ class Config:
     preparation: PreparationConfig = field(default_factory=PreparationConfig)
     triaxial: TriaxialConfig = field(default_factory=TriaxialConfig)
     name: str = "custom"
+    # "walls": six frictionless servo walls (the paper's set-up, the default); "periodic": a fully
+    # periodic cell without walls, stresses from the pair virial, strains from the box
+    boundary: str = "walls"
 
     def validate(self) -> "Config":
+        if self.boundary not in BOUNDARIES:
+            raise ConfigError(f"boundary = {self.boundary!r} must be one of {', '.join(map(repr, BOUNDARIES))}")
         self.sample.validate()
         self.material.validate()
         self.preparation.validate()
@@ -244,6 +258,11 @@ def from_dict(data: dict[str, Any], *, name: str = "custom") -> Config:
         if section == "name":
             name = str(value)
             continue
+        if section == "boundary":
+            if not isinstance(value, str):
+                raise ConfigError(f"boundary = {value!r} must be a string: one of {', '.join(map(repr, BOUNDARIES))}")
+            kwargs["boundary"] = value
+            continue
         if section not in _SECTIONS:
             raise ConfigError(f"unknown section [{section}]; allowed: {', '.join(_SECTIONS)}")
         if not isinstance(value, dict):
@@ -278,8 +297,11 @@ def load(path_or_preset: str | os.PathLike[str], *, overrides: dict[str, Any] | 
             raise ConfigError(f"{p}: invalid TOML: {exc}") from None
     for dotted, value in (overrides or {}).items():
         section, _, key = dotted.partition(".")
+        if not key and section in TOP_LEVEL:
+            data[section] = value
+            continue
         if not key:
-            raise ConfigError(f"override {dotted!r} must be section.key=value")
+            raise ConfigError(f"override {dotted!r} must be section.key=value (or one of {', '.join(TOP_LEVEL)}=value)")
         data.setdefault(section, {})[key] = value
     return from_dict(data, name=data.get("name", p.stem))
 

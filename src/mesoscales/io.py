@@ -234,6 +234,8 @@ def provenance(config: Any = None, *, lammps_version: str | None = None, **extra
     }
     if lammps_version is not None:
         attrs["lammps_version"] = str(lammps_version)
+    if isinstance(getattr(config, "boundary", None), str):
+        attrs["boundary"] = config.boundary  # "walls" or "periodic": which cell produced the data
     attrs.update({k: (v if isinstance(v, str) else json.dumps(v, default=str)) for k, v in extra.items()})
     return attrs
 

@@ -28,12 +28,13 @@ def serial_environment() -> dict[str, str]:
 
 def main(argv: list[str]) -> int:
     from ..config import MaterialConfig
-    from .engine import Engine, WallState
+    from .engine import Engine, PeriodicEngine, WallState
 
     restart, params_path, out = argv
     with open(params_path) as fh:
         p = json.load(fh)
-    eng = Engine.from_restart(restart, MaterialConfig(**p["material"]), p["density"], edges=np.array(p["edges"]),
+    cls = PeriodicEngine if p.get("periodic") else Engine
+    eng = cls.from_restart(restart, MaterialConfig(**p["material"]), p["density"], edges=np.array(p["edges"]),
                               walls=WallState(np.array(p["walls_lo"]), np.array(p["walls_hi"])),
                               friction=p["friction"], scale=p["scale"], dt=p["dt"], skin=p["skin"],
                               wall_init=np.array(p["wall_init"]), time=p["time"], steps=p["steps"])

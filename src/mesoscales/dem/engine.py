@@ -494,7 +494,7 @@ class Engine:
             params = {"material": dataclasses.asdict(self.mat), "density": self.density, "edges": self.edges.tolist(),
                       "walls_lo": self.walls.lo.tolist(), "walls_hi": self.walls.hi.tolist(), "friction": self.friction,
                       "scale": self.scale, "dt": self.dt, "skin": self.skin, "wall_init": self._wall_init.tolist(),
-                      "time": self.time, "steps": self.steps}
+                      "time": self.time, "steps": self.steps, "periodic": bool(getattr(self, "periodic", False))}
             pj, out = os.path.join(d, "params.json"), os.path.join(d, "contacts.npz")
             with open(pj, "w") as fh:
                 json.dump(params, fh)
@@ -589,3 +589,171 @@ def wall_fix_command(fid: str, group: str, stiffness: float, restitution: float,
     """A frictionless linear wall on ``region`` for ``group`` with per-atom ``contacts`` output."""
     return (f"fix {fid} {group} wall/gran/region granular hooke {stiffness:.10g} {restitution:.6g} "
             f"tangential linear_nohistory 0 0 damping coeff_restitution limit_damping region {region} contacts")
+
+
+class PeriodicEngine(Engine):
+    """A LAMMPS granular system in a fully periodic cell (``boundary p p p``), without walls.
+
+    The cell is the packing's ``box``; :attr:`walls` follows the LAMMPS box (its planes ``lo``,
+    ``hi``). Stresses come from the pair virial (``compute pressure NULL virial``: the walls'
+    stresses of a walled sample, without the kinetic part, compression positive), and the box is
+    deformed by ``fix deform/pressure`` (:meth:`set_deform`): stress-controlled axes follow
+    dL/dt = L k (sigma_t - sigma) / sigma_t, a strain-controlled axis moves its length at a
+    constant velocity. Branch vectors of contacts are minimum images, so a contact across a
+    periodic face is the same as one inside the cell.
+    """
+
+    periodic = True
+
+    def _setup(self, packing: Packing, timestep_factor: float) -> None:
+        L = self.lmp
+        lo, hi = packing.box[:, 0], packing.box[:, 1]
+        span = hi - lo
+        pos = lo + np.mod(packing.positions - lo, span)  # wrapped into the cell
+        types = assign_types(packing.radii, self.edges)
+        L.commands_list([
+            "units si",
+            "atom_style sphere 1",
+            "dimension 3",
+            "boundary p p p",
+            "atom_modify map array",
+            "comm_modify vel yes",
+            f"region simbox block {lo[0]:.17g} {hi[0]:.17g} {lo[1]:.17g} {hi[1]:.17g} {lo[2]:.17g} {hi[2]:.17g}",
+            f"create_box {self.n_types} simbox",
+        ])
+        ids = np.arange(1, self.n + 1, dtype=np.int64)
+        L.create_atoms(self.n, ids.tolist(), types.tolist(), pos.ravel().tolist())
+        if L.get_natoms() != self.n:
+            raise DEMError(f"LAMMPS created {L.get_natoms()} of {self.n} atoms")
+        self._set_per_atom_radius(packing.radii)
+        r_min = float(packing.radii.min())
+        m_min = self.density * 4.0 / 3.0 * math.pi * r_min**3
+        dt = timestep_factor * math.sqrt(m_min / (2 * self.mat.young_modulus * r_min))
+        self._configure(skin=0.2 * r_min, dt=dt, fresh=True)
+
+    def _configure(self, *, skin: float, dt: float, fresh: bool) -> None:
+        self._deform: str | None = None
+        self.lmp.command("compute pvir all pressure NULL virial")
+        super()._configure(skin=skin, dt=dt, fresh=fresh)
+        # on the thermo output, so that LAMMPS tallies the virial on the last step of every run
+        # (a compute read between runs is otherwise only as current as the last step that needed it)
+        self.lmp.command("thermo_style custom step atoms ke c_pvir[1] c_pvir[2] c_pvir[3]")
+        self.lmp.command("run 0 post no")
+        self._sync_box()
+
+    def _define_walls(self) -> None:
+        if self._wall_init is None:
+            self._wall_init = self.walls.as_vector()
+
+    def _place_walls(self) -> None:
+        self._wall_fixes = []
+        self._wall_k = np.zeros(self.n_wall)
+        self._wall_scale = self.scale
+
+    def _sync_box(self) -> None:
+        lo, hi, *_ = self.lmp.extract_box()
+        self.walls = WallState(np.array(lo, float), np.array(hi, float))
+
+    def set_walls(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        raise DEMError("a periodic cell has no walls: deform it with set_deform()")
+
+    def set_deform(self, *, stress: dict[int, float] | None = None, velocity: dict[int, float] | None = None,
+                   gain: float = 100.0, max_rate: float = 20.0) -> None:
+        """Deform the cell during the next runs: axes in ``stress`` are held at that stress [Pa]
+        (compression positive) with gain ``gain`` [1/s] and at most ``max_rate`` [1/s]; axes in
+        ``velocity`` change their length at that speed [m/s] (negative: shortening); the others
+        stay fixed. ``set_deform()`` with no axis removes the deformation."""
+        stress, velocity = dict(stress or {}), dict(velocity or {})
+        if set(stress) & set(velocity) or not set(stress) | set(velocity) <= {0, 1, 2}:
+            raise ValueError(f"axes must be 0, 1, 2 and each either stress- or velocity-controlled: {stress}, {velocity}")
+        L = self.lmp
+        if self._deform is not None:
+            L.command("unfix deform")
+            self._deform = None
+        if not stress and not velocity:
+            return
+        parts = []
+        for a in range(3):
+            if a in stress:
+                parts.append(f"{'xyz'[a]} pressure {float(stress[a]):.17g} {float(gain):.17g}")
+            elif a in velocity:
+                parts.append(f"{'xyz'[a]} vel {float(velocity[a]):.17g}")
+        # stress from the pair virial only (no kinetic part), as the walls measure it
+        cmd = (f"fix deform all deform/pressure 1 {' '.join(parts)} normalize/pressure yes "
+               f"max/rate {float(max_rate):.17g} remap x")
+        L.command(cmd)
+        if stress:
+            L.command("fix_modify deform press pvir")
+        self._deform = cmd
+        self._needs_setup = True
+
+    def run(self, steps: int) -> None:
+        """Advance ``steps`` time steps (the cell deforming as :meth:`set_deform` says); runs with
+        a set-up whenever the cell deforms (``fix deform`` does not advance under ``pre no``)."""
+        if steps <= 0:
+            return
+        if self._deform is not None:
+            self._needs_setup = True
+        L = self.lmp
+        self._refresh_stiffness()
+        now = float(L.get_thermo("time"))
+        L.set_internal_variable("grate", self.growth_rate)
+        L.set_internal_variable("tg", now)
+        pre = "yes" if (self._needs_setup or self.growth_rate != 0.0) else "no"
+        L.command(f"run {int(steps)} pre {pre} post no")
+        self._needs_setup = False
+        self.scale *= math.exp(self.growth_rate * steps * self.dt)
+        self.time += steps * self.dt
+        self.steps += steps
+        self._sync_box()
+        if L.get_natoms() != self.n:
+            raise DEMError(f"lost particles: {self.n - L.get_natoms()} of {self.n} left the periodic cell")
+
+    def _refresh_stiffness(self) -> None:
+        if abs(self.scale / self._coeff_scale - 1) > 5e-3:
+            self.lmp.commands_list(self._pair_coeffs())
+
+    def stress_tensor(self) -> np.ndarray:
+        """Pair-virial stress of the cell, shape (3, 3) [Pa], compression positive."""
+        v = np.array(self.lmp.numpy.extract_compute("pvir", self.K.STYLE_GLOBAL, self.K.TYPE_VECTOR), float)
+        xx, yy, zz, xy, xz, yz = v[:6]
+        return np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+
+    def wall_stress(self) -> np.ndarray:
+        """Principal stresses (sigma_xx, sigma_yy, sigma_zz) of the pair virial [Pa], compression positive."""
+        return np.diag(self.stress_tensor()).copy()
+
+    def wall_forces(self) -> tuple[np.ndarray, np.ndarray]:
+        """The stress times the face area of each cell face (xlo, xhi, ylo, ...) [N] (the wall force a
+        walled sample would feel), and zero stiffness."""
+        s = self.wall_stress()
+        Ls = self.walls.lengths
+        area = np.array([Ls[1] * Ls[2], Ls[0] * Ls[2], Ls[0] * Ls[1]])
+        return np.repeat(s * area, 2), np.zeros(6)
+
+    def wall_contacts_raw(self) -> tuple[np.ndarray, list[tuple[int, np.ndarray]]]:
+        return np.arange(1, self.n + 1, dtype=np.int64), []
+
+    def minimum_image(self, d: np.ndarray) -> np.ndarray:
+        """Vectors ``d`` of shape (k, 3) folded to their minimum image in the current cell."""
+        Ls = self.walls.lengths
+        return d - Ls * np.round(d / Ls)
+
+    def contacts(self, *, exact: bool = False) -> Contacts:
+        pc = self._serial_pair_contacts() if (exact and self.nprocs > 1) else self.pair_contacts()
+        pos = self.per_atom("x")
+        rad = self.radii()
+        i = pc["id_i"] - 1
+        j = pc["id_j"] - 1
+        branch = self.minimum_image(pos[j] - pos[i])
+        dist = np.linalg.norm(branch, axis=1)
+        delta = rad[i] + rad[j] - dist
+        with np.errstate(invalid="ignore", divide="ignore"):
+            unit = branch / dist[:, None]
+        point = pos[i] + unit * (rad[i] - delta / 2)[:, None]
+        return Contacts(i, j, pc["fn"], pc["ft"], branch, point)
+
+    def packing(self) -> Packing:
+        lo, hi = self.walls.lo, self.walls.hi
+        pos = lo + np.mod(self.per_atom("x") - lo, hi - lo)
+        return Packing(pos, self.radii(), self.walls.box.copy())

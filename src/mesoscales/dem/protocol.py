@@ -22,7 +22,7 @@ from ..generate import cloud, core_void_ratio, radii_uniform, uniformity_coeffic
 from ..io import Packing
 from ..snapshots import Contacts, snapshot_dataset
 from .contact import normal_stiffness
-from .engine import DEMError, Engine, WallState
+from .engine import DEMError, Engine, PeriodicEngine, WallState
 
 log = logging.getLogger("mesoscales.dem")
 
@@ -70,6 +70,21 @@ def coordination(contacts: Contacts, n: int) -> tuple[float, float]:
     return z, zm
 
 
+def make_engine(packing: Packing, cfg: Config, *, edges: np.ndarray | None = None, friction: float | None = None) -> Engine:
+    """A walled :class:`Engine` or a :class:`PeriodicEngine` for ``cfg.boundary``."""
+    cls = PeriodicEngine if cfg.boundary == "periodic" else Engine
+    return cls(packing, cfg.material, cfg.sample.density, timestep_factor=cfg.triaxial.timestep_factor, edges=edges,
+               friction=friction)
+
+
+def sample_core_void_ratio(packing: Packing, cfg: Config, box_void_ratio: float) -> float:
+    """Core void ratio of a walled sample (0.8 of each edge); in a periodic cell every particle
+    is bulk, so it is the cell's void ratio."""
+    if cfg.boundary == "periodic":
+        return float(box_void_ratio)
+    return core_void_ratio(packing.positions, packing.radii, packing.box)
+
+
 @dataclass
 class Measure:
     stress: np.ndarray
@@ -97,7 +112,7 @@ def measure(eng: Engine, cfg: Config, *, full: bool = True) -> Measure:
     unb, el, z, zm = eng.broadcast([unb, el, z, zm])  # every rank takes rank 0's decisions
     pos = eng.per_atom("x")
     out = ((pos < eng.walls.lo - radii[:, None]) | (pos > eng.walls.hi + radii[:, None])).any(1)
-    if out.any():
+    if out.any() and not getattr(eng, "periodic", False):  # (periodic cells wrap positions at re-neighbouring)
         raise DEMError(f"lost particles: {int(out.sum())} sphere centres escaped through the walls")
     return Measure(stress, float(stress.mean()), e, unb, ke / el if el > 0 else float("inf"), z, zm, c)
 
@@ -149,6 +164,55 @@ class WallServo:
             hi[a] += du
         eng.set_walls(lo, hi)
         return lo.copy(), hi.copy()
+
+
+class CellServo:
+    """Stress servo of a periodic cell: ``fix deform/pressure`` on the controlled axes, dL/dt =
+    L k (sigma_c - sigma) / sigma_t with gain k = ``gain`` [1/s] (LAMMPS' own controller, every
+    step), plus an integral correction of the commanded stress sigma_c = sigma_t + I updated
+    between chunks, dI = (sigma_t - sigma) / ``integral_chunks``, which removes the steady lag of
+    the proportional law when the cell must keep expanding (lateral axes of a triaxial test).
+    The correction is capped at half the target. :attr:`v_int` holds I [Pa] (same name as the
+    walls' servo state, for the checkpoints).
+    """
+
+    def __init__(self, axes: tuple[int, ...], target: np.ndarray, *, gain: float, max_rate: float,
+                 integral_chunks: float = 5.0):
+        self.axes = axes
+        self.target = np.asarray(target, float)
+        self.gain = gain
+        self.max_rate = max_rate
+        self.integral_chunks = integral_chunks
+        self.v_int = np.zeros(3)
+
+    def update(self, eng: "PeriodicEngine", steps: int, *, velocity: dict[int, float] | None = None) -> None:
+        """Set the cell deformation of the next chunk (``velocity``: length speeds [m/s] of the
+        strain-controlled axes)."""
+        s = eng.wall_stress()
+        for a in self.axes:
+            cap = 0.5 * self.target[a]
+            self.v_int[a] = float(np.clip(self.v_int[a] + (self.target[a] - s[a]) / self.integral_chunks, -cap, cap))
+        eng.set_deform(stress={a: self.target[a] + self.v_int[a] for a in self.axes}, velocity=velocity,
+                       gain=self.gain, max_rate=self.max_rate)
+
+
+def _servo(cfg: Config, axes: tuple[int, ...]):
+    tc = cfg.triaxial
+    cls = CellServo if cfg.boundary == "periodic" else WallServo
+    gain = tc.periodic_gain if cfg.boundary == "periodic" else tc.servo_gain
+    return cls(axes, np.full(3, tc.confining), gain=gain, max_rate=tc.max_wall_rate, integral_chunks=tc.servo_integral_chunks)
+
+
+def _advance_axial(eng: Engine, servo, steps: int, vz: float) -> None:
+    """Set the next chunk of a triaxial test: lateral axes servo-held, the z length shortening at
+    2 ``vz`` [m/s] (each z wall moving in at ``vz``)."""
+    if isinstance(servo, CellServo):
+        servo.update(eng, steps, velocity={2: -2 * vz})
+        return
+    lo_new, hi_new = servo.update(eng, steps)
+    lo_new[2] = eng.walls.lo[2] + vz * steps * eng.dt
+    hi_new[2] = eng.walls.hi[2] - vz * steps * eng.dt
+    eng.set_walls(lo_new, hi_new)
 
 
 def growth_servo(eng: Engine, pressure: float, target: float, young_modulus: float, steps: int, *,
@@ -251,7 +315,7 @@ def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None) -> Pr
     packing = initial_cloud(cfg)
     cu = uniformity_coefficient(packing.radii)
     mu0 = math.tan(math.radians(cfg.material.friction_deg))
-    eng = Engine(packing, cfg.material, cfg.sample.density, timestep_factor=cfg.triaxial.timestep_factor, friction=mu0)
+    eng = make_engine(packing, cfg, friction=mu0)
     stages: list[dict] = []
     states: list[PreparedState] = []
     try:
@@ -289,8 +353,7 @@ def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None) -> Pr
                                 f"tolerance {tol:g}); raise preparation.void_ratio_tol or preparation.friction_factor")
                         eng.close()
                         pk, edges, mu, m = saved
-                        eng = Engine(pk, cfg.material, cfg.sample.density, timestep_factor=cfg.triaxial.timestep_factor,
-                                     edges=edges, friction=mu)
+                        eng = make_engine(pk, cfg, edges=edges, friction=mu)
                         factor = math.sqrt(factor)
                         tries += 1
                         continue
@@ -301,7 +364,7 @@ def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None) -> Pr
                     eng.set_friction(mu_new)
                 mu = mu_new
             pk = eng.packing()
-            st = PreparedState(name, target, pk, mu, m.void_ratio, core_void_ratio(pk.positions, pk.radii, pk.box),
+            st = PreparedState(name, target, pk, mu, m.void_ratio, sample_core_void_ratio(pk, cfg, m.void_ratio),
                                eng.edges * eng.scale)
             states.append(st)
             if progress:
@@ -335,8 +398,7 @@ def consolidate(eng: Engine, cfg: Config) -> Measure:
     M = tc.chunk_steps
     steps0 = eng.steps
     k = 0
-    servo = WallServo((0, 1, 2), target, gain=tc.servo_gain, max_rate=tc.max_wall_rate,
-                      integral_chunks=tc.servo_integral_chunks)
+    servo = _servo(cfg, (0, 1, 2))
     while True:
         full = k % 10 == 0
         m = measure(eng, cfg, full=full)
@@ -389,7 +451,8 @@ def _load_checkpoint(restart_dir: str | None, ident: str) -> dict | None:
 
 
 def _engine_from_checkpoint(ck: dict, cfg: Config) -> Engine:
-    return Engine.from_restart(ck["restart"], cfg.material, cfg.sample.density, edges=np.array(ck["edges"]),
+    cls = PeriodicEngine if cfg.boundary == "periodic" else Engine
+    return cls.from_restart(ck["restart"], cfg.material, cfg.sample.density, edges=np.array(ck["edges"]),
                                walls=WallState(np.array(ck["walls_lo"]), np.array(ck["walls_hi"])),
                                friction=ck["friction"], scale=ck["scale"], dt=ck["dt"], skin=ck["skin"],
                                wall_init=np.array(ck["wall_init"]), time=ck["time"], steps=ck["steps"])
@@ -428,7 +491,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
     ident = _identity(packing, cfg, friction, edges)
     ck = _load_checkpoint(restart_dir, ident)
     if ck is None:
-        eng = Engine(packing, cfg.material, cfg.sample.density, timestep_factor=tc.timestep_factor, edges=edges, friction=mu)
+        eng = make_engine(packing, cfg, edges=edges, friction=mu)
     else:
         log.info("triaxial: resuming from %s", ck["restart"])
         eng = _engine_from_checkpoint(ck, cfg)
@@ -438,8 +501,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
         n_log = int(round(tc.strain / tc.log_every))
         log_targets = [k * tc.log_every for k in range(n_log + 1)]
         M = tc.chunk_steps
-        servo = WallServo((0, 1), np.full(3, tc.confining), gain=tc.servo_gain, max_rate=tc.max_wall_rate,
-                          integral_chunks=tc.servo_integral_chunks)
+        servo = _servo(cfg, (0, 1))
         if ck is None:
             m = consolidate(eng, cfg)
             e_cons = m.void_ratio
@@ -496,7 +558,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                         position=pk.positions, velocity=eng.per_atom("v"), radius=pk.radii,
                         particle_id=np.arange(1, eng.n + 1), wall_position=eng.walls.as_vector(), wall_force=F,
                         contacts=eng.contacts(exact=True) if eng.nprocs > 1 else m.contacts, strain=snap_targets[next_snap], axial_strain=eps_z, time=eng.time - t0,
-                        box_void_ratio=m.void_ratio, core_void_ratio=core_void_ratio(pk.positions, pk.radii, pk.box)))
+                        box_void_ratio=m.void_ratio, core_void_ratio=sample_core_void_ratio(pk, cfg, m.void_ratio)))
                     restart = None
                     if restart_dir is not None:
                         restart = f"{restart_dir}/strain_{snap_targets[next_snap]:.4f}.restart"
@@ -532,10 +594,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
             # steps to the next snapshot target (land on it), at most M
             remaining = snap_targets[next_snap] - eps_z
             steps = int(min(M, max(1, math.ceil(remaining * L0[2] / (2 * vz * eng.dt) - 1e-9))))
-            lo_new, hi_new = servo.update(eng, steps)
-            lo_new[2] = eng.walls.lo[2] + vz * steps * eng.dt
-            hi_new[2] = eng.walls.hi[2] - vz * steps * eng.dt
-            eng.set_walls(lo_new, hi_new)
+            _advance_axial(eng, servo, steps, vz)
             eng.run(steps)
         rec = {k: np.asarray(v) for k, v in recs.items()}
         return TriaxialResult(snaps, rec, e_cons, wall_before + _time.perf_counter() - t_start, eng.steps)

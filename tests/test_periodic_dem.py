@@ -1,0 +1,146 @@
+"""The periodic-cell DEM (boundary = "periodic"): contacts across the periodic faces, the pair-virial
+stress, and a small periodic study (preparation, consolidation and triaxial under fix deform/pressure)."""
+import numpy as np
+import pytest
+import xarray as xr
+
+from mesoscales.config import MaterialConfig, load
+from mesoscales.io import Packing
+
+E = 356e6
+BOX = np.array([[-5e-3, 5e-3]] * 3)
+
+
+@pytest.fixture
+def periodic_factory(lammps_available):
+    from mesoscales.dem.engine import PeriodicEngine
+
+    made = []
+
+    def make(pos, radii, box=BOX, **mat):
+        mat.setdefault("cundall_damping", 0.0)
+        mat.setdefault("n_types", 4)
+        mat.setdefault("wall_types", 1)
+        eng = PeriodicEngine(Packing(np.asarray(pos, float), np.asarray(radii, float), box), MaterialConfig(**mat), 3000.0)
+        made.append(eng)
+        return eng
+
+    yield make
+    for e in made:
+        e.close()
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_contact_across_the_periodic_face(periodic_factory, axis):
+    """Two spheres overlapping by delta through the face of ``axis`` feel the force of the same pair
+    inside the cell (F_n = E r delta, design.md contact law), with the minimum-image branch vector;
+    the pair-virial stress is the analytic single-contact value sigma = F (2r - delta) / V on that
+    axis (compression positive) and 0 on the others."""
+    r, delta = 1e-3, 1e-4
+    inside = np.zeros((2, 3))
+    inside[1, axis] = 2 * r - delta
+    across = np.zeros((2, 3))
+    across[0, axis] = BOX[axis, 0] + (r - delta / 2)       # just inside the lower face
+    across[1, axis] = BOX[axis, 1] - (r - delta / 2)       # just inside the upper face: image at -(r - delta/2)
+    ref = periodic_factory(inside, [r, r]).contacts()
+    c = periodic_factory(across, [r, r])
+    cc = c.contacts()
+    assert cc.n == ref.n == 1
+    e = np.zeros(3)
+    e[axis] = 1.0
+    f_in = ref.normal_force[0] if ref.i[0] == 0 else -ref.normal_force[0]
+    assert f_in == pytest.approx(-E * r * delta * e, rel=1e-9)   # sphere 0 pushed away from 1
+    # across the face sphere 1's image lies below sphere 0: force on 0 points up
+    f_across = cc.normal_force[0] if cc.i[0] == 0 else -cc.normal_force[0]
+    assert f_across == pytest.approx(E * r * delta * e, rel=1e-9)
+    assert np.linalg.norm(cc.branch[0]) == pytest.approx(2 * r - delta, rel=1e-12)
+    # the contact point lies on the face plane (midway through the overlap)
+    assert abs(abs(cc.point[0, axis] - BOX[axis].mean()) - (BOX[axis, 1] - BOX[axis, 0]) / 2) < 1e-12
+    V = float(np.prod(BOX[:, 1] - BOX[:, 0]))
+    s = c.wall_stress()
+    assert s[axis] == pytest.approx(E * r * delta * (2 * r - delta) / V, rel=1e-9)
+    assert np.delete(s, axis) == pytest.approx(np.zeros(2), abs=1e-9 * s[axis])
+
+
+def test_periodic_engine_has_no_walls(periodic_factory):
+    eng = periodic_factory([[0, 0, 0], [3e-3, 0, 0]], [1e-3, 1e-3])
+    with pytest.raises(Exception, match="no walls"):
+        eng.set_walls(BOX[:, 0], BOX[:, 1])
+    with pytest.raises(ValueError, match="axes"):
+        eng.set_deform(stress={0: 1e5}, velocity={0: 1.0})
+
+
+def test_boundary_config():
+    assert load("ci").boundary == "walls"
+    assert load("ci", overrides={"boundary": "periodic"}).boundary == "periodic"
+    from mesoscales.config import ConfigError, parse_override
+
+    assert parse_override("boundary=periodic") == ("boundary", "periodic")
+    with pytest.raises(ConfigError, match="boundary = 'torus' must be one of 'walls', 'periodic'"):
+        load("ci", overrides={"boundary": "torus"})
+
+
+@pytest.fixture(scope="session")
+def periodic_study(tmp_path_factory, lammps_available):
+    """The DEM of ``ci_periodic`` (300 spheres, 3 samples) to 4 % strain."""
+    from mesoscales.dem.study import run_dem
+
+    out = tmp_path_factory.mktemp("periodic_study")
+    cfg = load("ci_periodic", overrides={"triaxial.strain": 0.04})
+    run_dem(cfg, out)
+    return out, cfg
+
+
+def test_periodic_study_products(periodic_study):
+    """Every product records its boundary mode; the targets are reached (or flagged)."""
+    out, cfg = periodic_study
+    prep = xr.load_dataset(out / "preparation.nc")
+    assert prep.attrs["boundary"] == "periodic"
+    e = prep["void_ratio"].values
+    assert (np.diff(e) < 0).all()
+    reached = prep["target_reached"].values.astype(bool)
+    assert np.all(np.abs(e - prep["target_void_ratio"].values)[reached] <= cfg.preparation.void_ratio_tol)
+    # without walls the core is the whole cell
+    assert prep["core_void_ratio"].values == pytest.approx(e)
+    for s in cfg.preparation.names:
+        for kind in ("snapshots", "macro"):
+            ds = xr.load_dataset(out / f"{kind}_{s}.nc")
+            assert ds.attrs["boundary"] == "periodic"
+
+
+@pytest.mark.parametrize("sample", ["loose", "medium", "dense"])
+def test_periodic_lateral_stress_and_strain(periodic_study, sample):
+    """fix deform/pressure with the integral correction holds sigma_xx, sigma_yy at the confining
+    stress: rms error < 1 % after the first 0.5 % of strain (the walled servo's bar), and the axial
+    strain follows the cell length."""
+    out, cfg = periodic_study
+    m = xr.load_dataset(out / f"macro_{sample}.nc").isel(sample=0)
+    eps = m["axial_strain"].values
+    late = eps > 0.005
+    err = m["lateral_stress_error"].values[late]
+    assert np.sqrt(np.mean(err**2)) < 0.01
+    assert eps[-1] == pytest.approx(cfg.triaxial.strain, abs=2e-3)
+    assert m["strain_zz"].values == pytest.approx(-eps, abs=1e-12)
+
+
+def test_virial_stress_equals_contact_stress(periodic_study):
+    """The pair-virial stress LAMMPS reports (the macro record at a snapshot) equals the stress summed
+    from the snapshot's contact table, sigma = -(1/V) sum f_ij (x) branch_ij with minimum-image branch
+    vectors (an independent computation). Tolerance 1e-4: LAMMPS tallies the virial with the
+    half-step velocities of the force computation, the contact table (compute pair/local) evaluates
+    the viscous damping force with the full-step ones; measured 2e-5."""
+    out, cfg = periodic_study
+    snaps = xr.load_dataset(out / "snapshots_medium.nc").isel(sample=0)
+    macro = xr.load_dataset(out / "macro_medium.nc").isel(sample=0)
+    n0 = int(snaps["contact_count"].values[0])
+    f = snaps["contact_normal_force"].values[:n0] + snaps["contact_tangential_force"].values[:n0]
+    b = snaps["contact_branch"].values[:n0]
+    wp = snaps["wall_position"].values[0].reshape(3, 2)
+    V = float(np.prod(wp[:, 1] - wp[:, 0]))
+    sigma = -np.einsum("ci,cj->ij", f, b) / V
+    rec = int(np.argmin(np.abs(macro["axial_strain"].values - float(snaps["axial_strain"].values[0]))))
+    want = [macro[f"stress_{a}"].values[rec] for a in ("xx", "yy", "zz")]
+    assert np.diag(sigma) == pytest.approx(want, rel=1e-4)
+    # minimum images: no branch longer than a sphere pair can be
+    r = snaps["radius"].values[0]
+    assert np.linalg.norm(b, axis=1).max() <= 2 * r.max()
