@@ -18,12 +18,12 @@ from .schema import Var
 
 schema.register("flow", {
     "pore_pressure": Var(("pore",), "Pa", "pore pressure (NaN for pores of dropped clusters)"),
-    "pore_boundary": Var(("pore",), "1", "boundary condition: 1 inlet, 2 outlet, 0 interior, -1 dropped cluster"),
+    "pore_boundary": Var(("pore",), "1", "boundary condition: 1 inlet, 2 outlet, 0 interior, -1 dropped cluster (periodic cell: 0, or -1 without a conducting link)"),
     "constriction_conductance": Var(("constriction",), "m3 Pa-1 s-1", "hydraulic conductance of the facet (0 on the hull)"),
     "constriction_flux": Var(("constriction",), "m3 s-1", "volume flux from side 0 to side 1"),
     "constriction_length": Var(("constriction",), "m", "conduit length (distance of the power centres, floored)"),
-    "inlet_flux": Var((), "m3 s-1", "total flux entering through the inlet pores"),
-    "outlet_flux": Var((), "m3 s-1", "total flux leaving through the outlet pores"),
+    "inlet_flux": Var((), "m3 s-1", "total flux entering through the inlet pores (periodic cell: through the periodic face)"),
+    "outlet_flux": Var((), "m3 s-1", "total flux leaving through the outlet pores (periodic cell: sum of link flux x link length along the axis / cell length)"),
     "permeability": Var((), "m2", "apparent Darcy permeability k = Q mu L / (A dp)"),
     "max_mass_imbalance": Var((), "1", "largest |net flux| at an interior pore over the total flux"),
 })
@@ -62,7 +62,7 @@ def boundary_pores(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, ax
 
 
 def solve_network(n: int, i: np.ndarray, j: np.ndarray, g: np.ndarray, fixed: np.ndarray, values: np.ndarray, *,
-                  rtol: float = 1e-12, method: str = "cholmod") -> tuple[np.ndarray, str]:
+                  rtol: float = 1e-12, method: str = "cholmod", rhs: np.ndarray | None = None) -> tuple[np.ndarray, str]:
     """Pressures of a conductance network with Dirichlet pores ``fixed`` at ``values``.
 
     Every cluster must hold at least one fixed pore (checked by the caller); the interior system
@@ -70,6 +70,8 @@ def solve_network(n: int, i: np.ndarray, j: np.ndarray, g: np.ndarray, fixed: np
 
     Parameters
     ----------
+    rhs : ndarray of shape (n,), optional
+        Net volume sources [m3/s] at the pores (the pressure jumps of a periodic network).
     method : {"cholmod", "superlu", "cg"}
         ``cholmod``: sparse Cholesky (CHOLMOD through cholespy, fill-reducing ordering), falling
         back to SuperLU if the factorisation finds the matrix not positive definite (round-off
@@ -104,6 +106,8 @@ def solve_network(n: int, i: np.ndarray, j: np.ndarray, g: np.ndarray, fixed: np
     np.add.at(b, idx[i[fi]], g[fi] * p[j[fi]])
     fj = free[j] & ~free[i]
     np.add.at(b, idx[j[fj]], g[fj] * p[i[fj]])
+    if rhs is not None:
+        b += np.asarray(rhs, float)[free]
     if method == "cholmod":
         try:
             p[free] = _cholmod_solve(A, b)
@@ -140,6 +144,49 @@ def _cholmod_solve(A: sp.csr_matrix, b: np.ndarray) -> np.ndarray:
     x = np.zeros_like(b)
     solver.solve(np.ascontiguousarray(b, dtype=np.float64), x)
     return x
+
+
+def solve_periodic(n: int, i: np.ndarray, j: np.ndarray, g: np.ndarray, jump: np.ndarray, *, method: str = "cholmod",
+                   x: np.ndarray | None = None, slope: float = 0.0) -> tuple[np.ndarray, np.ndarray, str]:
+    """Pressures of a periodic conductance network with pressure jumps across the periodic faces.
+
+    A link (i, j) joins pore i to the image of pore j whose pressure is p_j - ``jump``; the flux
+    from i to j is q = g (p_i - p_j + jump) and every pore conserves mass:
+    sum_j g_ij (p_i - p_j + jump_ij) = 0. The system is singular (p + const solves it too), so one
+    pore per connected cluster is fixed; with ``x`` and ``slope`` its pressure is
+    -slope * x (the mean field), else 0.
+
+    Parameters
+    ----------
+    i, j : ndarray of shape (n_link,)
+    g : ndarray of shape (n_link,)
+        Conductances [m3 / (Pa s)] (links with g = 0 carry nothing).
+    jump : ndarray of shape (n_link,)
+        Pressure jump [Pa] of each link: dp * (cell shift of j's image along the flow axis).
+
+    Returns
+    -------
+    p : ndarray of shape (n,)
+        Pressures (NaN on pores without any conducting link).
+    q : ndarray of shape (n_link,)
+        Fluxes from i to j [m3/s].
+    used : str
+        The solver.
+    """
+    con = g > 0
+    graph = sp.coo_matrix((np.ones(con.sum()), (i[con], j[con])), shape=(n, n))
+    _, lab = connected_components(graph, directed=False)
+    linked = (np.bincount(i[con], minlength=n) + np.bincount(j[con], minlength=n)) > 0
+    first = np.full(lab.max() + 1, n)
+    np.minimum.at(first, lab[linked], np.flatnonzero(linked))
+    gauge = first[first < n]
+    vals = np.zeros(gauge.size) if x is None else -slope * np.asarray(x, float)[gauge]
+    rhs = np.bincount(i, -g * jump, n) + np.bincount(j, g * jump, n)
+    p, used = solve_network(n, i[con], j[con], g[con], gauge, vals, method=method, rhs=rhs)
+    p[~linked] = np.nan
+    q = np.zeros(i.size)
+    q[con] = g[con] * (p[i[con]] - p[j[con]] + jump[con])
+    return p, q, used
 
 
 def _imbalance(p, i, j, g, n, interior) -> float:
@@ -188,12 +235,19 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
         raise FlowError(f"conductance = {conductance!r} must be 'pfv' or 'poiseuille'")
     a = "xyz".index(axis)
     n = net.sizes["pore"]
+    periodic = net.attrs.get("boundary") == "periodic"
+    box = np.asarray(net.attrs["box"]).reshape(3, 2)
+    ext = box[:, 1] - box[:, 0]
     cp = net["constriction_pores"].values
     inner = (cp >= 0).all(1)
     i, j = cp[inner, 0], cp[inner, 1]
     xc = net["pore_position"].values
     rm = float(net.attrs["r_mean"])
-    L = np.linalg.norm(xc[i] - xc[j], axis=1)
+    d = xc[j] - xc[i]
+    if periodic:  # to the image of j adjacent to i
+        shift = net["constriction_shift"].values[inner].astype(np.int64)
+        d = d + shift * ext
+    L = np.linalg.norm(d, axis=1)
     n_floored = int((L < min_length * rm).sum())
     L = np.maximum(L, min_length * rm)
     if conductance == "pfv":
@@ -211,6 +265,12 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
         lo, hi = clamp[0] * med, clamp[1] * med
         n_clamped = int(((g < lo) | (g > hi)).sum())
         g = np.clip(g, lo, hi)
+    method = {"auto": "cholmod", "direct": "superlu"}.get(solver, solver)
+    if periodic:
+        return _periodic_flow(net, i, j, g, L, d, shift, inner, a, dp, method, attrs={
+            "axis": axis, "dp": dp, "conductance": conductance, "viscosity": viscosity, "length_floor": min_length * rm,
+            "n_length_floored": n_floored, "n_clamped": n_clamped,
+            "clamp": "none" if clamp is None else f"[{clamp[0]:g}, {clamp[1]:g}] x median"})
     inlet, outlet = boundary_pores(net, positions, radii, a, tol=boundary_tol)
     both = np.intersect1d(inlet, outlet)
     if inlet.size == 0 or outlet.size == 0:
@@ -235,7 +295,6 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
     keep_e = ~dropped[i] & ~dropped[j]
     fixed = np.r_[inlet, outlet]
     vals = np.r_[np.full(inlet.size, dp), np.zeros(outlet.size)]
-    method = {"auto": "cholmod", "direct": "superlu"}.get(solver, solver)
     ek = (i[keep_e], j[keep_e], g[keep_e])
     p, used = solve_network(n, *ek, fixed, vals, method=method)
     if used == "cg-jacobi" and _imbalance(p, *ek, n, (bc == 0) & ~dropped) > 1e-10:
@@ -255,8 +314,6 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
     q_in = float(net_flux[inlet].sum())
     q_out = float(-net_flux[outlet].sum())
     imb = float(np.abs(net_flux[interior]).max() / max(abs(q_in), 1e-300)) if interior.any() else 0.0
-    box = np.asarray(net.attrs["box"]).reshape(3, 2)
-    ext = box[:, 1] - box[:, 0]
     area = float(np.prod(np.delete(ext, a)))
     k = q_in * viscosity * ext[a] / (area * dp)
     ds = xr.Dataset(
@@ -279,3 +336,59 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
                "boundary_rule": f"inlet/outlet: pores with a sphere within {boundary_tol:g} r_mean of the wall"},
     )
     return ds
+
+
+def _periodic_flow(net: xr.Dataset, i, j, g, L, d, shift, inner, a: int, dp: float, method: str, *,
+                   attrs: dict) -> xr.Dataset:
+    """The flow of a periodic network under a pressure drop ``dp`` per cell length along axis
+    ``a``: a jump of dp across the periodic face (see :func:`solve_periodic`)."""
+    n = net.sizes["pore"]
+    box = np.asarray(net.attrs["box"]).reshape(3, 2)
+    ext = box[:, 1] - box[:, 0]
+    xc = net["pore_position"].values
+    jump = dp * shift[:, a]
+    x_rel = xc[:, a] - box[a, 0]
+    p, qi, used = solve_periodic(n, i, j, g, jump, method=method, x=x_rel, slope=dp / ext[a])
+    net_flux = np.bincount(i, qi, n) - np.bincount(j, qi, n)
+    linked = np.isfinite(p)
+    scale = np.abs(qi).sum() / max(int(linked.sum()), 1)
+    if used == "cg-jacobi" and np.abs(net_flux[linked]).max() > 1e-10 * scale:  # as in the walled case
+        p, qi, _ = solve_periodic(n, i, j, g, jump, method="superlu", x=x_rel, slope=dp / ext[a])
+        net_flux = np.bincount(i, qi, n) - np.bincount(j, qi, n)
+        used = "superlu (after cg)"
+    if not linked.any():
+        raise FlowError("no conducting link in the periodic network")
+    # through the periodic face: links whose second pore is the next cell's image cross it once
+    q_face = float((qi * shift[:, a]).sum())
+    if not q_face > 0:
+        raise FlowError(f"no cluster of the periodic network percolates along {'xyz'[a]} (flux {q_face:.3g} m3/s)")
+    # the same from the cell average of the link fluxes, Q = sum q d_a / L_a (a check of conservation)
+    q_mean = float((qi * d[:, a]).sum() / ext[a])
+    imb = float(np.abs(net_flux[linked]).max() / q_face)
+    area = float(np.prod(np.delete(ext, a)))
+    k = q_face * attrs["viscosity"] * ext[a] / (area * dp)
+    bc = np.where(linked, 0, -1).astype(np.int64)
+    m = net.sizes["constriction"]
+    full = {}
+    for name, v in (("q", qi), ("g", g), ("L", L)):
+        full[name] = np.zeros(m)
+        full[name][inner] = v
+    return xr.Dataset(
+        {
+            "pore_pressure": (("pore",), p),
+            "pore_boundary": (("pore",), bc),
+            "constriction_conductance": (("constriction",), full["g"]),
+            "constriction_flux": (("constriction",), full["q"]),
+            "constriction_length": (("constriction",), full["L"]),
+            "inlet_flux": ((), q_face),
+            "outlet_flux": ((), q_mean),
+            "permeability": ((), k),
+            "max_mass_imbalance": ((), imb),
+        },
+        attrs={**attrs, "boundary": "periodic", "solver": used, "n_dropped_pores": int((~linked).sum()),
+               "boundary_rule": f"periodic: pressure jump dp = {dp:g} Pa across the {'xyz'[a]} face (mean gradient dp / L); "
+                                "pore_pressure is the total pressure at the pore's position in the cell, an image one "
+                                "cell further along the axis has dp less; inlet_flux = flux through the periodic face, "
+                                "outlet_flux = sum of link flux x link length along the axis / cell length (equal "
+                                "when mass is conserved)"},
+    )

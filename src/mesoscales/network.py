@@ -55,6 +55,10 @@ schema.register("network", {
     "hidden_particles": Var(("hidden",), "1", "0-based indices of spheres that are not vertices of the triangulation"),
     "particle_position": Var(("particle", "component"), "m", "sphere centres of the packing"),
     "particle_radius": Var(("particle",), "m", "sphere radii of the packing"),
+    "constriction_shift": Var(("constriction", "component"), "1", "periodic cell only: cell shift of the second pore's "
+                              "image adjacent to the first (its position is pore_position + shift * cell edge)"),
+    "pore_vertex_shift": Var(("pore", "vertex", "component"), "1", "periodic cell only: cell shifts of the tetrahedron's "
+                             "vertices (vertex = particle_position + shift * cell edge)"),
     "radius_pdf": Var(("sample", "strain", "quantity", "bin"), "1", "probability density of radius / r_mean"),
     "component": Var(("component",), None, "Cartesian component"),
     "sample": Var(("sample",), None, "sample name"),
@@ -129,6 +133,141 @@ def facets(tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 # ---------------------------------------------------------------------------------------------
+# periodic cells
+
+_SHIFTS = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], np.int64)
+
+
+def _canonical(ids: np.ndarray, shifts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Translation-invariant keys of simplices given as (particle, cell shift) vertices.
+
+    The vertex with the smallest particle index is the reference: its shift is subtracted from all,
+    and the (index, relative shift) codes are sorted. Returns the keys (m, k) and the reference
+    vertices' absolute shifts (m, 3).
+    """
+    rows = np.arange(ids.shape[0])
+    ref = np.argmin(ids, axis=1)
+    if ((ids == ids[rows, ref][:, None]).sum(1) > 1).any():
+        raise NetworkError("periodic cell too small: a simplex holds two images of one sphere (use a larger cell)")
+    s0 = shifts[rows, ref]
+    rel = shifts - s0[:, None, :] + 3  # relative shifts lie in -2..2 (images of the +-1 layer)
+    codes = ids * 343 + (rel[..., 0] * 7 + rel[..., 1]) * 7 + rel[..., 2]
+    return np.sort(codes, axis=1), s0
+
+
+def _group(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows sorted by key and a flag marking the first row of each run of equal keys."""
+    order = np.lexsort(keys.T[::-1])
+    sk = keys[order]
+    first = np.r_[True, (sk[1:] != sk[:-1]).any(1)] if sk.shape[0] else np.zeros(0, bool)
+    return order, first
+
+
+def periodic_triangulation(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, *,
+                           margin: float | None = None, perturb: float = 0.0) -> dict[str, np.ndarray]:
+    """Regular triangulation of a periodic packing (a 3-torus).
+
+    The spheres are wrapped into the cell and replicated in a layer of images ``margin`` thick
+    around it; the replicated set is triangulated (:func:`regular_triangulation`) and the
+    tetrahedra whose power centre lies in the cell are kept, one per periodic class (duplicates at
+    the cell faces removed by translation-invariant keys). The result is exact: a kept tetrahedron
+    with orthosphere radius rho could only be invalidated by a sphere closer than
+    sqrt(rho^2 + r_max^2) to its power centre, and the margin is enlarged (x 1.5, up to 4 times)
+    until every such sphere is among the images.
+
+    Parameters
+    ----------
+    positions : ndarray of shape (n, 3) [m]
+    radii : ndarray of shape (n,) [m]
+    box : ndarray of shape (3, 2)
+        The periodic cell [[xlo, xhi], ...] [m].
+    margin : float, optional
+        Initial image-layer thickness [m]; default 3 r_max.
+    perturb : float
+        Relative size (in r_mean) of a fixed per-sphere radius perturbation used for the
+        combinatorics only, for degenerate input (see :func:`build_network`).
+
+    Returns
+    -------
+    dict with ``tets`` (n_tet, 4) particle indices, ``shifts`` (n_tet, 4, 3) cell shifts of the
+    vertices (vertex coordinates = x + shift * L), ``volume`` (n_tet,), ``degenerate`` (n_tet,),
+    ``hidden`` (k,), ``margin`` (the layer used).
+    """
+    box = np.asarray(box, float)
+    lo, hi = box[:, 0], box[:, 1]
+    Lc = hi - lo
+    pos = lo + np.mod(np.asarray(positions, float) - lo, Lc)
+    pos = np.where(pos >= hi, lo, pos)  # mod can round up to the upper face
+    rmax = float(radii.max())
+    margin = 3 * rmax if margin is None else float(margin)
+    # degenerate input (a lattice: 8 cospherical centres per cube) has no unique triangulation, and
+    # qhull may split the images of one cube differently; ``perturb`` shifts each sphere's radius
+    # by a fixed pseudo-random fraction of r_mean (the same for all its images), which makes the
+    # choice generic and the same in every image. The geometry uses the true radii.
+    u = ((np.arange(radii.size, dtype=np.uint64) * np.uint64(2654435761)) % np.uint64(2**32)).astype(float) / 2**32
+    rt = radii + perturb * float(radii.mean()) * (u - 0.5)
+    for _ in range(5):
+        if margin >= Lc.min():
+            raise NetworkError(f"periodic cell too small for its spheres: an image layer of {margin:.3g} m is needed, "
+                               f"the cell edge is {Lc.min():.3g} m")
+        img = pos[None] + _SHIFTS[:, None, :] * Lc
+        inside = ((img >= lo - margin) & (img <= hi + margin)).all(-1)
+        s_idx, p_idx = np.nonzero(inside)
+        tri = regular_triangulation(img[s_idx, p_idx], rt[p_idx])
+        P = img[s_idx, p_idx][tri["tets"]]
+        R = rt[p_idx][tri["tets"]]
+        pc = power_centres(P, R)
+        eps = 1e-9 * Lc
+        keep = np.isfinite(pc).all(1) & ((pc >= lo - eps) & (pc < hi + eps)).all(1)
+        rho2 = np.maximum(((pc[keep] - P[keep, 0]) ** 2).sum(1) - R[keep, 0] ** 2, 0)
+        room = np.minimum(pc[keep] - (lo - margin), (hi + margin) - pc[keep]).min(1)
+        if (np.sqrt(rho2 + rmax**2) <= room).all():
+            break
+        margin *= 1.5
+    else:
+        raise NetworkError("periodic triangulation: the image layer did not cover every orthosphere after 4 enlargements")
+    tets = p_idx[tri["tets"][keep]]
+    shifts = _SHIFTS[s_idx[tri["tets"][keep]]]
+    keys, _ = _canonical(tets, shifts)
+    order, first = _group(keys)
+    one = np.sort(order[first])  # one image per class (a centre on a face can be kept twice)
+    tets, shifts = tets[one], shifts[one]
+    used = np.zeros(pos.shape[0], bool)
+    used[tets.ravel()] = True
+    return {"tets": tets, "shifts": shifts, "volume": tri["volume"][keep][one],
+            "degenerate": tri["degenerate"][keep][one], "hidden": np.flatnonzero(~used), "margin": margin,
+            "positions": pos}
+
+
+def periodic_facets(tets: np.ndarray, shifts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Facets of a periodic triangulation, each shared by exactly two tetrahedra (no hull).
+
+    Returns
+    -------
+    verts : ndarray of shape (n_facet, 3)
+        Particle indices (in the frame of the first pore).
+    vshift : ndarray of shape (n_facet, 3, 3)
+        Their cell shifts in the first pore's frame.
+    pores : ndarray of shape (n_facet, 2)
+    pshift : ndarray of shape (n_facet, 3)
+        Cell shift of the second pore's image adjacent to the first (its power centre is at
+        x_1 + pshift * L).
+    """
+    F = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
+    fid = tets[:, F].reshape(-1, 3)
+    fsh = shifts[:, F].reshape(-1, 3, 3)
+    owner = np.repeat(np.arange(tets.shape[0]), 4)
+    keys, s0 = _canonical(fid, fsh)
+    order, first = _group(keys)
+    cnt = np.diff(np.r_[np.flatnonzero(first), first.size])
+    if (cnt != 2).any():
+        raise NetworkError(f"periodic triangulation: {int((cnt != 2).sum())} facets not shared by exactly two "
+                           f"tetrahedra (the cell is not closed)")
+    a, b = order[0::2], order[1::2]
+    return fid[a], fsh[a], np.stack([owner[a], owner[b]], 1), s0[a] - s0[b]
+
+
+# ---------------------------------------------------------------------------------------------
 # geometry kernels (vectorised)
 
 def power_centres(p: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -164,8 +303,14 @@ def _solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _smallest_positive_root(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Both roots of a R^2 + b R + c = 0 as (m, 2) (NaN where none real), linear where a ~ 0."""
+    """Both roots of a R^2 + b R + c = 0 as (m, 2) (NaN where none real), linear where a ~ 0.
+
+    A discriminant within round-off of 0 (|disc| <= 1e-10 (b^2 + |4 a c|)) is a double root: equal
+    radii make the edge equations perfect squares, whose computed discriminant is +-1 ulp and
+    would otherwise lose the root at random (the candidates are all checked points, so an extra
+    root never overestimates a pore radius)."""
     disc = b * b - 4 * a * c
+    disc = np.where((disc < 0) & (disc >= -1e-10 * (b * b + np.abs(4 * a * c))), 0.0, disc)
     lin = np.abs(a) < 1e-12 * (np.abs(b) + np.abs(c) + 1e-300)
     sq = np.sqrt(np.where(disc >= 0, disc, np.nan))
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -394,6 +539,12 @@ def _boundary_max(p: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     qb = 2 * g1 * g0 - 8 * Dr * Dr * B1
     qc = g0 * g0 - 4 * Dr * Dr * C1
     te, _ = _smallest_positive_root(qa, qb, qc)  # (m, 36, 2)
+    # equal radii: the squared equation is a perfect square whose double root the quadratic only
+    # resolves to sqrt(eps); its linear form g1 t + g0 = 0 is exact
+    eq = Dr * Dr <= 1e-14 * Ae
+    with np.errstate(divide="ignore", invalid="ignore"):
+        te[..., 0] = np.where(eq, -g0 / g1, te[..., 0])
+    te[..., 1] = np.where(eq, np.nan, te[..., 1])
     oke = (te >= 0) & (te <= 1)
     Be = B[:, _EPe]
     Ce = C[:, _EPe]
@@ -454,7 +605,8 @@ def solid_angles(p: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # the network
 
-def build_network(positions: np.ndarray, radii: np.ndarray, *, box: np.ndarray | None = None, core: float = 0.83) -> xr.Dataset:
+def build_network(positions: np.ndarray, radii: np.ndarray, *, box: np.ndarray | None = None, core: float = 0.83,
+                  periodic: bool = False) -> xr.Dataset:
     """The pore network of a sphere packing as a ``network`` Dataset (see ``data_schema.md``).
 
     Parameters
@@ -462,16 +614,46 @@ def build_network(positions: np.ndarray, radii: np.ndarray, *, box: np.ndarray |
     positions : ndarray of shape (n, 3) [m]
     radii : ndarray of shape (n,) [m]
     box : ndarray of shape (3, 2), optional
-        Walls; defaults to the spheres' bounding box. Defines the core box.
+        Walls; defaults to the spheres' bounding box. Defines the core box. With ``periodic``:
+        the periodic cell (required).
     core : float
         Core box fraction of each edge (the paper's 0.83); pores whose position lies inside are
-        flagged ``pore_in_core``.
+        flagged ``pore_in_core``. A periodic network has no core: every pore is in it.
+    periodic : bool
+        Triangulate the packing as a 3-torus (:func:`periodic_triangulation`): every facet joins
+        two pores, ``constriction_shift`` gives the cell shift of the second pore's image across
+        the periodic faces and ``pore_vertex_shift`` the vertices' shifts (vertex coordinates
+        x + shift * L).
     """
     if not 0 < core <= 1:
         raise ValueError(f"core = {core!r} must be in (0, 1]")
-    tri = regular_triangulation(positions, radii)
-    tets = tri["tets"]
-    p = positions[tets]
+    if periodic:
+        if box is None:
+            raise NetworkError("a periodic network needs its cell: give box")
+        box = np.asarray(box, float)
+        Lc = box[:, 1] - box[:, 0]
+        for perturb in (0.0, 1e-4):
+            # qhull merges the facets of exactly cospherical points (lattices) within its own
+            # tolerance and may then split the images of one cell differently, which leaves facets
+            # unmatched; a per-sphere perturbation of 1e-4 r_mean (1e-5 was not enough for a cubic
+            # lattice) then makes the split the same everywhere
+            tri = periodic_triangulation(positions, radii, box, perturb=perturb)
+            try:
+                fv, fsh, fp, pshift = periodic_facets(tri["tets"], tri["shifts"])
+                break
+            except NetworkError:
+                if perturb:
+                    raise
+        positions = tri["positions"]
+        tets, vsh = tri["tets"], tri["shifts"]
+        p = positions[tets] + vsh * Lc
+        q = positions[fv] + fsh * Lc
+    else:
+        tri = regular_triangulation(positions, radii)
+        tets = tri["tets"]
+        p = positions[tets]
+        fv, fp = facets(tets)
+        q = positions[fv]
     r = radii[tets]
     pc = power_centres(p, r)
     prad, pcen, trad, tin = pore_radius(p, r)
@@ -479,8 +661,6 @@ def build_network(positions: np.ndarray, radii: np.ndarray, *, box: np.ndarray |
     om = solid_angles(p)
     void = vol - (om * r**3).sum(1) / 3
     surf = (om * r**2).sum(1)
-    fv, fp = facets(tets)
-    q = positions[fv]
     rq = radii[fv]
     crad, ccen, closed = constriction_radii(q, rq)
     area = 0.5 * np.linalg.norm(np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]), axis=1)
@@ -489,9 +669,12 @@ def build_network(positions: np.ndarray, radii: np.ndarray, *, box: np.ndarray |
         lo = (positions - radii[:, None]).min(0)
         hi = (positions + radii[:, None]).max(0)
         box = np.stack([lo, hi], 1)
-    c = box.mean(1)
-    half = (box[:, 1] - box[:, 0]) * core / 2
-    in_core = np.isfinite(pc).all(1) & (np.abs(pc - c) <= half).all(1)
+    if periodic:
+        in_core = np.isfinite(pc).all(1)
+    else:
+        c = box.mean(1)
+        half = (box[:, 1] - box[:, 0]) * core / 2
+        in_core = np.isfinite(pc).all(1) & (np.abs(pc - c) <= half).all(1)
     ds = xr.Dataset(
         {
             "pore_position": (("pore", "component"), pc),
@@ -517,13 +700,18 @@ def build_network(positions: np.ndarray, radii: np.ndarray, *, box: np.ndarray |
             "particle_radius": (("particle",), radii),
         },
         coords={"component": ["x", "y", "z"]},
-        attrs={"core_fraction": core, "box": box.ravel().tolist(), "r_mean": float(radii.mean()),
+        attrs={"core_fraction": 1.0 if periodic else core, "box": box.ravel().tolist(), "r_mean": float(radii.mean()),
                "n_particles": int(radii.size), "n_hidden": int(tri["hidden"].size),
                "n_negative_void": int((void < 0).sum()), "n_negative_fluid_area": int((fluid < 0).sum()),
-               "n_degenerate": int(tri["degenerate"].sum()),
+               "n_degenerate": int(tri["degenerate"].sum()), "boundary": "periodic" if periodic else "walls",
                "definitions": "pore radius: max-min sphere centred inside the tetrahedron; constriction: circle tangent "
                               "to the 3 great circles in the facet plane; void volume and fluid area neglect overlaps"},
     )
+    if periodic:
+        ds["constriction_shift"] = (("constriction", "component"), pshift.astype(np.int8))
+        ds["pore_vertex_shift"] = (("pore", "vertex", "component"), vsh.astype(np.int8))
+        ds.attrs["image_margin"] = float(tri["margin"])
+        ds.attrs["weight_perturbation"] = perturb
     return ds
 
 

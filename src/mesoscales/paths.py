@@ -25,10 +25,10 @@ schema.register("paths", {
     "radius_normalized": Var(("radius",), "1", "r / r_mean"),
     "start_pore": Var(("start",), "1", "index of the core pore where the path starts"),
     "travel_distance": Var(("radius", "start"), "m", "path length D(n0, r)"),
-    "tortuosity": Var(("radius", "start"), "1", "T = D / |x_end - x_0| (1 for a particle that cannot move)"),
-    "end_pore": Var(("radius", "start"), "1", "pore where the path ends (first non-core pore if percolating)"),
+    "tortuosity": Var(("radius", "start"), "1", "T = D / |x_end - x_0| (unwrapped in a periodic cell; 1 for a particle that cannot move)"),
+    "end_pore": Var(("radius", "start"), "1", "pore where the path ends (first non-core pore if percolating; -1 if capped in a periodic cell)"),
     "n_steps": Var(("radius", "start"), "1", "number of constrictions crossed"),
-    "percolating": Var(("radius", "start"), None, "1 if the path left the core (percolated)"),
+    "percolating": Var(("radius", "start"), None, "1 if the path left the core (percolated); periodic cell: reached the travel cap"),
     "mean_travel_distance": Var(("sample", "strain", "radius"), "m", "D-bar(r): mean path length of the non-percolating paths"),
     "mean_travel_distance_normalized": Var(("sample", "strain", "radius"), "1", "D-bar(r) / r_mean"),
     "mean_tortuosity": Var(("sample", "strain", "radius"), "1", "T-bar(r): mean tortuosity of the non-percolating paths"),
@@ -61,17 +61,41 @@ def successors(n: int, i: np.ndarray, j: np.ndarray, R: np.ndarray, p: np.ndarra
         Pore positions [m].
     radii : ndarray of shape (n_radius,)
     """
+    src, dst = np.r_[i, j], np.r_[j, i]
+    drop = p[src] - p[dst]
+    length = np.linalg.norm(x[src] - x[dst], axis=1)
+    e = choose_links(n, src, dst, np.r_[R, R], drop, length, radii, rule=rule)
+    return np.where(e >= 0, dst[np.maximum(e, 0)], -1)
+
+
+def choose_links(n: int, src: np.ndarray, dst: np.ndarray, R: np.ndarray, drop: np.ndarray, length: np.ndarray,
+                 radii: np.ndarray, *, rule: str = "default") -> np.ndarray:
+    """The rule of :func:`successors` on directed links: for every radius and pore, the index of the
+    link a particle takes (-1: it stops).
+
+    Parameters
+    ----------
+    src, dst : ndarray of shape (n_link,)
+        Directed links (both directions of every constriction).
+    R : ndarray of shape (n_link,)
+        Constriction radii [m].
+    drop : ndarray of shape (n_link,)
+        Pressure drop p_src - p_dst [Pa] (links with drop <= 0 or NaN are never taken).
+    length : ndarray of shape (n_link,)
+        Distance of the two pores [m].
+
+    Returns
+    -------
+    ndarray of shape (n_radius, n)
+    """
     if rule not in ("default", "strict"):
         raise PathError(f"rule = {rule!r} must be 'default' or 'strict'")
-    src = np.r_[i, j]
-    dst = np.r_[j, i]
-    RR = np.r_[R, R]
-    ok = np.isfinite(p[src]) & np.isfinite(p[dst]) & (p[dst] < p[src])
-    src, dst, RR = src[ok], dst[ok], RR[ok]
-    grad = (p[src] - p[dst]) / np.maximum(np.linalg.norm(x[src] - x[dst], axis=1), 1e-300)
-    score = grad * RR**2
+    link = np.arange(src.size)
+    ok = np.isfinite(drop) & (drop > 0)
+    src, link, RR = src[ok], link[ok], R[ok]
+    score = drop[ok] / np.maximum(length[ok], 1e-300) * RR**2
     order = np.lexsort((-score, src))  # by source, best score first
-    src, dst, RR = src[order], dst[order], RR[order]
+    src, link, RR = src[order], link[order], RR[order]
     starts = np.searchsorted(src, np.arange(n))
     has = np.zeros(n, bool)
     has[src] = True
@@ -84,16 +108,17 @@ def successors(n: int, i: np.ndarray, j: np.ndarray, R: np.ndarray, p: np.ndarra
         if rule == "strict":
             first = starts[has]
             fit = RR[first] > r
-            out[k, np.flatnonzero(has)[fit]] = dst[first[fit]]
+            out[k, np.flatnonzero(has)[fit]] = link[first[fit]]
         else:
             cand = np.where(RR > r, pos, E)
             best = np.minimum.reduceat(cand, starts[has])
             good = best < E
-            out[k, np.flatnonzero(has)[good]] = dst[best[good]]
+            out[k, np.flatnonzero(has)[good]] = link[best[good]]
     return out
 
 
-def walk(succ: np.ndarray, x: np.ndarray, start: np.ndarray, in_core: np.ndarray) -> dict[str, np.ndarray]:
+def walk(succ: np.ndarray, x: np.ndarray, start: np.ndarray, in_core: np.ndarray, *, step: np.ndarray | None = None,
+         cap: float = np.inf) -> dict[str, np.ndarray]:
     """Follow all paths at once by pointer jumping.
 
     A path stops where its pore has no successor or where it enters a pore outside the core
@@ -107,10 +132,18 @@ def walk(succ: np.ndarray, x: np.ndarray, start: np.ndarray, in_core: np.ndarray
     x : ndarray of shape (n, 3)
     start : ndarray of shape (n_start,)
     in_core : ndarray of shape (n,) of bool
+    step : ndarray of shape (n_radius, n, 3), optional
+        Displacement of each pore's step [m] (default x[succ] - x); in a periodic network it
+        crosses the periodic faces, and the paths are unwrapped.
+    cap : float
+        Paths longer than ``cap`` [m] are stopped there and flagged (``capped``): in a periodic
+        network a particle may travel for ever.
 
     Returns
     -------
-    dict with ``distance``, ``end``, ``steps``, ``percolating`` of shape (n_radius, n_start).
+    dict with ``distance``, ``end``, ``steps``, ``percolating`` (left the core), ``capped`` and
+    ``displacement`` (end - start, shape (n_radius, n_start, 3)), all of shape (n_radius, n_start).
+    For capped paths ``distance`` is only a lower bound (>= cap) and ``end`` is -1.
     """
     nr, n = succ.shape
     nxt = np.where(in_core[None, :], succ, -1)  # non-core pores are terminals
@@ -118,41 +151,61 @@ def walk(succ: np.ndarray, x: np.ndarray, start: np.ndarray, in_core: np.ndarray
     it = np.int32 if nr * n < 2**31 else np.int64  # int32 halves the memory traffic of the gathers
     cols = np.broadcast_to(np.arange(n, dtype=it), (nr, n)).ravel()
     base = np.repeat(np.arange(nr, dtype=it) * it(n), n)
-    # J, D, S live on the flat (radius, pore) index; terminals point at themselves
+    # J, D, S, U live on the flat (radius, pore) index; terminals point at themselves
     J = np.where(term, cols, nxt.ravel().astype(it)) + base
     D = np.zeros(nr * n)
+    U = [np.zeros(nr * n) for _ in range(3)]
     mv = np.flatnonzero(~term)
     a, b = J[mv] - base[mv], cols[mv]
-    d2 = np.zeros(mv.size)
     for c in range(3):  # 1-D takes: much faster than fancy indexing of (n, 3) rows
-        xc = np.ascontiguousarray(x[:, c])
-        d2 += (xc.take(a) - xc.take(b)) ** 2
-    D[mv] = np.sqrt(d2)
+        if step is None:
+            xc = np.ascontiguousarray(x[:, c])
+            U[c][mv] = xc.take(a) - xc.take(b)
+        else:
+            U[c][mv] = np.ascontiguousarray(step[..., c]).ravel().take(mv)
+    D[mv] = np.sqrt(U[0][mv] ** 2 + U[1][mv] ** 2 + U[2][mv] ** 2)
     S = (~term).astype(it)
+    capped = np.zeros(nr * n, bool)
     act = mv[~term.take(J.take(mv))]  # entries whose pointer is not yet a terminal
-    for _ in range(int(np.ceil(np.log2(n + 1))) + 2):
+    rounds = int(np.ceil(np.log2(n + 1))) + 2 if not np.isfinite(cap) else 64
+    for _ in range(rounds):
+        if np.isfinite(cap):  # longer than the cap already: stop (the rest of the path only adds)
+            over = D.take(act) >= cap
+            capped[act[over]] = True
+            act = act[~over]
         if act.size == 0:
             break
         Ja = J.take(act)
         # every right-hand side is gathered before its scatter: a synchronous doubling round
         D[act] = D.take(act) + D.take(Ja)
         S[act] = S.take(act) + S.take(Ja)
+        for c in range(3):
+            U[c][act] = U[c].take(act) + U[c].take(Ja)
         J[act] = J.take(Ja)
         act = act[~term.take(J.take(act))]
     else:  # pragma: no cover - impossible with strictly decreasing pressure
         raise PathError("paths did not terminate (a cycle in the successor graph)")
+    capped |= D >= cap
     J = (J - base).reshape(nr, n)
-    D = D.reshape(nr, n)
-    S = S.reshape(nr, n)
-    end = J[:, start]
-    return {"distance": D[:, start], "end": end, "steps": S[:, start], "percolating": ~in_core[end]}
+    sel = (slice(None), start)
+    end = np.where(capped.reshape(nr, n)[sel], -1, J[sel])
+    cap_s = capped.reshape(nr, n)[sel]
+    return {"distance": D.reshape(nr, n)[sel], "end": end, "steps": S.reshape(nr, n)[sel],
+            "percolating": ~cap_s & ~in_core[np.maximum(end, 0)], "capped": cap_s,
+            "displacement": np.stack([u.reshape(nr, n)[sel] for u in U], -1)}
 
 
 def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None = None, rule: str = "default",
-                  r_max: float = 0.6, dr: float = 0.01) -> xr.Dataset:
+                  r_max: float = 0.6, dr: float = 0.01, cap_cells: float = 3.0) -> xr.Dataset:
     """Paths from every core pore for every radius and their means.
 
     ``radii`` defaults to 0 .. ``r_max`` r_mean in steps of ``dr`` r_mean.
+
+    In a periodic network (``net.attrs["boundary"] == "periodic"``) every pore is a start, the
+    paths cross the periodic faces (pressure jump dp of the flow, positions unwrapped), and
+    nothing percolates by touching a wall: a path is stopped and flagged (``percolating`` = 1,
+    excluded from the means like a percolating one) once it has travelled ``cap_cells`` cell
+    lengths along the flow axis.
     """
     rm = float(net.attrs["r_mean"])
     if radii is None:
@@ -171,9 +224,28 @@ def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None
     start = np.flatnonzero(in_core)
     if start.size == 0:
         raise PathError("no core pore with a pressure: nothing to start from")
-    succ = successors(n, i, j, R, p, x, radii, rule=rule)
-    w = walk(succ, x, start, in_core)
-    disp = np.linalg.norm(x[w["end"]] - x[start][None], axis=-1)
+    periodic = net.attrs.get("boundary") == "periodic"
+    cap = np.inf
+    if periodic:
+        if not cap_cells > 0:
+            raise PathError(f"cap_cells = {cap_cells!r} must be > 0")
+        ext = np.diff(np.asarray(net.attrs["box"]).reshape(3, 2), axis=1)[:, 0]
+        a = "xyz".index(flow.attrs["axis"])
+        sh = net["constriction_shift"].values[inner].astype(np.int64)
+        dv = x[j] + sh * ext - x[i]
+        jump = float(flow.attrs["dp"]) * sh[:, a]  # the image of j one cell along has dp less
+        src, dst, dv = np.r_[i, j], np.r_[j, i], np.r_[dv, -dv]
+        drop = np.r_[p[i] - p[j] + jump, p[j] - p[i] - jump]
+        e = choose_links(n, src, dst, np.r_[R, R], drop, np.linalg.norm(dv, axis=1), radii, rule=rule)
+        moves = e >= 0
+        succ = np.where(moves, dst[np.maximum(e, 0)], -1)
+        cap = cap_cells * float(ext[a])
+        w = walk(succ, x, start, in_core, step=dv[np.maximum(e, 0)] * moves[..., None], cap=cap)
+        w["percolating"] = w["capped"]
+    else:
+        succ = successors(n, i, j, R, p, x, radii, rule=rule)
+        w = walk(succ, x, start, in_core)
+    disp = np.linalg.norm(w["displacement"], axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
         tort = np.where(w["distance"] > 0, w["distance"] / disp, 1.0)
     stay = ~w["percolating"]
@@ -202,7 +274,11 @@ def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None
             "arrest_radius": ((), arrest),
         },
         coords={"radius": radii, "radius_normalized": ("radius", radii / rm)},
-        attrs={"rule": rule, "r_mean": rm, "n_start": int(start.size),
+        attrs={"rule": rule, "r_mean": rm, "n_start": int(start.size), "boundary": "periodic" if periodic else "walls",
+               "travel_cap": cap if periodic else "none",
+               "percolating_note": ("periodic cell: percolating = the path reached the travel cap (cap_cells = "
+                                    f"{cap_cells:g} cell lengths along the flow axis) and was stopped there")
+               if periodic else "percolating = the path left the core box",
                "means": "over non-percolating paths (NaN where every path percolates: see percolating_fraction)",
                "arrest_radius_note": "inf if particles still move at the largest radius of the grid"},
     )
