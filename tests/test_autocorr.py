@@ -214,3 +214,46 @@ def test_bad_autocorr_parameters():
         analyse_phases(pos, r, box, {"all": np.ones(len(r), bool)}, line_spacing=0.0)
     with pytest.raises(ValueError, match="stride"):
         rasterize_lines(pos, r, np.zeros(3), 0.1, (10, 10, 10), stride=0)
+
+
+def test_periodic_boolean_model_in_a_periodic_cell():
+    """Poisson spheres in a periodic, non-cubic cell (30 x 27 x 33 R; the voxel edge is adjusted per
+    axis to tile it): the periodic estimator (whole cell, images of the spheres crossing the faces)
+    gives the Boolean model's covariance C(h) = 1 - 2q + q^2 exp(lambda V_lens(h)) along every axis:
+    normalised, C~(h) within 0.03 (one realisation of ~5,000 spheres, h up to 6 R: its phi is 2 % off
+    the model's, which the normalisation by its own phi removes), phi = 1 - q (3 %), and the fitted
+    length of the exact curve (8 %, as the walled estimator's test)."""
+    rng = np.random.default_rng(5)
+    R, lam_vol = 1.0, 0.5
+    ext = np.array([30.0, 27.0, 33.0])
+    lam = lam_vol / (4 / 3 * np.pi * R**3)
+    k = rng.poisson(lam * ext.prod())
+    pos = rng.uniform(0, 1, (k, 3)) * ext
+    box = np.stack([np.zeros(3), ext], 1)
+    ds = analyse_phases(pos, np.full(k, R), box, {"all": np.ones(k, bool)}, voxel=0.2, max_lag=6.0, periodic=True,
+                        line_spacing=0.4)
+    h = ds["lag"].values
+    q = math.exp(-lam_vol)
+    exact = 1 - 2 * q + q * q * np.exp(lam * lens_volume(h, R))
+    Ct = ds["autocorrelation"].sel(phase="all").values
+    assert np.abs(Ct - normalise(exact, 1 - q)).max() < 0.03
+    assert float(ds["volume_fraction"].sel(phase="all")) == pytest.approx(1 - q, rel=0.03)
+    ref = fit_exponential(h, normalise(exact, 1 - q))
+    assert ds["correlation_length"].sel(phase="all").values == pytest.approx(np.full(3, ref["L"]), rel=0.08)
+    assert ds.attrs["boundary"] == "periodic" and "circular" in ds.attrs["estimator"]
+    with pytest.raises(ValueError, match="full3d_voxel"):
+        analyse_phases(pos, np.full(k, R), box, {"all": np.ones(k, bool)}, periodic=True, full3d_voxel=1.0)
+
+
+def test_periodic_images_cover_the_cell_once():
+    """Images of spheres crossing the faces: the rasterised solid volume in the cell equals the total
+    sphere volume (each sphere's parts outside the cell come back through the opposite face)."""
+    from mesoscales.autocorr import periodic_images
+
+    pos = np.array([[0.2, 5.0, 5.0], [9.9, 9.9, 9.9], [5.0, 5.0, 5.0]])
+    rad = np.array([1.0, 1.5, 2.0])
+    box = np.array([[0.0, 10.0]] * 3)
+    p, r, of = periodic_images(pos, rad, box)
+    assert sorted(np.bincount(of)) == [1, 2, 8]
+    g = rasterize(p, r, np.zeros(3), 0.05, (200, 200, 200))
+    assert g.sum() * 0.05**3 == pytest.approx((4 / 3 * np.pi * rad**3).sum(), rel=2e-3)

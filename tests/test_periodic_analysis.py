@@ -202,3 +202,31 @@ def test_periodic_paths(periodic_flow):
     # capped paths have travelled downstream: their mean unwrapped x displacement is positive
     T = pa["tortuosity"].values
     assert (T[D > 0] >= 1 - 1e-12).all()
+
+
+def test_force_chain_through_the_periodic_face():
+    """A closed column of five spheres (r = 1) along z in a cell of height 10, each contact carrying a
+    compressive force F: whatever the column's offset in the cell, every sphere has the analytic
+    Love-Weber stress sigma_zz = 2 F r / V_p (two contacts, levers r) once the branch vectors are
+    minimum images, and all five are chained (the contact across the face included)."""
+    from mesoscales.chains import find_chains, particle_stress
+
+    F, r, Lz = 3.0, 1.0, 10.0
+    for offset in (0.0, 0.4, 3.0):
+        z = np.mod(1.0 + 2.0 * np.arange(5) + offset, Lz)
+        pos = np.c_[np.full(5, 5.0), np.full(5, 5.0), z]
+        i = np.arange(5)
+        j = (i + 1) % 5
+        branch = np.tile([0.0, 0.0, 2.0], (5, 1))  # x_j - x_i, minimum image
+        point = pos[i] + branch / 2
+        force = np.tile([0.0, 0.0, -F], (5, 1))  # on i, pushed away from j (above it)
+        rad = np.full(5, r)
+        s = particle_stress(5, i, j, force, point, pos, rad, branch=branch)
+        vp = 4 / 3 * np.pi * r**3
+        assert s[:, 2, 2] == pytest.approx(np.full(5, 2 * F * r / vp), rel=1e-12)
+        assert np.abs(s[:, :2, :2]).max() < 1e-12
+        res = find_chains(5, i, j, force, point, pos, rad, branch=branch)
+        assert (res["chain_id"] == 0).all()
+    # the naive levers (positions[j] - positions[i]) break at the face
+    wrong = particle_stress(5, i, j, force, point, pos, rad)
+    assert not np.allclose(wrong[:, 2, 2], 2 * F * r / vp)

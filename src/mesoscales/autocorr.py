@@ -85,8 +85,8 @@ def rasterize_lines(positions: np.ndarray, radii: np.ndarray, lo: np.ndarray, vo
     radii : ndarray of shape (n,) [m]
     lo : ndarray of shape (3,)
         Grid origin (corner) [m].
-    voxel : float
-        Voxel edge [m].
+    voxel : float or ndarray of shape (3,)
+        Voxel edge [m] (one per axis for a grid that tiles a periodic cell exactly).
     shape : tuple of 3 ints
         Voxel counts of the whole grid along x, y, z.
     axis : int
@@ -109,18 +109,18 @@ def rasterize_lines(positions: np.ndarray, radii: np.ndarray, lo: np.ndarray, vo
     out = np.zeros((oz, oy, nx), bool)
     if radii.size == 0:
         return out
-    c = ((positions - np.asarray(lo, float)) / voxel - 0.5)[:, [axis, t1, t2]]  # index units
-    R = radii / voxel
-    # (sphere, z-line) pairs, then (sphere, z, y) rows
-    sph, mz = _expand(c[:, 2] - R, c[:, 2] + R, nz, stride)
-    rz2 = R[sph] ** 2 - (mz * stride - c[sph, 2]) ** 2
+    v = np.broadcast_to(np.asarray(voxel, float), (3,))[[axis, t1, t2]]  # voxel edges in line order
+    c = (positions - np.asarray(lo, float))[:, [axis, t1, t2]] / v - 0.5  # index units
+    # (sphere, z-line) pairs, then (sphere, z, y) rows; squared half-chords in m^2
+    sph, mz = _expand(c[:, 2] - radii / v[2], c[:, 2] + radii / v[2], nz, stride)
+    rz2 = radii[sph] ** 2 - ((mz * stride - c[sph, 2]) * v[2]) ** 2
     ok = rz2 >= 0
     sph, mz, rz2 = sph[ok], mz[ok], rz2[ok]
-    rz = np.sqrt(rz2)
+    rz = np.sqrt(rz2) / v[1]
     row, my = _expand(c[sph, 1] - rz, c[sph, 1] + rz, ny, stride)
-    hx2 = rz2[row] - (my * stride - c[sph[row], 1]) ** 2
+    hx2 = rz2[row] - ((my * stride - c[sph[row], 1]) * v[1]) ** 2
     ok = hx2 >= 0
-    row, my, hx = row[ok], my[ok], np.sqrt(hx2[ok])
+    row, my, hx = row[ok], my[ok], np.sqrt(hx2[ok]) / v[0]
     cx = c[sph[row], 0]
     x0 = np.maximum(np.ceil(cx - hx), 0).astype(np.int64)
     x1 = np.minimum(np.floor(cx + hx), nx - 1).astype(np.int64)
@@ -348,8 +348,15 @@ def core_box(box: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
 def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, phases: dict[str, np.ndarray], *,
                    voxel: float | None = None, line_spacing: float | None = None, core: float = 0.8,
                    max_lag: float | None = None, r_mean: float | None = None, variance: float = 1e-4,
-                   full3d_voxel: float | None = None) -> xr.Dataset:
+                   full3d_voxel: float | None = None, periodic: bool = False) -> xr.Dataset:
     """Autocorrelation analysis of each phase (a boolean mask over the particles) in the core box.
+
+    With ``periodic`` the packing fills the periodic cell ``box``: the whole cell is voxelised
+    (the images of the spheres that cross its faces included), on a grid that tiles it exactly
+    (the voxel edge adjusted per axis by < 1/n), and C(h) is the circular (plain FFT) estimator,
+    exact for a periodic field, at lags up to half the cell (beyond, C(h) = C(L - h) adds
+    nothing); ``core`` is not used. Each axis' C(h) is interpolated from its own voxel edge onto
+    the common lag grid.
 
     Parameters
     ----------
@@ -377,8 +384,19 @@ def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, ph
     max_lag = 15 * r_mean if max_lag is None else float(max_lag)
     if not max_lag > 0:
         raise ValueError(f"max_lag = {max_lag!r} must be > 0")
-    lo, hi = core_box(box, core)
-    shape = grid_shape(lo, hi, voxel)
+    if periodic and full3d_voxel is not None:
+        raise ValueError("full3d_voxel: over a whole periodic cell the circular C~(h) integrates to exactly 0, so the "
+                         "direct integral range is not defined there; leave full3d_voxel = None with periodic = True")
+    if periodic:
+        lo, hi = box[:, 0].astype(float), box[:, 1].astype(float)
+        shape = tuple(int(max(1, round(v))) for v in (hi - lo) / voxel)
+        vox = (hi - lo) / np.array(shape)  # tiles the cell exactly
+        positions, radii, img_of = periodic_images(positions, radii, box)
+        phases = {k: np.asarray(v, bool)[img_of] for k, v in phases.items()}
+    else:
+        lo, hi = core_box(box, core)
+        shape = grid_shape(lo, hi, voxel)
+        vox = voxel
     nlag = int(round(max_lag / voxel))  # lags beyond an axis' length are NaN
     h = np.arange(nlag + 1) * voxel
     names = list(phases)
@@ -395,7 +413,17 @@ def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, ph
     a3d = np.full(P, np.nan)
     for p, name in enumerate(names):
         sel = np.asarray(phases[name], bool)
-        c, phi_ax = line_two_point(positions[sel], radii[sel], lo, voxel, shape, nlag, stride=stride)
+        if periodic:
+            c = np.full((3, nlag + 1), np.nan)
+            phi_ax = np.zeros(3)
+            for a in range(3):
+                half = shape[a] // 2
+                ca, pa = line_two_point(positions[sel], radii[sel], lo, vox, shape, half, stride=stride, periodic=True)
+                ha = np.arange(half + 1) * vox[a]
+                c[a] = np.interp(h, ha, ca[a, : half + 1], right=np.nan)
+                phi_ax[a] = pa[a]
+        else:
+            c, phi_ax = line_two_point(positions[sel], radii[sel], lo, voxel, shape, nlag, stride=stride)
         phi[p] = float(phi_ax.mean())
         if not (0 < phi_ax).all() or not (phi_ax < 1).all():
             continue  # empty or full phase: nothing to correlate (fit_ok stays 0)
@@ -432,12 +460,33 @@ def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, ph
             "goes_negative": (("phase", "axis"), gneg),
         },
         coords={"phase": names, "axis": list(AXES), "lag": h, "lag_normalized": ("lag", h / r_mean)},
-        attrs={"voxel": voxel, "line_spacing": stride * voxel, "core_fraction": core, "r_mean": r_mean, "target_variance": variance,
+        attrs={"voxel": voxel, "line_spacing": stride * voxel, "core_fraction": 1.0 if periodic else core, "r_mean": r_mean,
+               "target_variance": variance, "boundary": "periodic" if periodic else "walls",
                "fit_rule": "exp(-h/L) least squares on [0, first lag with C~ < 0.1]; fit_ok needs rms residual < 0.05",
-               "estimator": "non-periodic: zero padding, divided by the overlap count of the core box, on grid lines "
-                            "line_spacing apart; volume_fraction is the mean of the three line sets'"},
+               "estimator": ("periodic: circular (plain FFT) over the whole periodic cell, on grid lines line_spacing apart, "
+                             "lags up to half the cell; voxel edges per axis "
+                             + ", ".join(f"{v:.6g}" for v in np.broadcast_to(vox, (3,))) + " m, interpolated onto the lag grid")
+               if periodic else
+               ("non-periodic: zero padding, divided by the overlap count of the core box, on grid lines "
+                "line_spacing apart; volume_fraction is the mean of the three line sets'")},
     )
     return ds
+
+
+def periodic_images(positions: np.ndarray, radii: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The spheres wrapped into the periodic cell ``box`` plus the images of those that cross its
+    faces (every sphere part inside the cell then comes from exactly one of them).
+
+    Returns positions (m, 3), radii (m,) and the original index of each (m,).
+    """
+    lo, hi = box[:, 0], box[:, 1]
+    L = hi - lo
+    pos = lo + np.mod(positions - lo, L)
+    shifts = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)])
+    img = pos[None] + shifts[:, None, :] * L
+    near = ((img + radii[:, None] > lo) & (img - radii[:, None] < hi)).all(-1)  # (27, n)
+    s_idx, p_idx = np.nonzero(near)
+    return img[s_idx, p_idx], radii[p_idx], p_idx
 
 
 def autocorr_dataset(snaps: xr.Dataset, chains: xr.Dataset | None = None, **kw) -> xr.Dataset:
@@ -464,6 +513,7 @@ def autocorr_dataset(snaps: xr.Dataset, chains: xr.Dataset | None = None, **kw) 
             snap = select(snaps, sample=s if has_s else None, strain=float(e) if has_e else None)
             pos, rad = snap["position"].values, snap["radius"].values
             box = snap["wall_position"].values.reshape(3, 2)
+            kw["periodic"] = snaps.attrs.get("boundary") == "periodic"
             if chains is not None:
                 ch = chains["chained"].sel(sample=s).sel(strain=e, method="nearest").values.astype(bool)
                 phases = {"chained": ch, "non_chained": ~ch}

@@ -53,7 +53,7 @@ schema.DIMENSIONS.setdefault("link", "chain link (ragged over snapshots)")
 # arrays
 
 def particle_stress(n: int, i: np.ndarray, j: np.ndarray, force: np.ndarray, point: np.ndarray,
-                    positions: np.ndarray, radii: np.ndarray) -> np.ndarray:
+                    positions: np.ndarray, radii: np.ndarray, *, branch: np.ndarray | None = None) -> np.ndarray:
     """Love-Weber stress of every particle, compression positive.
 
     Parameters
@@ -68,6 +68,9 @@ def particle_stress(n: int, i: np.ndarray, j: np.ndarray, force: np.ndarray, poi
         Contact points [m].
     positions : ndarray of shape (n, 3) [m]
     radii : ndarray of shape (n,) [m]
+    branch : ndarray of shape (n_contact, 3), optional
+        x_j - x_i [m]; in a periodic cell the minimum image, so that j's lever is taken from its
+        image next to i (default positions[j] - positions[i]).
 
     Returns
     -------
@@ -80,7 +83,8 @@ def particle_stress(n: int, i: np.ndarray, j: np.ndarray, force: np.ndarray, poi
     # contributions to i (force f, lever x_c - x_i) and to j (force -f, lever x_c - x_j)
     owner = np.concatenate([i, j[pp]])
     f = np.concatenate([force, -force[pp]])
-    lever = np.concatenate([point - positions[i], point[pp] - positions[j[pp]]])
+    xj = positions[j[pp]] if branch is None else positions[i[pp]] + np.asarray(branch)[pp]
+    lever = np.concatenate([point - positions[i], point[pp] - xj])
     outer = f[:, :, None] * lever[:, None, :]
     outer = 0.5 * (outer + outer.transpose(0, 2, 1))
     flat = outer.reshape(-1, 9)
@@ -108,8 +112,10 @@ def principal(sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def find_links(i: np.ndarray, j: np.ndarray, positions: np.ndarray, sigma1: np.ndarray, direction: np.ndarray, *,
-               angle_deg: float = 45.0, branching: bool = False, threshold: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Chain links among particle-particle contacts.
+               angle_deg: float = 45.0, branching: bool = False, threshold: float | None = None,
+               branch: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Chain links among particle-particle contacts (``branch``: x_j - x_i per contact, the
+    minimum image in a periodic cell; default from ``positions``).
 
     Returns
     -------
@@ -121,6 +127,7 @@ def find_links(i: np.ndarray, j: np.ndarray, positions: np.ndarray, sigma1: np.n
     j = np.asarray(j, np.int64)
     m = j >= 0
     i, j = i[m], j[m]
+    br = None if branch is None else np.asarray(branch)[m]
     if threshold is None:
         threshold = float(sigma1.mean()) if sigma1.size else 0.0
     # "higher than the mean": at least the mean, with a round-off margin so that equal stresses pass
@@ -128,7 +135,7 @@ def find_links(i: np.ndarray, j: np.ndarray, positions: np.ndarray, sigma1: np.n
     high &= sigma1 > 0
     keep = high[i] & high[j]
     i, j = i[keep], j[keep]
-    b = positions[j] - positions[i]
+    b = positions[j] - positions[i] if br is None else br[keep].copy()
     b /= np.linalg.norm(b, axis=1)[:, None]
     ci = np.einsum("ck,ck->c", direction[i], b)  # v_i . b_ij
     cj = -np.einsum("ck,ck->c", direction[j], b)  # v_j . b_ji
@@ -172,18 +179,20 @@ def chains_from_links(n: int, link_i: np.ndarray, link_j: np.ndarray, *, min_len
 
 
 def find_chains(n: int, i: np.ndarray, j: np.ndarray, force: np.ndarray, point: np.ndarray, positions: np.ndarray,
-                radii: np.ndarray, *, angle_deg: float = 45.0, min_length: int = 3, branching: bool = False) -> dict[str, np.ndarray]:
-    """The whole analysis of one snapshot.
+                radii: np.ndarray, *, angle_deg: float = 45.0, min_length: int = 3, branching: bool = False,
+                branch: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The whole analysis of one snapshot (``branch``: x_j - x_i per contact, the minimum image in
+    a periodic cell).
 
     Returns
     -------
     dict with ``sigma`` (n, 3, 3), ``sigma1`` (n,), ``direction`` (n, 3), ``chain_id`` (n,),
     ``link_i``, ``link_j`` (n_link,) (only links inside chains), ``threshold`` (float).
     """
-    sigma = particle_stress(n, i, j, force, point, positions, radii)
+    sigma = particle_stress(n, i, j, force, point, positions, radii, branch=branch)
     s1, v = principal(sigma)
     thr = float(s1.mean())
-    li, lj = find_links(i, j, positions, s1, v, angle_deg=angle_deg, branching=branching, threshold=thr)
+    li, lj = find_links(i, j, positions, s1, v, angle_deg=angle_deg, branching=branching, threshold=thr, branch=branch)
     cid = chains_from_links(n, li, lj, min_length=min_length)
     inchain = cid[li] >= 0
     return {"sigma": sigma, "sigma1": s1, "direction": v, "chain_id": cid, "link_i": li[inchain], "link_j": lj[inchain],
@@ -237,7 +246,7 @@ def analyse_snapshot(snap: xr.Dataset, **kw) -> dict[str, np.ndarray]:
     c = contacts_of(snap)
     pos = snap["position"].values
     rad = snap["radius"].values
-    return find_chains(pos.shape[0], c.i, c.j, c.force, c.point, pos, rad, **kw)
+    return find_chains(pos.shape[0], c.i, c.j, c.force, c.point, pos, rad, branch=c.branch, **kw)
 
 
 def chains_dataset(snaps: xr.Dataset, *, angle_deg: float = 45.0, min_length: int = 3, branching: bool = False) -> xr.Dataset:
