@@ -195,6 +195,36 @@ def walk(succ: np.ndarray, x: np.ndarray, start: np.ndarray, in_core: np.ndarray
             "displacement": np.stack([u.reshape(nr, n)[sel] for u in U], -1)}
 
 
+def next_links(net: xr.Dataset, flow: xr.Dataset, radii: np.ndarray, *, rule: str = "default") -> tuple[np.ndarray, np.ndarray]:
+    """Next pore and step displacement of every pore for every radius: shapes (n_radius, n) (-1:
+    stops) and (n_radius, n, 3) [m] (0 where it stops).
+
+    In a periodic network the step goes to the image of the next pore adjacent to the current
+    one (it crosses the periodic faces), and the pressure drop includes the jump dp of the flow
+    across the face: the image of pore j one cell further along the flow axis has dp less.
+    """
+    cp = net["constriction_pores"].values
+    inner = (cp >= 0).all(1) & (net["constriction_closed"].values == 0)
+    i, j = cp[inner, 0], cp[inner, 1]
+    R = net["constriction_radius"].values[inner]
+    p = flow["pore_pressure"].values
+    x = net["pore_position"].values
+    n = x.shape[0]
+    radii = np.asarray(radii, float)
+    dv = x[j] - x[i]
+    jump = np.zeros(i.size)
+    if net.attrs.get("boundary") == "periodic":
+        ext = np.diff(np.asarray(net.attrs["box"]).reshape(3, 2), axis=1)[:, 0]
+        sh = net["constriction_shift"].values[inner].astype(np.int64)
+        dv = dv + sh * ext
+        jump = float(flow.attrs["dp"]) * sh[:, "xyz".index(flow.attrs["axis"])]
+    src, dst, dv = np.r_[i, j], np.r_[j, i], np.r_[dv, -dv]
+    drop = np.r_[p[i] - p[j] + jump, p[j] - p[i] - jump]
+    e = choose_links(n, src, dst, np.r_[R, R], drop, np.linalg.norm(dv, axis=1), radii, rule=rule)
+    moves = e >= 0
+    return np.where(moves, dst[np.maximum(e, 0)], -1), dv[np.maximum(e, 0)] * moves[..., None]
+
+
 def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None = None, rule: str = "default",
                   r_max: float = 0.6, dr: float = 0.01, cap_cells: float = 3.0) -> xr.Dataset:
     """Paths from every core pore for every radius and their means.
@@ -229,18 +259,10 @@ def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None
     if periodic:
         if not cap_cells > 0:
             raise PathError(f"cap_cells = {cap_cells!r} must be > 0")
+        succ, step = next_links(net, flow, radii, rule=rule)
         ext = np.diff(np.asarray(net.attrs["box"]).reshape(3, 2), axis=1)[:, 0]
-        a = "xyz".index(flow.attrs["axis"])
-        sh = net["constriction_shift"].values[inner].astype(np.int64)
-        dv = x[j] + sh * ext - x[i]
-        jump = float(flow.attrs["dp"]) * sh[:, a]  # the image of j one cell along has dp less
-        src, dst, dv = np.r_[i, j], np.r_[j, i], np.r_[dv, -dv]
-        drop = np.r_[p[i] - p[j] + jump, p[j] - p[i] - jump]
-        e = choose_links(n, src, dst, np.r_[R, R], drop, np.linalg.norm(dv, axis=1), radii, rule=rule)
-        moves = e >= 0
-        succ = np.where(moves, dst[np.maximum(e, 0)], -1)
-        cap = cap_cells * float(ext[a])
-        w = walk(succ, x, start, in_core, step=dv[np.maximum(e, 0)] * moves[..., None], cap=cap)
+        cap = cap_cells * float(ext["xyz".index(flow.attrs["axis"])])
+        w = walk(succ, x, start, in_core, step=step, cap=cap)
         w["percolating"] = w["capped"]
     else:
         succ = successors(n, i, j, R, p, x, radii, rule=rule)

@@ -205,8 +205,14 @@ def fig4(snaps: xr.Dataset, chains: xr.Dataset, sample: str, path=None):
     return _save(fig, path)
 
 
+FOOTER: str | None = None
+"""A line written at the bottom of every figure saved here (the study sets it to the boundary mode)."""
+
+
 def _save(fig, path):
     if path is not None:
+        if FOOTER:
+            fig.text(0.995, 0.005, FOOTER, ha="right", va="bottom", fontsize=7, color="0.35")
         fig.savefig(path, dpi=110)
         plt.close(fig)
     return fig
@@ -341,8 +347,9 @@ def fig12(pdfs_by_sample: dict, path=None):
 
 
 def fig14(net: xr.Dataset, paths: xr.Dataset, pressure: np.ndarray, box: np.ndarray, *, n_paths: int = 60, seed: int = 0,
-          path=None):
-    """Fig. 14: random paths for the smallest radius, coloured by the constriction radius crossed."""
+          path=None, flow: xr.Dataset | None = None):
+    """Fig. 14: random paths for the smallest radius, coloured by the constriction radius crossed
+    (a periodic network needs its ``flow`` Dataset: the pressure jump across the face)."""
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
     fig = plt.figure(figsize=(6, 6))
@@ -354,24 +361,29 @@ def fig14(net: xr.Dataset, paths: xr.Dataset, pressure: np.ndarray, box: np.ndar
     rng = np.random.default_rng(seed)
     moving = np.flatnonzero(steps > 0)
     pick = rng.choice(moving, min(n_paths, moving.size), replace=False) if moving.size else []
-    succ_pairs = {}
+    from .paths import next_links
+
     cp = net["constriction_pores"].values
     cr = net["constriction_radius"].values
+    succ_pairs = {}
     for k, (a, b) in enumerate(cp):
         if b >= 0:
             succ_pairs[(a, b)] = succ_pairs[(b, a)] = cr[k]
-    from .paths import successors
-
-    inner = (cp >= 0).all(1) & (net["constriction_closed"].values == 0)
-    succ = successors(x.shape[0], cp[inner, 0], cp[inner, 1], cr[inner], pressure, x, paths["radius"].values[:1],
-                      rule=paths.attrs.get("rule", "default"))[0]
+    if flow is None:
+        if net.attrs.get("boundary") == "periodic":
+            raise ValueError("fig14 of a periodic network needs flow= (the pressure jump across the periodic face)")
+        flow = xr.Dataset({"pore_pressure": ("pore", np.asarray(pressure, float))}, attrs={"dp": 0.0, "axis": "x"})
+    succ, step = next_links(net, flow, paths["radius"].values[:1], rule=paths.attrs.get("rule", "default"))
+    succ, step = succ[0], step[0]
     segs, cols = [], []
-    for s in pick:
+    for s in pick:  # unwrapped: a path through a periodic face carries on outside the cell
         cur = start[s]
-        for _ in range(int(steps[s])):
+        at = x[cur].copy()
+        for _ in range(int(min(steps[s], 2000))):
             nx = succ[cur]
-            segs.append([x[cur], x[nx]])
+            segs.append([at.copy(), at + step[cur]])
             cols.append(succ_pairs.get((cur, nx), 0.0) / rm)
+            at = at + step[cur]
             cur = nx
     if segs:
         lc = Line3DCollection(np.array(segs), array=np.array(cols), cmap="plasma", linewidths=1.5)
@@ -379,10 +391,14 @@ def fig14(net: xr.Dataset, paths: xr.Dataset, pressure: np.ndarray, box: np.ndar
         fig.colorbar(lc, ax=ax, shrink=0.6, label=r"$r_c / r_{mean}$")
     b = np.asarray(box).reshape(3, 2)
     _draw_box(ax, b)
+    if segs:  # periodic paths leave the cell: show all of them
+        pts = np.array(segs).reshape(-1, 3)
+        b = np.stack([np.minimum(b[:, 0], pts.min(0)), np.maximum(b[:, 1], pts.max(0))], 1)
     ax.set_xlim(*b[0])
     ax.set_ylim(*b[1])
     ax.set_zlim(*b[2])
-    ax.set_title(f"{len(pick)} paths, r = {float(paths['radius_normalized'][0]):g} r_mean (flow along +x)")
+    per = " (periodic cell, paths unwrapped)" if net.attrs.get("boundary") == "periodic" else ""
+    ax.set_title(f"{len(pick)} paths, r = {float(paths['radius_normalized'][0]):g} r_mean (flow along +x){per}", fontsize=9)
     return _save(fig, path)
 
 
@@ -402,7 +418,10 @@ def plot_travel(paths_by_strain: list, ax=None, *, grain_range=(0.18, 1.82), min
     ax = ax or plt.gca()
     ax2 = ax.twinx()
     masked = False
+    kept = "non-percolating"
     for k, (e, pa) in enumerate(paths_by_strain):
+        if getattr(pa, "attrs", {}).get("boundary") == "periodic":
+            kept = "uncapped"
         w = 0.6 + 2.4 * k / max(len(paths_by_strain) - 1, 1)
         D = np.asarray(pa["mean_travel_distance_normalized"], float)
         T = np.asarray(pa["mean_tortuosity"], float)
@@ -414,7 +433,7 @@ def plot_travel(paths_by_strain: list, ax=None, *, grain_range=(0.18, 1.82), min
                 label=f"{e * 100:.0f} %" if k in (0, len(paths_by_strain) - 1) else None)
         ax2.plot(pa["radius_normalized"], T, "--", color="tab:red", lw=w)
     ax.axvspan(grain_range[0], min(grain_range[1], 0.6), color="0.9", zorder=0)
-    ax.set_xlabel(r"$r / r_{mean}$" + (f"  (gaps: < {min_paths} non-percolating paths)" if masked else ""))
+    ax.set_xlabel(r"$r / r_{mean}$" + (f"  (gaps: < {min_paths} {kept} paths)" if masked else ""))
     ax.set_ylabel(r"$\bar D / r_{mean}$ (solid)")
     ax2.set_ylabel(r"$\bar T$ (dashed)")
     ax.legend(fontsize=7)

@@ -70,8 +70,8 @@ PRODUCTS: dict[str, dict[str, Var]] = {
         "velocity": _v("sample strain particle component", "m s-1", "particle velocity"),
         "radius": _v("sample strain particle", "m", "particle radius"),
         "particle_id": _v("particle", "1", "LAMMPS atom id"),
-        "wall_position": _v("sample strain wall", "m", "wall plane coordinate along its normal axis"),
-        "wall_force": _v("sample strain wall", "N", "normal force exerted by the particles on the wall (positive pushing outwards)"),
+        "wall_position": _v("sample strain wall", "m", "wall plane coordinate along its normal axis (periodic: the cell's planes)"),
+        "wall_force": _v("sample strain wall", "N", "normal force exerted by the particles on the wall (positive pushing outwards; periodic: stress x face area)"),
         "contact_count": _v("sample strain", "1", "number of contacts of the snapshot (ragged count)"),
         "contact_i": _v("contact", "1", "0-based index of the first particle"),
         "contact_j": _v("contact", "1", "0-based index of the second particle; -1..-6 for walls xlo..zhi"),
@@ -235,6 +235,24 @@ throughout.
   table as arrays; `mesoscales.snapshots.select` returns one snapshot as a Dataset.
 - Contact forces are the force on i exerted by j; `contact_branch` is x_j - x_i (for a wall, the
   vector to the mirror image of i, 2 (x_c - x_i)).
+
+## Boundary modes
+Every product carries the global attribute `boundary`: `"walls"` (six frictionless servo walls,
+the paper's set-up and the default) or `"periodic"` (a fully periodic cell, `boundary =
+"periodic"` in the config). In a periodic cell:
+- `wall_position` holds the cell's planes and `wall_force` the stress times the face area (the
+  force a wall would feel; the stress is the pair virial); `core_void_ratio` is the cell's void
+  ratio (every particle is bulk); there are no wall contacts (j >= 0 only), and `contact_branch`
+  is the minimum image of x_j - x_i;
+- the network joins every facet to two pores (no hull), with `constriction_shift` the cell shift
+  of the second pore's image and `pore_vertex_shift` those of the vertices; every pore is a
+  core pore;
+- the flow imposes a pressure jump `dp` across the periodic face (a mean gradient dp / L):
+  `pore_pressure` is the total pressure at the pore's position in the cell, `inlet_flux` the flux
+  through the face and `outlet_flux` the cell average sum q d / L (equal when mass is conserved);
+- travel paths start from every pore and are unwrapped across the faces; `percolating` flags a
+  path stopped at the travel cap (attribute `travel_cap`, 3 cell lengths by default);
+- the autocorrelation covers the whole cell with the circular (plain FFT) estimator.
 
 ## Results directory (DEM)
 | file | product | content |

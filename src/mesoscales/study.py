@@ -56,7 +56,8 @@ def _snapshot_products(ndir: Path, key: str, pos: np.ndarray, rad: np.ndarray, b
 
     s, e = key.rsplit("_", 1)
     a = dict(attrs, sample=s, strain=float(e))
-    net, t1 = _cached(ndir / f"network_{key}.nc", lambda: build_network(pos, rad, box=box, core=params["core_network"]),
+    net, t1 = _cached(ndir / f"network_{key}.nc", lambda: build_network(pos, rad, box=box, core=params["core_network"],
+                                                                          periodic=params.get("periodic", False)),
                       dict(a, product="network"))
     fl, t2 = _cached(ndir / f"flow_{key}.nc", lambda: flow_dataset(net, pos, rad, axis=params["axis"], dp=params["dp"],
                                                                    conductance=params["conductance"]),
@@ -92,9 +93,11 @@ def analyse_study(out: str | Path, *, params: dict | None = None, progress=print
     params = {"angle_deg": 45.0, "core_autocorr": 0.8, "core_network": 0.83, "axis": "x", "dp": 10.0,
               "conductance": "pfv", "rule": "default", **(params or {})}
     snaps = open_snapshots(out)
+    boundary = snaps.attrs.get("boundary", "walls")
+    params["periodic"] = boundary == "periodic"
     # analyses carry the LAMMPS version of the snapshots they were computed from
     attrs = provenance(params, lammps_version=snaps.attrs.get("lammps_version", "unknown"),
-                       dem_config=snaps.attrs.get("config", "{}"))
+                       dem_config=snaps.attrs.get("config", "{}"), boundary=boundary)
     samples = [str(s) for s in snaps["sample"].values]
     strains = snaps["strain"].values
     timings: dict[str, float] = {}
@@ -197,6 +200,20 @@ def figures(out: str | Path) -> list[Path]:
     fdir.mkdir(exist_ok=True)
     made = []
     macro = open_macro(out)
+    plotting.FOOTER = f"mesoscales: {BOUNDARY_LABEL.get(macro.attrs.get('boundary', 'walls'), 'walls')}"
+    try:
+        return _figures(out, fdir, made, macro)
+    finally:
+        plotting.FOOTER = None
+
+
+BOUNDARY_LABEL = {"walls": "six servo walls (analyses in the core boxes)",
+                  "periodic": "periodic cell, no walls (analyses over the whole cell)"}
+
+
+def _figures(out: Path, fdir: Path, made: list, macro: xr.Dataset) -> list[Path]:
+    from .dem.study import open_snapshots
+
     plotting.fig3(macro, fdir / "fig3_stress_strain.png")
     made.append(fdir / "fig3_stress_strain.png")
     chains = xr.load_dataset(out / "chains.nc")
@@ -222,7 +239,8 @@ def figures(out: str | Path) -> list[Path]:
     plotting.fig11(net, fdir / "fig11_constrictions.png")
     fl = xr.load_dataset(out / "network" / f"flow_{key}.nc")
     pa = xr.load_dataset(out / "network" / f"paths_{key}.nc")
-    plotting.fig14(net, pa, fl["pore_pressure"].values, np.asarray(net.attrs["box"]), path=fdir / "fig14_paths.png")
+    plotting.fig14(net, pa, fl["pore_pressure"].values, np.asarray(net.attrs["box"]), path=fdir / "fig14_paths.png",
+                   flow=fl)
     means = xr.load_dataset(out / "paths.nc")
     pb = {str(s): [(float(e), means.sel(sample=s, strain=e)) for e in strains] for s in means["sample"].values}
     plotting.fig15(pb, fdir / "fig15_travel_distance.png", min_paths=MIN_PATHS)
@@ -288,7 +306,10 @@ def report(out: str | Path) -> Path:
     out = Path(out)
     s = summary(out)
     figs = sorted((out / "figures").glob("*.png"))
+    with xr.open_dataset(out / "chains.nc") as ch:
+        boundary = ch.attrs.get("boundary", "walls")
     lines = ["# mesoscales study report", "", f"Results directory: `{out}`", "",
+             f"Boundary: **{boundary}**: {BOUNDARY_LABEL.get(boundary, boundary)}.", "",
              "## Key numbers (ours vs the paper, design.md section 7)", "",
              "| sample | chained fraction 0 % / end (paper 23-31 % / 24-25 %) | L'/r_mean chained (x, y, z) at 0 % / end (paper 3, 3, 4) "
              "| pore / constriction mode (paper 0.5 / 0.2-0.25) | no transport above r/r_mean (paper ~0.5) | max D-bar/r_mean (paper ~25) |",
@@ -298,8 +319,10 @@ def report(out: str | Path) -> Path:
             f"| {name} | {100 * v['chained_fraction_start']:.1f} % / {100 * v['chained_fraction_end']:.1f} % | "
             f"{', '.join(f'{x:.2f}' for x in v['L_prime_chained_start'])} / {', '.join(f'{x:.2f}' for x in v['L_prime_chained_end'])} | "
             f"{v['pore_mode']:.2f} / {v['constriction_mode']:.2f} | {v['arrest_radius_start']:.2f} | {v['max_mean_travel_start']:.1f} |")
-    lines += ["", "Small samples (the `ci` and `quick` presets) are dominated by their wall layers: compare with the paper "
-              "only at paper scale.", "",
+    lines += ["", ("Small samples (the `ci` and `quick` presets) are dominated by their wall layers: compare with the paper "
+                   "only at paper scale." if boundary == "walls" else
+                   "Periodic cell: every pore is a start, and a path that travels 3 cell lengths along the flow is capped "
+                   "there and, like a percolating one in a walled sample, left out of D-bar."), "",
               "## Scale separation: transport length D-bar(r) over detachment length L' (chained, mean of x, y, z), at 0 %", "",
               "The paper: the transport length is up to about ten times the detachment one.", "",
               "| sample | " + " | ".join(f"r = {r} r_mean" for r in ("0.0", "0.1", "0.2", "0.3", "0.4", "0.5")) + " | REV box (D^2 = 1e-4), chained [r_mean] |",
