@@ -23,8 +23,8 @@ import json, sys
 import numpy as np
 from mesoscales.config import MaterialConfig
 from mesoscales.io import Packing
-from mesoscales.dem.engine import Engine
-from mesoscales.dem.protocol import WallServo, measure
+from mesoscales.dem.engine import Engine, PeriodicEngine
+from mesoscales.dem.protocol import CellServo, WallServo, measure
 from mesoscales.config import load
 
 cfg = load("ci")
@@ -35,10 +35,15 @@ rng = np.random.default_rng(0)
 pos += rng.uniform(-2e-5, 2e-5, pos.shape)
 r = 1e-3 * rng.uniform(0.985, 1.0, len(pos))
 h = m / 2 * 1.97e-3
-eng = Engine(Packing(pos, r, np.array([[-h, h]] * 3)), cfg.material, cfg.sample.density)
+periodic = len(sys.argv) > 2 and sys.argv[2] == "periodic"
+if periodic:  # a cell a little smaller than the lattice: contacts across every face
+    eng = PeriodicEngine(Packing(pos, r, np.array([[-0.99 * h, 0.99 * h]] * 3)), cfg.material, cfg.sample.density)
+    servo = CellServo((0, 1, 2), np.full(3, 2e5), gain=100.0, max_rate=20.0)
+else:
+    eng = Engine(Packing(pos, r, np.array([[-h, h]] * 3)), cfg.material, cfg.sample.density)
+    servo = WallServo((0, 1, 2), np.full(3, 2e5), gain=0.5, max_rate=20.0)
 out = {"rank": eng.rank, "nprocs": eng.nprocs, "bcast": eng.broadcast([1.5, -2.25, float(eng.rank)]).tolist(),
        "stress": [], "unbalanced": []}
-servo = WallServo((0, 1, 2), np.full(3, 2e5), gain=0.5, max_rate=20.0)
 for k in range(4):
     mm = measure(eng, cfg, full=True)
     out["stress"].append(mm.stress.tolist())
@@ -73,17 +78,19 @@ def _run(cmd, **kw):
     return r
 
 
-def test_two_ranks_match_serial_engine(tmp_path, lammps_available):
+@pytest.mark.parametrize("mode", ["walls", "periodic"])
+def test_two_ranks_match_serial_engine(tmp_path, lammps_available, mode):
     """Same 216-sphere packing, same servo sequence: rank 0's values reach every rank exactly;
     the wall stresses agree to 1e-9 over 400 steps (round-off: 2 ranks sum the forces in another
     order, and the difference grows chaotically from 1e-16); the snapshot contact table after
     those steps (recomputed serially from a restart under MPI) has the same pairs and forces to
     1e-6 of the largest (3e-8 seen; the misreported straddling pairs were off by 5e-2); the
-    logged unbalanced-force ratio, from ``compute pair/local`` as it is, within 10 %."""
+    logged unbalanced-force ratio, from ``compute pair/local`` as it is, within 10 %. The same for a
+    periodic cell (fix deform/pressure servo, pair-virial stress, contacts across the faces)."""
     script = tmp_path / "engine_run.py"
     script.write_text(ENGINE_SCRIPT)
-    _run([sys.executable, str(script), str(tmp_path / "serial.json")])
-    _run([_mpiexec(), "-n", "2", sys.executable, str(script), str(tmp_path / "mpi.json")])
+    _run([sys.executable, str(script), str(tmp_path / "serial.json"), mode])
+    _run([_mpiexec(), "-n", "2", sys.executable, str(script), str(tmp_path / "mpi.json"), mode])
     s = json.loads((tmp_path / "serial.json").read_text())
     m = json.loads((tmp_path / "mpi.json").read_text())
     assert (s["nprocs"], m["nprocs"]) == (1, 2) and m["rank"] == 0
@@ -92,8 +99,11 @@ def test_two_ranks_match_serial_engine(tmp_path, lammps_available):
     assert m["n_contacts"] == s["n_contacts"] > 100 and m["pairs"] == s["pairs"]
     scale = np.abs(s["force"]).max()
     assert np.abs(np.array(m["force"]) - s["force"]).max() < 1e-6 * scale
-    assert m["n_wall"] == s["n_wall"] > 10
-    assert np.allclose(m["wall_force"], s["wall_force"], rtol=1e-6)
+    if mode == "walls":
+        assert m["n_wall"] == s["n_wall"] > 10
+        assert np.allclose(m["wall_force"], s["wall_force"], rtol=1e-6)
+    else:
+        assert m["n_wall"] == s["n_wall"] == 0
     assert np.allclose(m["unbalanced"], s["unbalanced"], rtol=0.1)
 
 

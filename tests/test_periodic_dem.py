@@ -144,3 +144,34 @@ def test_virial_stress_equals_contact_stress(periodic_study):
     # minimum images: no branch longer than a sphere pair can be
     r = snaps["radius"].values[0]
     assert np.linalg.norm(b, axis=1).max() <= 2 * r.max()
+
+
+def test_periodic_study_analyses(periodic_study):
+    """The whole analysis chain on the periodic snapshots: every product says ``periodic``; the
+    networks are closed (every facet joins two pores), tile the cell (pore volumes sum to the cell
+    volume, 1e-9) and have every pore in the core; the flows conserve mass (1e-9) with the face
+    flux equal to the cell-averaged one; the paths start from every pore with a pressure; the
+    autocorrelation uses the circular estimator; the report and the figures name the mode."""
+    from mesoscales.study import analyse_study, figures, report
+
+    out, cfg = periodic_study
+    analyse_study(out, progress=None)
+    for f in ("chains.nc", "autocorr.nc", "network_stats.nc", "paths.nc"):
+        with xr.open_dataset(out / f) as ds:
+            assert ds.attrs["boundary"] == "periodic", f
+    with xr.open_dataset(out / "autocorr.nc") as ac:
+        assert "circular" in ac.attrs["estimator"]
+    key = "medium_0.020"
+    net = xr.load_dataset(out / "network" / f"network_{key}.nc")
+    fl = xr.load_dataset(out / "network" / f"flow_{key}.nc")
+    pa = xr.load_dataset(out / "network" / f"paths_{key}.nc")
+    box = np.asarray(net.attrs["box"]).reshape(3, 2)
+    assert (net["constriction_pores"].values >= 0).all() and net["pore_in_core"].values.all()
+    assert float(net["pore_volume"].sum()) == pytest.approx(float(np.prod(box[:, 1] - box[:, 0])), rel=1e-9)
+    assert float(fl["max_mass_imbalance"]) < 1e-9
+    assert float(fl["inlet_flux"]) == pytest.approx(float(fl["outlet_flux"]), rel=1e-9)
+    assert pa.sizes["start"] == int(np.isfinite(fl["pore_pressure"].values).sum())
+    rep = report(out).read_text()
+    assert "Boundary: **periodic**" in rep
+    made = figures(out)
+    assert all(p.exists() for p in made)

@@ -70,6 +70,8 @@ class Engine:
         Radius bin edges (defaults to log bins spanning the radii).
     """
 
+    periodic = False
+
     def __init__(self, packing: Packing, material: MaterialConfig, density: float, *, timestep_factor: float = 0.3,
                  edges: np.ndarray | None = None, friction: float | None = None):
         if packing.box is None:
@@ -494,7 +496,7 @@ class Engine:
             params = {"material": dataclasses.asdict(self.mat), "density": self.density, "edges": self.edges.tolist(),
                       "walls_lo": self.walls.lo.tolist(), "walls_hi": self.walls.hi.tolist(), "friction": self.friction,
                       "scale": self.scale, "dt": self.dt, "skin": self.skin, "wall_init": self._wall_init.tolist(),
-                      "time": self.time, "steps": self.steps, "periodic": bool(getattr(self, "periodic", False))}
+                      "time": self.time, "steps": self.steps, "periodic": self.periodic}
             pj, out = os.path.join(d, "params.json"), os.path.join(d, "contacts.npz")
             with open(pj, "w") as fh:
                 json.dump(params, fh)
@@ -740,6 +742,17 @@ class PeriodicEngine(Engine):
         return d - Ls * np.round(d / Ls)
 
     def contacts(self, *, exact: bool = False) -> Contacts:
+        """The contact table, indices 0-based by id, minimum-image branch vectors.
+
+        A pair across a periodic face involves a ghost atom, whose velocity LAMMPS last
+        communicated at the start of the step (the half-step one), so ``compute pair/local``
+        reports its viscous damping off (1e-4 of the tangential force in a servo-driven cell):
+        with ``exact=True`` a set-up run (``run 0``, which leaves the contact history alone)
+        first refreshes the ghosts; under MPI the table is recomputed by a serial process, as
+        for a walled sample.
+        """
+        if exact and self.nprocs == 1:
+            self.lmp.command("run 0 post no")
         pc = self._serial_pair_contacts() if (exact and self.nprocs > 1) else self.pair_contacts()
         pos = self.per_atom("x")
         rad = self.radii()

@@ -112,7 +112,7 @@ def measure(eng: Engine, cfg: Config, *, full: bool = True) -> Measure:
     unb, el, z, zm = eng.broadcast([unb, el, z, zm])  # every rank takes rank 0's decisions
     pos = eng.per_atom("x")
     out = ((pos < eng.walls.lo - radii[:, None]) | (pos > eng.walls.hi + radii[:, None])).any(1)
-    if out.any() and not getattr(eng, "periodic", False):  # (periodic cells wrap positions at re-neighbouring)
+    if out.any() and not eng.periodic:  # (periodic cells wrap positions at re-neighbouring)
         raise DEMError(f"lost particles: {int(out.sum())} sphere centres escaped through the walls")
     return Measure(stress, float(stress.mean()), e, unb, ke / el if el > 0 else float("inf"), z, zm, c)
 
@@ -557,7 +557,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                     snaps.append(snapshot_dataset(
                         position=pk.positions, velocity=eng.per_atom("v"), radius=pk.radii,
                         particle_id=np.arange(1, eng.n + 1), wall_position=eng.walls.as_vector(), wall_force=F,
-                        contacts=eng.contacts(exact=True) if eng.nprocs > 1 else m.contacts, strain=snap_targets[next_snap], axial_strain=eps_z, time=eng.time - t0,
+                        contacts=eng.contacts(exact=True) if (eng.nprocs > 1 or eng.periodic) else m.contacts, strain=snap_targets[next_snap], axial_strain=eps_z, time=eng.time - t0,
                         box_void_ratio=m.void_ratio, core_void_ratio=sample_core_void_ratio(pk, cfg, m.void_ratio)))
                     restart = None
                     if restart_dir is not None:
