@@ -201,3 +201,35 @@ def test_flow_errors(real_network):
         flow_dataset(net, pos, r, conductance="magic")
     with pytest.raises(FlowError, match="solver"):
         flow_dataset(net, pos, r, solver="amg")
+
+
+def test_restricted_mean_without_censoring_is_the_mean_of_min_d_h():
+    """No censored path: the Kaplan-Meier restricted mean is exactly mean(min(D, H)) and S(H) the
+    fraction beyond H."""
+    from mesoscales.paths import restricted_mean
+
+    d = np.array([[0.0, 1.0, 2.0, 3.0, 10.0], [5.0, 5.0, 6.0, 7.0, 8.0]])
+    m, s = restricted_mean(d, np.zeros_like(d, bool), 4.0)
+    assert m == pytest.approx(np.minimum(d, 4.0).mean(1), rel=1e-12)
+    assert s == pytest.approx([0.2, 1.0])
+
+
+def test_restricted_mean_recovers_censored_exponential_distances():
+    """Exponential travel distances (mean 10) censored at independent uniform distances on [0, 20] (about 40 %
+    censored): the Kaplan-Meier restricted mean recovers the true E[min(D, H)] = 10 (1 - e^(-H/10))
+    for H = 15 within 3 % (20,000 paths: its standard error is ~0.6 %), where the mean over the
+    uncensored paths is 30 % low; S(H) within 0.02 of e^(-1.5)."""
+    from mesoscales.paths import restricted_mean
+
+    rng = np.random.default_rng(2)
+    D = rng.exponential(10.0, 20_000)
+    C = rng.uniform(0, 20, D.size)
+    obs = np.minimum(D, C)
+    cens = C < D
+    assert 0.3 < cens.mean() < 0.7
+    m, s = restricted_mean(obs[None], cens[None], 15.0)
+    truth = 10 * (1 - np.exp(-1.5))
+    assert m[0] == pytest.approx(truth, rel=0.03)
+    assert s[0] == pytest.approx(np.exp(-1.5), abs=0.02)
+    naive = np.minimum(obs[~cens], 15.0).mean()
+    assert naive < 0.8 * truth  # dropping the censored paths biases the mean low

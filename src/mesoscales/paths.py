@@ -34,6 +34,10 @@ schema.register("paths", {
     "mean_tortuosity": Var(("sample", "strain", "radius"), "1", "T-bar(r): mean tortuosity of the non-percolating paths"),
     "percolating_fraction": Var(("sample", "strain", "radius"), "1", "fraction of the paths that percolate, P(r)"),
     "n_non_percolating": Var(("sample", "strain", "radius"), "1", "number of non-percolating paths behind D-bar(r) and T-bar(r)"),
+    "restricted_mean_travel_distance": Var(("sample", "strain", "radius"), "m", "Kaplan-Meier restricted mean E[min(D, H)] "
+                                           "of the travel distance, censored paths included (H: attribute horizon)"),
+    "restricted_mean_travel_distance_normalized": Var(("sample", "strain", "radius"), "1", "restricted mean travel distance / r_mean"),
+    "travel_beyond_horizon": Var(("sample", "strain", "radius"), "1", "Kaplan-Meier estimate of P(D > H) (NaN if no path is observed up to H)"),
     "moving_fraction": Var(("sample", "strain", "radius"), "1", "fraction of the core pores from which a particle of radius r moves"),
     "arrest_radius": Var(("sample", "strain"), "m", "smallest radius on the grid for which no core pore lets a particle move"),
 })
@@ -225,8 +229,51 @@ def next_links(net: xr.Dataset, flow: xr.Dataset, radii: np.ndarray, *, rule: st
     return np.where(moves, dst[np.maximum(e, 0)], -1), dv[np.maximum(e, 0)] * moves[..., None]
 
 
+def restricted_mean(distance: np.ndarray, censored: np.ndarray, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+    """Kaplan-Meier restricted mean of right-censored travel distances, row by row.
+
+    A censored path (it left the core, or reached the travel cap) only says that the distance is
+    at least the one recorded. The Kaplan-Meier estimate S(d) of P(D > d) uses that information
+    instead of dropping the path, and the restricted mean is integral_0^H S(d) dd = E[min(D, H)]:
+    unlike the mean over the uncensored paths it does not depend on where the censoring happens
+    (the size of the core box, the cap), provided censoring is independent of the distance.
+
+    Parameters
+    ----------
+    distance : ndarray of shape (n_row, n_path) [m]
+    censored : ndarray of bool, same shape
+    horizon : float
+        H [m].
+
+    Returns
+    -------
+    mean : ndarray of shape (n_row,)
+        E[min(D, H)] [m].
+    survival : ndarray of shape (n_row,)
+        S(H) (the fraction estimated to travel beyond H); NaN where no path is still observed at H.
+    """
+    d = np.asarray(distance, float)
+    c = np.asarray(censored, bool)
+    nrow, npath = d.shape
+    order = np.argsort(d, axis=1, kind="stable")
+    ds = np.take_along_axis(d, order, 1)
+    cs = np.take_along_axis(c, order, 1)
+    at_risk = npath - np.arange(npath)  # paths with D >= the sorted value (ties: sequential = grouped product)
+    S = np.cumprod(np.where(cs, 1.0, 1.0 - 1.0 / at_risk), axis=1)  # S just after each sorted path
+    t0 = np.minimum(ds, horizon)
+    t1 = np.minimum(np.concatenate([ds[:, 1:], np.full((nrow, 1), np.inf)], axis=1), horizon)
+    # integral of S over [0, d_(1)) is d_(1) (S = 1), then S after path k over [d_(k), d_(k+1))
+    mean = np.minimum(ds[:, 0], horizon) + (S * (t1 - t0)).sum(1)
+    # S(H) is known while some path is still observed at H, or once S has dropped to 0
+    observed = (ds[:, -1] >= horizon) | (S[:, -1] == 0)
+    k = np.clip((ds <= horizon).sum(1) - 1, 0, npath - 1)
+    surv = np.where(observed, np.take_along_axis(S, k[:, None], 1)[:, 0], np.nan)
+    surv = np.where(ds[:, 0] > horizon, 1.0, surv)
+    return mean, surv
+
+
 def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None = None, rule: str = "default",
-                  r_max: float = 0.6, dr: float = 0.01, cap_cells: float = 3.0) -> xr.Dataset:
+                  r_max: float = 0.6, dr: float = 0.01, cap_cells: float = 3.0, horizon: float = 20.0) -> xr.Dataset:
     """Paths from every core pore for every radius and their means.
 
     ``radii`` defaults to 0 .. ``r_max`` r_mean in steps of ``dr`` r_mean.
@@ -236,6 +283,11 @@ def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None
     nothing percolates by touching a wall: a path is stopped and flagged (``percolating`` = 1,
     excluded from the means like a percolating one) once it has travelled ``cap_cells`` cell
     lengths along the flow axis.
+
+    Besides D-bar (the mean over the paths that stop), the Kaplan-Meier restricted mean
+    E[min(D, H)] with H = ``horizon`` r_mean counts the censored paths too
+    (:func:`restricted_mean`), so that walled and periodic samples, or cores of different sizes,
+    can be compared.
     """
     rm = float(net.attrs["r_mean"])
     if radii is None:
@@ -276,6 +328,9 @@ def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None
         dbar = np.where(cnt > 0, (w["distance"] * stay).sum(1) / np.maximum(cnt, 1), np.nan)
         tbar = np.where(cnt > 0, (tort * stay).sum(1) / np.maximum(cnt, 1), np.nan)
     perc = w["percolating"].mean(1)
+    if not horizon > 0:
+        raise PathError(f"horizon = {horizon!r} must be > 0 (in r_mean)")
+    rmean, surv = restricted_mean(w["distance"], w["percolating"], horizon * rm)
     moving = (w["steps"] > 0).mean(1)
     none = np.flatnonzero(moving == 0)
     arrest = float(radii[none[0]]) if none.size else np.inf
@@ -292,6 +347,9 @@ def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None
             "mean_tortuosity": (("radius",), tbar),
             "percolating_fraction": (("radius",), perc),
             "n_non_percolating": (("radius",), cnt.astype(np.int64)),
+            "restricted_mean_travel_distance": (("radius",), rmean),
+            "restricted_mean_travel_distance_normalized": (("radius",), rmean / rm),
+            "travel_beyond_horizon": (("radius",), surv),
             "moving_fraction": (("radius",), moving),
             "arrest_radius": ((), arrest),
         },
@@ -302,6 +360,9 @@ def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None
                                     f"{cap_cells:g} cell lengths along the flow axis) and was stopped there")
                if periodic else "percolating = the path left the core box",
                "means": "over non-percolating paths (NaN where every path percolates: see percolating_fraction)",
-               "arrest_radius_note": "inf if particles still move at the largest radius of the grid"},
+               "arrest_radius_note": "inf if particles still move at the largest radius of the grid",
+               "horizon": horizon * rm,
+               "restricted_mean_note": "Kaplan-Meier E[min(D, H)], H = horizon; percolating (or capped) paths are "
+                                       "right-censored at their recorded distance"},
     )
     return ds

@@ -164,6 +164,8 @@ def analyse_study(out: str | Path, *, params: dict | None = None, progress=print
             prow.append(radius_pdfs(net, rad, non_chained=nonch))
             pa = pa.assign_coords(radius_normalized=("radius", pa["radius"].values / rm0))
             mrow.append(pa[["mean_travel_distance", "mean_travel_distance_normalized", "mean_tortuosity",
+                            *[v for v in ("restricted_mean_travel_distance", "restricted_mean_travel_distance_normalized",
+                                          "travel_beyond_horizon") if v in pa],
                             "percolating_fraction", "n_non_percolating", "moving_fraction", "arrest_radius"]])
             n_done += 1
             if progress and (tn + tf + tp) > 0:

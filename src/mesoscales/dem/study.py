@@ -64,7 +64,11 @@ def _prepared(cfg: Config, out: Path, *, progress: Callable[[str], None] | None 
     if not force and prep_nc.exists() and all(p.exists() for p in paths.values()) and _config_matches(prep_nc, cfg):
         log.info("preparation: outputs exist, skipped")
         return {n: (p, read_packing_text(p)) for n, p in paths.items()}
+    import time
+
+    t0 = time.perf_counter()
     res = prepare(cfg, progress=progress)
+    wall = time.perf_counter() - t0
     packings = {st.name: (paths[st.name], st.packing) for st in res.states}
     if not _lammps.is_root():
         return packings
@@ -89,7 +93,7 @@ def _prepared(cfg: Config, out: Path, *, progress: Callable[[str], None] | None 
             "r_mean": ((), float(np.mean(res.states[0].packing.radii))),
         },
         coords={"sample": names},
-        attrs=_attrs(cfg),
+        attrs=_attrs(cfg, dem_wall_time_s=wall, dem_steps=int(sum(st["steps"] for st in stages))),
     )
     ds.attrs["product"] = "preparation"
     write_dataset(ds, prep_nc)
