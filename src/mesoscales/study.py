@@ -195,7 +195,7 @@ def analyse_study(out: str | Path, *, params: dict | None = None, progress=print
 
 def figures(out: str | Path) -> list[Path]:
     """Every figure of the paper that the products support, from the files alone."""
-    from .dem.study import open_macro, open_snapshots
+    from .dem.study import open_macro
 
     out = Path(out)
     fdir = out / "figures"

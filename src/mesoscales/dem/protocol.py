@@ -390,11 +390,10 @@ class TriaxialResult:
 
 
 def consolidate(eng: Engine, cfg: Config) -> Measure:
-    """Isotropic consolidation: all six walls servo-controlled to ``triaxial.confining`` at the
-    material friction, until each axis is within ``preparation.pressure_tol`` and the unbalanced
+    """Isotropic consolidation: all six walls (or the three axes of a periodic cell)
+    servo-controlled to ``triaxial.confining`` at the material friction, until each axis is within ``preparation.pressure_tol`` and the unbalanced
     force ratio within ``preparation.unbalanced_tol``."""
     tc, pc = cfg.triaxial, cfg.preparation
-    target = np.full(3, tc.confining)
     M = tc.chunk_steps
     steps0 = eng.steps
     k = 0
