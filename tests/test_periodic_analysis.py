@@ -230,3 +230,33 @@ def test_force_chain_through_the_periodic_face():
     # the naive levers (positions[j] - positions[i]) break at the face
     wrong = particle_stress(5, i, j, force, point, pos, rad)
     assert not np.allclose(wrong[:, 2, 2], 2 * F * r / vp)
+
+
+def test_cli_periodic_text_packing(tmp_path):
+    """``mesoscales network --periodic`` on a text packing with a box line triangulates the cell
+    (closed network, boundary attribute), and ``mesoscales chains --periodic`` takes the
+    minimum-image branch of a contact listed across the face; without the box line it is a clear
+    one-line error."""
+    import xarray as xr
+
+    from mesoscales.cli import main
+    from mesoscales.io import Packing, write_packing_text
+
+    pos, r, box = random_packing(400, seed=4)
+    pk = tmp_path / "cell.txt"
+    write_packing_text(pk, Packing(pos, r, box))
+    assert main(["network", str(pk), "--out", str(tmp_path / "net.nc"), "--periodic"]) == 0
+    net = xr.load_dataset(tmp_path / "net.nc")
+    assert net.attrs["boundary"] == "periodic" and (net["constriction_pores"].values >= 0).all()
+    two = tmp_path / "two.txt"
+    two.write_text("# box 0 10 0 10 0 10\n5 5 0.5 0.6\n5 5 9.4 0.6\n2 2 5 0.5\n8 8 5 0.5\n")
+    (tmp_path / "c.txt").write_text("0 1 0 0 2.0\n")
+    assert main(["chains", str(two), str(tmp_path / "c.txt"), "--out", str(tmp_path / "ch.nc"), "--periodic"]) == 0
+    from mesoscales.snapshots import contacts_of
+    from mesoscales.cli import _load_snapshots
+
+    c = contacts_of(_load_snapshots(str(two), str(tmp_path / "c.txt"), True))
+    assert c.branch[0] == pytest.approx([0, 0, -1.1])
+    nobox = tmp_path / "nobox.txt"
+    nobox.write_text("5 5 0.5 0.6\n5 5 9.4 0.6\n1 1 1 0.5\n8 8 8 0.5\n")
+    assert main(["network", str(nobox), "--out", str(tmp_path / "x.nc"), "--periodic"]) == 2

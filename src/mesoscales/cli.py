@@ -67,7 +67,17 @@ def cmd_fig3(args):
     print(f"wrote {out}")
 
 
-def _load_snapshots(packing: str, contacts: str | None):
+def _is_periodic(path: str, flag: bool) -> bool:
+    """``--periodic``, or a project .nc file written in a periodic cell."""
+    if flag or not str(path).endswith(".nc"):
+        return flag
+    import xarray as xr
+
+    with xr.open_dataset(path) as ds:
+        return ds.attrs.get("boundary") == "periodic"
+
+
+def _load_snapshots(packing: str, contacts: str | None, periodic: bool = False):
     """Snapshots from a project .nc file, or one snapshot from a text packing + text contacts."""
     import xarray as xr
 
@@ -86,7 +96,9 @@ def _load_snapshots(packing: str, contacts: str | None):
     if contacts is None:
         raise InputError(f"{p}: a text packing needs a CONTACTS file (i j fx fy fz [cx cy cz])")
     c = read_contacts_text(contacts, pk)
-    return from_arrays(pk.positions, pk.radii, pk.bounding_box(), c["i"], c["j"], c["force"], c["point"])
+    if periodic and pk.box is None:
+        raise InputError(f"{p}: --periodic needs the cell: a '# box xlo xhi ylo yhi zlo zhi' line")
+    return from_arrays(pk.positions, pk.radii, pk.bounding_box(), c["i"], c["j"], c["force"], c["point"], periodic=periodic)
 
 
 def cmd_chains(args):
@@ -99,7 +111,7 @@ def cmd_chains(args):
         raise InputError(f"--angle {args.angle} must be in (0, 90) degrees")
     if args.min_length < 2:
         raise InputError(f"--min-length {args.min_length} must be >= 2")
-    snaps = _load_snapshots(args.packing, args.contacts)
+    snaps = _load_snapshots(args.packing, args.contacts, args.periodic)
     ds = chains_dataset(snaps, angle_deg=args.angle, min_length=args.min_length, branching=args.branching)
     ds.attrs.update(provenance({"angle_deg": args.angle, "min_length": args.min_length, "branching": args.branching,
                                 "source": str(args.packing)}), product="chains")
@@ -163,8 +175,11 @@ def cmd_autocorr(args):
         from .snapshots import from_arrays
 
         pk = read_packing_text(args.packing)
+        if args.periodic and pk.box is None:
+            raise InputError(f"{args.packing}: --periodic needs the cell: a '# box xlo xhi ylo yhi zlo zhi' line")
         z = np.zeros(0, np.int64)
-        snaps = from_arrays(pk.positions, pk.radii, pk.bounding_box(), z, z, np.zeros((0, 3)), np.zeros((0, 3)))
+        snaps = from_arrays(pk.positions, pk.radii, pk.bounding_box(), z, z, np.zeros((0, 3)), np.zeros((0, 3)),
+                            periodic=args.periodic)
     chains = xr.load_dataset(args.chains) if args.chains else None
     ds = autocorr_dataset(snaps, chains, voxel=args.voxel, line_spacing=args.line_spacing, core=args.core,
                           variance=args.variance)
@@ -193,7 +208,10 @@ def cmd_network(args):
     if not 0 < args.core <= 1:
         raise InputError(f"--core {args.core} must be in (0, 1]")
     pk = read_packing(args.packing)
-    net = build_network(pk.positions, pk.radii, box=pk.bounding_box(), core=args.core)
+    periodic = _is_periodic(args.packing, args.periodic)
+    if periodic and pk.box is None:
+        raise InputError(f"{args.packing}: --periodic needs the cell: a '# box xlo xhi ylo yhi zlo zhi' line")
+    net = build_network(pk.positions, pk.radii, box=pk.bounding_box(), core=args.core, periodic=periodic)
     net.attrs.update(provenance({"core": args.core, "source": str(args.packing)}), product="network")
     write_dataset(net, args.out)
     a = net.attrs
@@ -312,6 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vtk", help="directory for VTK files of the chains (ParaView, OVITO)")
     p.add_argument("--figures", help="directory for Figs. 4-7")
     p.add_argument("--macro", help="macro .nc file or results directory, for q in Fig. 5")
+    p.add_argument("--periodic", action="store_true", help="the text packing's box is a periodic cell (minimum-image "
+                   "branch vectors; a periodic snapshot .nc says so itself)")
     p.set_defaults(func=cmd_chains)
 
     p = sub.add_parser("autocorr", help="autocorrelation lengths, integral range and REV of a sphere phase")
@@ -324,6 +344,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--core", type=float, default=0.8, help="core box fraction of each edge (default 0.8)")
     p.add_argument("--variance", type=float, default=1e-4, help="target variance D^2 for the REV (default 1e-4)")
     p.add_argument("--figures", help="directory for Figs. 8-9")
+    p.add_argument("--periodic", action="store_true", help="the text packing's box is a periodic cell (whole-cell "
+                   "circular estimator; a periodic snapshot .nc says so itself)")
     p.set_defaults(func=cmd_autocorr)
 
     p = sub.add_parser("network", help="pore network of the regular triangulation of any packing")
@@ -332,6 +354,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--core", type=float, default=0.83, help="core box fraction of each edge (default 0.83)")
     p.add_argument("--vtk", help="VTK file of the network (points = pores, lines = constrictions)")
     p.add_argument("--figures", help="directory for Figs. 11-12")
+    p.add_argument("--periodic", action="store_true", help="triangulate the packing as a periodic cell (its box line; "
+                   "a periodic snapshot .nc says so itself)")
     p.set_defaults(func=cmd_network)
 
     p = sub.add_parser("flow", help="steady pressure field of a pore network")

@@ -177,18 +177,25 @@ def contact_table(ds: xr.Dataset, *, sample: str | None = None, strain: float | 
 
 
 def from_arrays(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, i: np.ndarray, j: np.ndarray,
-                force: np.ndarray, point: np.ndarray) -> xr.Dataset:
+                force: np.ndarray, point: np.ndarray, *, periodic: bool = False) -> xr.Dataset:
     """A single-snapshot Dataset from plain arrays (a packing and a contact list from another code).
 
     The force is stored as ``contact_normal_force`` (other codes' tables need not split it);
-    wall contacts (j < 0) get the mirror-image branch 2 (x_c - x_i).
+    wall contacts (j < 0) get the mirror-image branch 2 (x_c - x_i). With ``periodic`` the box
+    is a periodic cell: branch vectors are minimum images and the Dataset says so
+    (``attrs["boundary"]``), so that the analyses treat it as periodic.
     """
     i = np.asarray(i, np.int64)
     j = np.asarray(j, np.int64)
-    branch = np.where((j >= 0)[:, None], positions[np.maximum(j, 0)] - positions[i], 2 * (point - positions[i]))
+    d = positions[np.maximum(j, 0)] - positions[i]
+    if periodic:
+        L = np.diff(np.asarray(box, float).reshape(3, 2), axis=1)[:, 0]
+        d = d - L * np.round(d / L)
+    branch = np.where((j >= 0)[:, None], d, 2 * (point - positions[i]))
     c = Contacts(i, j, np.asarray(force, float), np.zeros_like(force, dtype=float), branch, np.asarray(point, float))
     n = radii.shape[0]
     ds = snapshot_dataset(position=positions, velocity=np.zeros((n, 3)), radius=radii, particle_id=np.arange(1, n + 1),
                           wall_position=np.asarray(box, float).ravel(), wall_force=np.full(6, np.nan), contacts=c,
                           strain=0.0, axial_strain=0.0, time=0.0, box_void_ratio=np.nan, core_void_ratio=np.nan)
+    ds.attrs["boundary"] = "periodic" if periodic else "walls"
     return ds
