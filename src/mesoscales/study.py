@@ -292,6 +292,9 @@ def summary(out: str | Path) -> dict:
             "arrest_radius_start": float(m["arrest_radius"].isel(strain=0)) / float(chains["radius"].sel(sample=s).isel(strain=0).mean()),
             "max_mean_travel_start": float(np.nanmax(D)) if np.isfinite(D).any() else float("nan"),
             "max_mean_travel_radius_start": float(m["radius_normalized"].values[int(np.nanargmax(D))]) if np.isfinite(D).any() else float("nan"),
+            "restricted_mean_travel_03_start": (float(np.interp(0.3, m["radius_normalized"].values,
+                                                             m["restricted_mean_travel_distance_normalized"].isel(strain=0).values))
+                                                if "restricted_mean_travel_distance_normalized" in m else float("nan")),
             "rev_size_chained_start": [float(v) for v in (ac["rev_size"].sel(sample=s, phase="chained").isel(strain=0).values
                                                           / float(ac.attrs.get("r_mean", 1.0)))],
         }
@@ -314,14 +317,18 @@ def report(out: str | Path) -> Path:
              f"Boundary: **{boundary}**: {BOUNDARY_LABEL.get(boundary, boundary)}.", "",
              "## Key numbers (ours vs the paper, design.md section 7)", "",
              "| sample | chained fraction 0 % / end (paper 23-31 % / 24-25 %) | L'/r_mean chained (x, y, z) at 0 % / end (paper 3, 3, 4) "
-             "| pore / constriction mode (paper 0.5 / 0.2-0.25) | no transport above r/r_mean (paper ~0.5) | max D-bar/r_mean (paper ~25) |",
-             "|---|---|---|---|---|---|"]
+             "| pore / constriction mode (paper 0.5 / 0.2-0.25) | no transport above r/r_mean (paper ~0.5) | max D-bar/r_mean (paper ~25) "
+             "| KM E[min(D, 20 r_mean)]/r_mean at r = 0.3 r_mean |",
+             "|---|---|---|---|---|---|---|"]
     for name, v in s.items():
         lines.append(
             f"| {name} | {100 * v['chained_fraction_start']:.1f} % / {100 * v['chained_fraction_end']:.1f} % | "
             f"{', '.join(f'{x:.2f}' for x in v['L_prime_chained_start'])} / {', '.join(f'{x:.2f}' for x in v['L_prime_chained_end'])} | "
-            f"{v['pore_mode']:.2f} / {v['constriction_mode']:.2f} | {v['arrest_radius_start']:.2f} | {v['max_mean_travel_start']:.1f} |")
-    lines += ["", ("Small samples (the `ci` and `quick` presets) are dominated by their wall layers: compare with the paper "
+            f"{v['pore_mode']:.2f} / {v['constriction_mode']:.2f} | {v['arrest_radius_start']:.2f} | {v['max_mean_travel_start']:.1f} | "
+            f"{v['restricted_mean_travel_03_start']:.1f} |")
+    lines += ["", "D-bar is the mean over the paths that stop inside the core (periodic: before the cap), so it depends on "
+              "where the censoring happens; the Kaplan-Meier restricted mean E[min(D, H)] counts the censored paths "
+              "too and is comparable across samples and boundary modes.", "", ("Small samples (the `ci` and `quick` presets) are dominated by their wall layers: compare with the paper "
                    "only at paper scale." if boundary == "walls" else
                    "Periodic cell: every pore is a start, and a path that travels 3 cell lengths along the flow is capped "
                    "there and, like a percolating one in a walled sample, left out of D-bar."), "",
