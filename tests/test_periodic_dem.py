@@ -175,3 +175,42 @@ def test_periodic_study_analyses(periodic_study):
     assert "Boundary: **periodic**" in rep
     made = figures(out)
     assert all(p.exists() for p in made)
+
+
+class _Killed(Exception):
+    pass
+
+
+def test_periodic_triaxial_resumes_from_its_checkpoint(periodic_study, tmp_path, caplog):
+    """As for the walls (test_dem_study): a periodic triaxial killed after its 2 % checkpoint resumes
+    from the restart file (cell, contact history) and the saved servo state (the integral
+    correction of the commanded stresses) and ends identical to an uninterrupted run."""
+    import logging
+
+    from mesoscales.dem.protocol import triaxial
+    from mesoscales.io import read_packing_text
+
+    out, _ = periodic_study
+    cfg = load("ci_periodic", overrides={"triaxial.strain": 0.04, "triaxial.snapshot_every": 0.02})
+    pk = read_packing_text(out / "prepared_dense.txt")
+    (tmp_path / "a").mkdir()
+    ref = triaxial(pk, cfg, restart_dir=str(tmp_path / "a"))
+
+    def kill(eps):
+        if eps > 0.01:
+            raise _Killed
+
+    rdir = tmp_path / "b"
+    rdir.mkdir()
+    with pytest.raises(_Killed):
+        triaxial(pk, cfg, restart_dir=str(rdir), progress=kill)
+    assert (rdir / "checkpoint.json").exists()
+    with caplog.at_level(logging.INFO, logger="mesoscales.dem"):
+        res = triaxial(pk, cfg, restart_dir=str(rdir))
+    assert any("resuming" in r.getMessage() for r in caplog.records)
+    assert res.steps == ref.steps
+    for k in ref.records:
+        assert np.array_equal(ref.records[k], res.records[k]), k
+    for sa, sb in zip(ref.snapshots, res.snapshots):
+        for v in ("position", "wall_position", "contact_normal_force", "contact_tangential_force"):
+            assert np.array_equal(sa[v].values, sb[v].values), v
