@@ -167,15 +167,26 @@ def plot_lifespan(chains: xr.Dataset, *, bins: int = 8, ax=None):
     return ax
 
 
-def plot_chains_3d(positions: np.ndarray, link_i: np.ndarray, link_j: np.ndarray, chain_id: np.ndarray, *, ax=None, title=""):
-    """Fig. 4 panel: the chain links as segments in 3-D, coloured by chain."""
+def plot_chains_3d(positions: np.ndarray, link_i: np.ndarray, link_j: np.ndarray, chain_id: np.ndarray, *, ax=None, title="",
+                   cell: np.ndarray | None = None):
+    """Fig. 4 panel: the chain links as segments in 3-D, coloured by chain. With ``cell`` (the
+    periodic cell, shape (3, 2)) a link across a face is drawn as its minimum image from both
+    ends instead of a segment across the cell."""
     if ax is None:
         ax = plt.figure().add_subplot(projection="3d")
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
-    segs = np.stack([positions[link_i], positions[link_j]], axis=1)
+    a, b = positions[link_i], positions[link_j]
     cmap = plt.get_cmap("tab20")
-    colors = cmap((chain_id[link_i] % 20) / 19.0) if link_i.size else None
+    colors = cmap((chain_id[link_i] % 20) / 19.0) if link_i.size else np.zeros((0, 4))
+    if cell is not None and link_i.size:
+        L = np.diff(np.asarray(cell, float).reshape(3, 2), axis=1)[:, 0]
+        d = (b - a) - L * np.round((b - a) / L)
+        wrap = np.abs(d - (b - a)).max(1) > 0
+        a = np.concatenate([a, b[wrap]])
+        b = np.concatenate([a[: link_i.size] + d, b[wrap] - d[wrap]])
+        colors = np.concatenate([colors, colors[wrap]])
+    segs = np.stack([a, b], axis=1)
     ax.add_collection3d(Line3DCollection(segs, colors=colors, linewidths=1.5))
     lo, hi = positions.min(0), positions.max(0)
     ax.set_xlim(lo[0], hi[0])
@@ -200,7 +211,8 @@ def fig4(snaps: xr.Dataset, chains: xr.Dataset, sample: str, path=None):
         snap = select(snaps, sample=sample, strain=float(e))
         li, lj = links_of(chains, sample, float(e))
         cid = chains["chain_id"].sel(sample=sample).isel(strain=int(np.argmin(np.abs(strains - e)))).values
-        plot_chains_3d(snap["position"].values, li, lj, cid, ax=ax, title=f"{sample}, |eps_zz| = {e * 100:.0f} %")
+        cell = snap["wall_position"].values.reshape(3, 2) if snaps.attrs.get("boundary") == "periodic" else None
+        plot_chains_3d(snap["position"].values, li, lj, cid, ax=ax, title=f"{sample}, |eps_zz| = {e * 100:.0f} %", cell=cell)
     fig.tight_layout()
     return _save(fig, path)
 
