@@ -347,7 +347,7 @@ def _periodic_flow(net: xr.Dataset, i, j, g, L, d, shift, inner, a: int, dp: flo
     ext = box[:, 1] - box[:, 0]
     xc = net["pore_position"].values
     jump = dp * shift[:, a]
-    x_rel = xc[:, a] - box[a, 0]
+    x_rel = xc[:, a] - box[a, 1]  # gauge: p = dp at the lower face, 0 at the upper one (as the walled inlet/outlet)
     p, qi, used = solve_periodic(n, i, j, g, jump, method=method, x=x_rel, slope=dp / ext[a])
     net_flux = np.bincount(i, qi, n) - np.bincount(j, qi, n)
     linked = np.isfinite(p)
