@@ -98,3 +98,23 @@ def test_per_atom_arrays_sorted_by_id(engine_factory):
     eng.run(3)
     assert np.allclose(eng.radii(), radii, rtol=1e-12)
     assert np.allclose(eng.per_atom("x"), pos, atol=1e-9)
+
+
+def test_density_scaling_raises_the_time_step(lammps_available):
+    """mass_floor = 2 r_min: the small spheres get the mass of a sphere of radius 2 r_min (the others
+    keep theirs), and the time step, min sqrt(m / (2 E r)), doubles exactly; radius growth, whose
+    fix adapt would reset the masses, is refused."""
+    from mesoscales.dem.engine import DEMError, Engine
+
+    r = np.array([2e-4, 4e-4, 1e-3, 1.5e-3])  # a sphere at the floor radius: the step is exactly 2x
+    pos = np.array([[-3e-3, 0, 0], [0, 3e-3, 0], [3e-3, 0, 0], [0, -3e-3, 0.0]])
+    mat = MaterialConfig(cundall_damping=0.0, n_types=4, wall_types=1)
+    with Engine(Packing(pos, r, BOX), mat, 3000.0) as plain, \
+            Engine(Packing(pos, r, BOX), mat, 3000.0, mass_floor=4e-4) as scaled:
+        m = scaled.per_atom("rmass")
+        vol = 4 / 3 * np.pi * np.maximum(r, 4e-4) ** 3
+        assert m == pytest.approx(3000.0 * vol, rel=1e-12)
+        assert plain.per_atom("rmass") == pytest.approx(3000.0 * 4 / 3 * np.pi * r**3, rel=1e-12)
+        assert scaled.dt / plain.dt == pytest.approx(2.0, rel=1e-12)
+        with pytest.raises(DEMError, match="density scaling"):
+            scaled.set_growth_rate(1.0)

@@ -166,6 +166,10 @@ class TriaxialConfig:
     # axes, dL/dt = L k (sigma_t - sigma) / sigma_t (lammps_notes.md 4: 100/s held the lateral
     # stress within 0.3 % rms)
     periodic_gain: float = 100.0
+    # density scaling during consolidation and shear: spheres smaller than mass_scaling x r_min
+    # get the mass of a sphere of that radius, which raises the time step by the same factor
+    # (1 = off; the preparation never scales)
+    mass_scaling: float = 1.0
 
     def validate(self) -> None:
         _check("triaxial.confining", self.confining, 0.0, 1e9, lo_open=True)
@@ -179,6 +183,7 @@ class TriaxialConfig:
         _check("triaxial.timestep_factor", self.timestep_factor, 0.0, 1.0, lo_open=True)
         _check("triaxial.max_wall_rate", self.max_wall_rate, 0.0, 1e4, lo_open=True)
         _check("triaxial.periodic_gain", self.periodic_gain, 0.0, 1e5, lo_open=True)
+        _check("triaxial.mass_scaling", self.mass_scaling, 1.0, 10.0)
 
 
 @dataclass(frozen=True)

@@ -68,12 +68,18 @@ class Engine:
         large one or on a wall: the stiffest spring a smallest mass sees).
     edges : ndarray, optional
         Radius bin edges (defaults to log bins spanning the radii).
+    mass_floor : float
+        Density scaling [m]: spheres smaller than this radius get the mass of a sphere of this
+        radius (0: none). The time step, set by min_i sqrt(m_i / (2 E r_i)), grows by
+        ``mass_floor / r_min`` when a sphere has about the floor radius (a continuous PSD). Radii
+        must not grow with it (``fix adapt`` resets the masses).
     """
 
     periodic = False
+    mass_floor = 0.0
 
     def __init__(self, packing: Packing, material: MaterialConfig, density: float, *, timestep_factor: float = 0.3,
-                 edges: np.ndarray | None = None, friction: float | None = None):
+                 edges: np.ndarray | None = None, friction: float | None = None, mass_floor: float = 0.0):
         if packing.box is None:
             raise DEMError("the packing needs a wall box")
         self.mat = material
@@ -91,6 +97,7 @@ class Engine:
         self.time = 0.0
         self.steps = 0
         self._wall_init = None  # wall reference positions, set by _define_walls
+        self.mass_floor = float(mass_floor)
         self._setup(packing, timestep_factor)
 
     @classmethod
@@ -173,12 +180,7 @@ class Engine:
         if L.get_natoms() != self.n:
             raise DEMError(f"LAMMPS created {L.get_natoms()} of {self.n} atoms")
         self._set_per_atom_radius(packing.radii)
-        r_min = float(packing.radii.min())
-        m_min = self.density * 4.0 / 3.0 * math.pi * r_min**3
-        # the stiffest particle-particle spring on a smallest mass (wall groups may be up to
-        # sqrt(10^(1/wall_types)) stiffer; factor 0.3 leaves a margin of ~5 to the critical step)
-        dt = timestep_factor * math.sqrt(m_min / (2 * self.mat.young_modulus * r_min))
-        self._configure(skin=0.2 * r_min, dt=dt, fresh=True)
+        self._configure(skin=0.2 * float(packing.radii.min()), dt=self._timestep(packing.radii, timestep_factor), fresh=True)
 
     def _configure(self, *, skin: float, dt: float, fresh: bool) -> None:
         """Everything a restart file does not hold: pair coefficients (and the pair style when
@@ -228,13 +230,24 @@ class Engine:
         self._needs_setup = True
         L.command("run 0 post no")
 
+    def masses(self, radii: np.ndarray) -> np.ndarray:
+        """Particle masses [kg]: density x volume, with the :attr:`mass_floor` density scaling."""
+        return self.density * 4.0 / 3.0 * math.pi * np.maximum(radii, self.mass_floor) ** 3
+
+    def _timestep(self, radii: np.ndarray, factor: float) -> float:
+        """factor x min_i sqrt(m_i / (2 E r_i)): the stiffest spring a sphere meets (a wall, or a much
+        larger sphere: 2 E r_i) on its mass; without density scaling the smallest sphere's (wall
+        groups may be up to sqrt(10^(1/wall_types)) stiffer; factor 0.3 leaves a margin of ~5 to
+        the critical step)."""
+        return float(factor * np.sqrt((self.masses(radii) / (2 * self.mat.young_modulus * radii)).min()))
+
     def _set_per_atom_radius(self, radii_by_id: np.ndarray) -> None:
         ids = self.ids()
         r = self.lmp.numpy.extract_atom("radius")
         m = self.lmp.numpy.extract_atom("rmass")
         rr = radii_by_id[ids - 1]
         r[:] = rr
-        m[:] = self.density * 4.0 / 3.0 * math.pi * rr**3
+        m[:] = self.masses(rr)
 
     def _pair_coeffs(self) -> list[str]:
         rep = representative_radii(self.edges) * self.scale
@@ -299,6 +312,8 @@ class Engine:
 
     def set_growth_rate(self, rate: float) -> None:
         """Relative radius growth rate d(ln r)/dt [1/s] applied continuously during the next runs."""
+        if rate != 0.0 and self.mass_floor > 0:
+            raise DEMError("radius growth with density scaling (mass_floor): fix adapt would reset the masses")
         self.growth_rate = float(rate)
         if rate != 0.0 and not self._grow_fix:
             self.lmp.command("fix grow all adapt 1 atom diameter v_gscale scale yes reset no mass yes")
@@ -628,10 +643,7 @@ class PeriodicEngine(Engine):
         if L.get_natoms() != self.n:
             raise DEMError(f"LAMMPS created {L.get_natoms()} of {self.n} atoms")
         self._set_per_atom_radius(packing.radii)
-        r_min = float(packing.radii.min())
-        m_min = self.density * 4.0 / 3.0 * math.pi * r_min**3
-        dt = timestep_factor * math.sqrt(m_min / (2 * self.mat.young_modulus * r_min))
-        self._configure(skin=0.2 * r_min, dt=dt, fresh=True)
+        self._configure(skin=0.2 * float(packing.radii.min()), dt=self._timestep(packing.radii, timestep_factor), fresh=True)
 
     def _configure(self, *, skin: float, dt: float, fresh: bool) -> None:
         self._deform: str | None = None

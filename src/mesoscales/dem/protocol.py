@@ -70,11 +70,14 @@ def coordination(contacts: Contacts, n: int) -> tuple[float, float]:
     return z, zm
 
 
-def make_engine(packing: Packing, cfg: Config, *, edges: np.ndarray | None = None, friction: float | None = None) -> Engine:
-    """A walled :class:`Engine` or a :class:`PeriodicEngine` for ``cfg.boundary``."""
+def make_engine(packing: Packing, cfg: Config, *, edges: np.ndarray | None = None, friction: float | None = None,
+                scaled: bool = False) -> Engine:
+    """A walled :class:`Engine` or a :class:`PeriodicEngine` for ``cfg.boundary``; ``scaled``: with
+    the density scaling of ``triaxial.mass_scaling`` (consolidation and shear only)."""
     cls = PeriodicEngine if cfg.boundary == "periodic" else Engine
+    floor = cfg.triaxial.mass_scaling * float(packing.radii.min()) if scaled and cfg.triaxial.mass_scaling > 1 else 0.0
     return cls(packing, cfg.material, cfg.sample.density, timestep_factor=cfg.triaxial.timestep_factor, edges=edges,
-               friction=friction)
+               friction=friction, mass_floor=floor)
 
 
 def sample_core_void_ratio(packing: Packing, cfg: Config, box_void_ratio: float) -> float:
@@ -490,7 +493,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
     ident = _identity(packing, cfg, friction, edges)
     ck = _load_checkpoint(restart_dir, ident)
     if ck is None:
-        eng = make_engine(packing, cfg, edges=edges, friction=mu)
+        eng = make_engine(packing, cfg, edges=edges, friction=mu, scaled=True)
     else:
         log.info("triaxial: resuming from %s", ck["restart"])
         eng = _engine_from_checkpoint(ck, cfg)

@@ -234,7 +234,7 @@ def estimate_cost(cfg: Config, *, ranks: int = 1) -> dict[str, float]:
 
     s, t = cfg.sample, cfg.triaxial
     m_min = s.density * 4 / 3 * math.pi * s.r_min**3
-    dt = t.timestep_factor * math.sqrt(m_min / (2 * cfg.material.young_modulus * s.r_min))
+    dt = t.timestep_factor * math.sqrt(m_min / (2 * cfg.material.young_modulus * s.r_min)) * t.mass_scaling
     tri_steps = t.strain / (t.strain_rate * dt)
     n_samples = len(cfg.preparation.names)
     n_snap = int(round(t.strain / t.snapshot_every)) + 1
