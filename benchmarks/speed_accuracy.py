@@ -6,7 +6,8 @@
     python benchmarks/speed_accuracy.py size DIR [DIR ...]     # particle count (summaries of studies)
 
 dem: the dense sample of the `ci` preset (N particles), sheared to 10 % with strain rates 10, 5, 2.5
-     /s, Cundall damping 0, 0.2, 0.4 and servo chunks 100, 400 steps, each against a reference
+     /s, Cundall damping 0, 0.2, 0.4, servo chunks 100, 400 steps and density scaling of the
+     small spheres (mass_scaling 2, 4: time step x2, x4), each against a reference
      4x slower than the preset (rate 1.25 /s). Error: max |q - q_ref| / max q_ref over the whole
      curve after a 1 %-strain moving average (the measure of issue 8), and its rms.
 analysis: the network core fraction (0.6-1.0), the conductance model (pfv, poiseuille) and the
@@ -70,6 +71,7 @@ def dem(n: int):
     rows = [run(f"rate {r:g} /s", **{"triaxial.strain_rate": r}) for r in (10.0, 5.0, 2.5)]
     rows += [run(f"Cundall {c:g}, rate 5", **{"triaxial.strain_rate": 5.0, "material.cundall_damping": c}) for c in (0.0, 0.4)]
     rows += [run("chunk 400 steps, rate 5", **{"triaxial.strain_rate": 5.0, "triaxial.chunk_steps": 400})]
+    rows += [run(f"mass scaling {m:g}, rate 5", **{"triaxial.strain_rate": 5.0, "triaxial.mass_scaling": m}) for m in (2.0, 4.0)]
     w = int(round(0.01 / 0.002))
     qr = _smooth(np.array(ref["q"]), w)
     for r in rows:

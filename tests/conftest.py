@@ -34,3 +34,69 @@ def ci_study(tmp_path_factory, lammps_available):
     cfg = load("ci")
     run_dem(cfg, out)
     return out, cfg
+
+
+@pytest.fixture
+def engine_factory(lammps_available):
+    """make(positions, radii, box=..., periodic=False, **material): a walled or periodic engine on a
+    tiny system (no Cundall damping, 4 radius bins, 1 wall group unless given), closed afterwards."""
+    import numpy as np
+
+    from mesoscales.config import MaterialConfig
+    from mesoscales.dem.engine import Engine, PeriodicEngine
+    from mesoscales.io import Packing
+
+    made = []
+
+    def make(pos, radii, box=None, *, periodic=False, **mat):
+        box = np.array([[-5e-3, 5e-3]] * 3) if box is None else box
+        mat.setdefault("cundall_damping", 0.0)
+        mat.setdefault("n_types", 4)
+        mat.setdefault("wall_types", 1)
+        cls = PeriodicEngine if periodic else Engine
+        eng = cls(Packing(np.asarray(pos, float), np.asarray(radii, float), box), MaterialConfig(**mat), 3000.0)
+        made.append(eng)
+        return eng
+
+    yield make
+    for e in made:
+        e.close()
+
+
+class Killed(Exception):
+    """Raised by a progress callback to interrupt a triaxial test."""
+
+
+def check_resume(pk, cfg, tmp_path, caplog, variables=("position", "velocity", "contact_normal_force",
+                                                       "contact_tangential_force")):
+    """A triaxial of ``pk`` killed after its first checkpoint (1 %) resumes and ends identical to an
+    uninterrupted run with checkpoints: records, step count and snapshot ``variables``."""
+    import logging
+
+    import numpy as np
+
+    from mesoscales.dem.protocol import triaxial
+
+    (tmp_path / "a").mkdir()
+    ref = triaxial(pk, cfg, restart_dir=str(tmp_path / "a"))
+
+    def kill(eps):
+        if eps > 0.01:
+            raise Killed
+
+    rdir = tmp_path / "b"
+    rdir.mkdir()
+    with pytest.raises(Killed):
+        triaxial(pk, cfg, restart_dir=str(rdir), progress=kill)
+    assert (rdir / "checkpoint.json").exists()
+    with caplog.at_level(logging.INFO, logger="mesoscales.dem"):
+        res = triaxial(pk, cfg, restart_dir=str(rdir))
+    assert any("resuming" in r.getMessage() for r in caplog.records)
+    assert res.steps == ref.steps
+    for k in ref.records:
+        assert np.array_equal(ref.records[k], res.records[k]), k
+    assert len(res.snapshots) == len(ref.snapshots)
+    for sa, sb in zip(ref.snapshots, res.snapshots):
+        for v in variables:
+            assert np.array_equal(sa[v].values, sb[v].values), v
+    return ref, res

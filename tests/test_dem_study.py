@@ -180,44 +180,18 @@ def test_unreachable_loose_target_error_or_nearest(lammps_available, tmp_path):
     assert (tmp_path / "b" / "prepared_loose.txt").exists()
 
 
-class _Killed(Exception):
-    pass
-
-
 def test_triaxial_resumes_from_its_checkpoint(ci_study, tmp_path, caplog):
     """A triaxial interrupted after its 2 % checkpoint resumes from the LAMMPS restart file and
     the saved Python state and ends identical to an uninterrupted run with checkpoints (each run
     continues from its own restart file at every checkpoint). Without checkpoints the run differs
     at roundoff level, which this 300-sphere sample amplifies chaotically to ~20 % of q by 6 %
     strain - as much as a 1e-13 perturbation of the positions does; hence the exact comparison."""
-    import logging
+    from conftest import check_resume
 
     from mesoscales.config import load
-    from mesoscales.dem.protocol import triaxial
     from mesoscales.io import read_packing_text
 
     out, _ = ci_study
     cfg = load("ci", overrides={"triaxial.strain": 0.06, "triaxial.snapshot_every": 0.02})
-    pk = read_packing_text(out / "prepared_dense.txt")
-    (tmp_path / "a").mkdir()
-    ref = triaxial(pk, cfg, restart_dir=str(tmp_path / "a"))
-
-    def kill(eps):
-        if eps > 0.01:
-            raise _Killed
-
-    rdir = tmp_path / "b"
-    rdir.mkdir()
-    with pytest.raises(_Killed):
-        triaxial(pk, cfg, restart_dir=str(rdir), progress=kill)
-    assert (rdir / "checkpoint.json").exists()
-    with caplog.at_level(logging.INFO, logger="mesoscales.dem"):
-        res = triaxial(pk, cfg, restart_dir=str(rdir))
-    assert any("resuming" in r.getMessage() for r in caplog.records)
-    assert res.steps == ref.steps
-    for k in ref.records:
-        assert np.array_equal(ref.records[k], res.records[k]), k
-    assert len(res.snapshots) == len(ref.snapshots) == 4
-    for sa, sb in zip(ref.snapshots, res.snapshots):
-        for v in ("position", "velocity", "contact_normal_force", "contact_tangential_force"):
-            assert np.array_equal(sa[v].values, sb[v].values), v
+    ref, _ = check_resume(read_packing_text(out / "prepared_dense.txt"), cfg, tmp_path, caplog)
+    assert len(ref.snapshots) == 4

@@ -11,25 +11,6 @@ E = 356e6
 BOX = np.array([[-5e-3, 5e-3]] * 3)
 
 
-@pytest.fixture
-def engine_factory(lammps_available):
-    from mesoscales.dem.engine import Engine
-
-    made = []
-
-    def make(pos, radii, box=BOX, **mat):
-        mat.setdefault("cundall_damping", 0.0)
-        mat.setdefault("n_types", 4)
-        mat.setdefault("wall_types", 1)
-        eng = Engine(Packing(np.asarray(pos, float), np.asarray(radii, float), box), MaterialConfig(**mat), 3000.0)
-        made.append(eng)
-        return eng
-
-    yield make
-    for e in made:
-        e.close()
-
-
 def test_two_spheres_normal_force(engine_factory):
     """Two equal spheres (r = 1 mm) overlapping by 0.1 mm: F_n = k_n delta with k_n = 2E r r/(r + r) = E r,
     exact because both radii sit at the centre of their (single-size) bin."""

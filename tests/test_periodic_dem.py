@@ -4,34 +4,14 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from mesoscales.config import MaterialConfig, load
-from mesoscales.io import Packing
+from mesoscales.config import load
 
 E = 356e6
 BOX = np.array([[-5e-3, 5e-3]] * 3)
 
 
-@pytest.fixture
-def periodic_factory(lammps_available):
-    from mesoscales.dem.engine import PeriodicEngine
-
-    made = []
-
-    def make(pos, radii, box=BOX, **mat):
-        mat.setdefault("cundall_damping", 0.0)
-        mat.setdefault("n_types", 4)
-        mat.setdefault("wall_types", 1)
-        eng = PeriodicEngine(Packing(np.asarray(pos, float), np.asarray(radii, float), box), MaterialConfig(**mat), 3000.0)
-        made.append(eng)
-        return eng
-
-    yield make
-    for e in made:
-        e.close()
-
-
 @pytest.mark.parametrize("axis", [0, 1, 2])
-def test_contact_across_the_periodic_face(periodic_factory, axis):
+def test_contact_across_the_periodic_face(engine_factory, axis):
     """Two spheres overlapping by delta through the face of ``axis`` feel the force of the same pair
     inside the cell (F_n = E r delta, design.md contact law), with the minimum-image branch vector;
     the pair-virial stress is the analytic single-contact value sigma = F (2r - delta) / V on that
@@ -42,8 +22,8 @@ def test_contact_across_the_periodic_face(periodic_factory, axis):
     across = np.zeros((2, 3))
     across[0, axis] = BOX[axis, 0] + (r - delta / 2)       # just inside the lower face
     across[1, axis] = BOX[axis, 1] - (r - delta / 2)       # just inside the upper face: image at -(r - delta/2)
-    ref = periodic_factory(inside, [r, r]).contacts()
-    c = periodic_factory(across, [r, r])
+    ref = engine_factory(inside, [r, r], periodic=True).contacts()
+    c = engine_factory(across, [r, r], periodic=True)
     cc = c.contacts()
     assert cc.n == ref.n == 1
     e = np.zeros(3)
@@ -62,8 +42,8 @@ def test_contact_across_the_periodic_face(periodic_factory, axis):
     assert np.delete(s, axis) == pytest.approx(np.zeros(2), abs=1e-9 * s[axis])
 
 
-def test_periodic_engine_has_no_walls(periodic_factory):
-    eng = periodic_factory([[0, 0, 0], [3e-3, 0, 0]], [1e-3, 1e-3])
+def test_periodic_engine_has_no_walls(engine_factory):
+    eng = engine_factory([[0, 0, 0], [3e-3, 0, 0]], [1e-3, 1e-3], periodic=True)
     with pytest.raises(Exception, match="no walls"):
         eng.set_walls(BOX[:, 0], BOX[:, 1])
     with pytest.raises(ValueError, match="axes"):
@@ -177,40 +157,15 @@ def test_periodic_study_analyses(periodic_study):
     assert all(p.exists() for p in made)
 
 
-class _Killed(Exception):
-    pass
-
-
 def test_periodic_triaxial_resumes_from_its_checkpoint(periodic_study, tmp_path, caplog):
     """As for the walls (test_dem_study): a periodic triaxial killed after its 2 % checkpoint resumes
     from the restart file (cell, contact history) and the saved servo state (the integral
     correction of the commanded stresses) and ends identical to an uninterrupted run."""
-    import logging
+    from conftest import check_resume
 
-    from mesoscales.dem.protocol import triaxial
     from mesoscales.io import read_packing_text
 
     out, _ = periodic_study
     cfg = load("ci_periodic", overrides={"triaxial.strain": 0.04, "triaxial.snapshot_every": 0.02})
-    pk = read_packing_text(out / "prepared_dense.txt")
-    (tmp_path / "a").mkdir()
-    ref = triaxial(pk, cfg, restart_dir=str(tmp_path / "a"))
-
-    def kill(eps):
-        if eps > 0.01:
-            raise _Killed
-
-    rdir = tmp_path / "b"
-    rdir.mkdir()
-    with pytest.raises(_Killed):
-        triaxial(pk, cfg, restart_dir=str(rdir), progress=kill)
-    assert (rdir / "checkpoint.json").exists()
-    with caplog.at_level(logging.INFO, logger="mesoscales.dem"):
-        res = triaxial(pk, cfg, restart_dir=str(rdir))
-    assert any("resuming" in r.getMessage() for r in caplog.records)
-    assert res.steps == ref.steps
-    for k in ref.records:
-        assert np.array_equal(ref.records[k], res.records[k]), k
-    for sa, sb in zip(ref.snapshots, res.snapshots):
-        for v in ("position", "wall_position", "contact_normal_force", "contact_tangential_force"):
-            assert np.array_equal(sa[v].values, sb[v].values), v
+    check_resume(read_packing_text(out / "prepared_dense.txt"), cfg, tmp_path, caplog,
+                 variables=("position", "wall_position", "contact_normal_force", "contact_tangential_force"))

@@ -295,29 +295,23 @@ def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None
     radii = np.asarray(radii, float)
     if (radii < 0).any() or not np.isfinite(radii).all():
         raise PathError("particle radii must be finite and >= 0")
-    cp = net["constriction_pores"].values
-    inner = (cp >= 0).all(1) & (net["constriction_closed"].values == 0)
-    i, j = cp[inner, 0], cp[inner, 1]
-    R = net["constriction_radius"].values[inner]
     p = flow["pore_pressure"].values
     x = net["pore_position"].values
-    n = x.shape[0]
     in_core = net["pore_in_core"].values.astype(bool) & np.isfinite(p)
     start = np.flatnonzero(in_core)
     if start.size == 0:
         raise PathError("no core pore with a pressure: nothing to start from")
     periodic = net.attrs.get("boundary") == "periodic"
+    if periodic and not cap_cells > 0:
+        raise PathError(f"cap_cells = {cap_cells!r} must be > 0")
+    succ, step = next_links(net, flow, radii, rule=rule)
     cap = np.inf
     if periodic:
-        if not cap_cells > 0:
-            raise PathError(f"cap_cells = {cap_cells!r} must be > 0")
-        succ, step = next_links(net, flow, radii, rule=rule)
         ext = np.diff(np.asarray(net.attrs["box"]).reshape(3, 2), axis=1)[:, 0]
         cap = cap_cells * float(ext["xyz".index(flow.attrs["axis"])])
         w = walk(succ, x, start, in_core, step=step, cap=cap)
         w["percolating"] = w["capped"]
     else:
-        succ = successors(n, i, j, R, p, x, radii, rule=rule)
         w = walk(succ, x, start, in_core)
     disp = np.linalg.norm(w["displacement"], axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -123,7 +123,20 @@ def measure(eng: Engine, cfg: Config, *, full: bool = True) -> Measure:
 # ---------------------------------------------------------------------------------------------
 # servos
 
-class WallServo:
+class _AxisServo:
+    """A stress servo on some of the three axes (the state :attr:`v_int` is checkpointed)."""
+
+    def __init__(self, axes: tuple[int, ...], target: np.ndarray, *, gain: float, max_rate: float,
+                 integral_chunks: float = 5.0):
+        self.axes = axes
+        self.target = np.asarray(target, float)
+        self.gain = gain
+        self.max_rate = max_rate
+        self.integral_chunks = integral_chunks
+        self.v_int = np.zeros(3)
+
+
+class WallServo(_AxisServo):
     """Stress servo of the walls, one PI controller per axis on the wall speed.
 
     Each wall of axis a moves outward at v_a = v_P + v_I with
@@ -134,15 +147,6 @@ class WallServo:
     and the summed contact stiffness of the two faces. Speeds are capped at
     ``max_rate`` * L_a / 2.
     """
-
-    def __init__(self, axes: tuple[int, ...], target: np.ndarray, *, gain: float, max_rate: float,
-                 integral_chunks: float = 5.0):
-        self.axes = axes
-        self.target = np.asarray(target, float)
-        self.gain = gain
-        self.max_rate = max_rate
-        self.integral_chunks = integral_chunks
-        self.v_int = np.zeros(3)
 
     def update(self, eng: Engine, steps: int) -> tuple[np.ndarray, np.ndarray]:
         """Set the walls of the controlled axes for the next chunk of ``steps`` steps; returns the
@@ -169,7 +173,7 @@ class WallServo:
         return lo.copy(), hi.copy()
 
 
-class CellServo:
+class CellServo(_AxisServo):
     """Stress servo of a periodic cell: ``fix deform/pressure`` on the controlled axes, dL/dt =
     L k (sigma_c - sigma) / sigma_t with gain k = ``gain`` [1/s] (LAMMPS' own controller, every
     step), plus an integral correction of the commanded stress sigma_c = sigma_t + I updated
@@ -178,15 +182,6 @@ class CellServo:
     The correction is capped at half the target. :attr:`v_int` holds I [Pa] (same name as the
     walls' servo state, for the checkpoints).
     """
-
-    def __init__(self, axes: tuple[int, ...], target: np.ndarray, *, gain: float, max_rate: float,
-                 integral_chunks: float = 5.0):
-        self.axes = axes
-        self.target = np.asarray(target, float)
-        self.gain = gain
-        self.max_rate = max_rate
-        self.integral_chunks = integral_chunks
-        self.v_int = np.zeros(3)
 
     def update(self, eng: "PeriodicEngine", steps: int, *, velocity: dict[int, float] | None = None) -> None:
         """Set the cell deformation of the next chunk (``velocity``: length speeds [m/s] of the
