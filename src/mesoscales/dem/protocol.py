@@ -389,8 +389,8 @@ class TriaxialResult:
 
 def consolidate(eng: Engine, cfg: Config) -> Measure:
     """Isotropic consolidation: all six walls (or the three axes of a periodic cell)
-    servo-controlled to ``triaxial.confining`` at the material friction, until each axis is within ``preparation.pressure_tol`` and the unbalanced
-    force ratio within ``preparation.unbalanced_tol``."""
+    servo-controlled to ``triaxial.confining`` at the material friction, until each axis is within
+    ``preparation.pressure_tol`` and the unbalanced force ratio within ``preparation.unbalanced_tol``."""
     tc, pc = cfg.triaxial, cfg.preparation
     M = tc.chunk_steps
     steps0 = eng.steps
