@@ -73,7 +73,16 @@ if (res / "speed_accuracy_dem.json").exists():
     rows = [d["reference"]] + d["rows"]
     lines += [f"| {r['label']} | {r['time_s']:.1f} | {100 * r.get('max_error', 0):.1f} % | {100 * r.get('rms_error', 0):.1f} % | "
               f"{r.get('q_mean_2_10', float('nan')) / 1e3:.0f} | {r.get('mean_unbalanced_force_ratio', float('nan')):.3f} |" for r in rows]
-    lines += ["", "![DEM knobs](results/speed_accuracy_dem.png)", ""]
+    lines += ["", "Two readings of this table. Density scaling of the small spheres (`triaxial.mass_scaling`: "
+              "the spheres below s r_min get the mass of a sphere of radius s r_min, the time step grows s-fold) "
+              "bought 1.9x (s = 2) and 3.0x (s = 4) in wall time without moving the mean q beyond the run-to-run scatter (185 and 179 against 180 kPa; rms error 11 % and 16 % against 8 %); at this size the max error is dominated by the sample's own "
+              "fluctuations (halving the rate does not bring it down either), so the 2 % bar of issue 8 can only be "
+              "judged at N = 10,000 or over realizations. Cundall local damping, in contrast, is not a cost knob in a "
+              "walled sample: it acts on the particles' absolute velocities, which follow the walls' mean "
+              "deformation, and multiplies q (Cundall 0 / 0.2 / 0.4 above); in a periodic cell the mean "
+              "deformation is imposed by remapping the positions, the velocities are fluctuations only, and the "
+              "same three values gave q = 75 / 87 / 92 kPa (N = 1000, medium, 1-5 %; docs/periodic).", "",
+              "![DEM knobs](results/speed_accuracy_dem.png)", ""]
 if (res / "speed_accuracy_analysis.json").exists():
     d = json.loads((res / "speed_accuracy_analysis.json").read_text())
     lines += [f"## Analysis knobs (`speed_accuracy.py analysis`, N = {d['n_particles']}, {d['sample']} at {d['strain']:g})", "",
