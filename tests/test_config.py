@@ -50,3 +50,24 @@ def test_config_json_roundtrip():
     cfg = load("ci")
     again = from_dict({k: v for k, v in json.loads(cfg.to_json()).items() if k != "name"}, name=cfg.name)
     assert again == cfg
+
+
+def test_results_of_an_older_config_still_match(tmp_path):
+    """A product whose stored config lacks an option added since (at its default) still matches the
+    config, so finished results are not recomputed; a changed value does not match."""
+    import json
+
+    import xarray as xr
+
+    from mesoscales.dem.study import _config_matches
+
+    cfg = load("ci")
+    old = json.loads(cfg.to_json())
+    del old["triaxial"]["mass_scaling"]
+    del old["boundary"]
+    p = tmp_path / "macro.nc"
+    xr.Dataset(attrs={"config": json.dumps(old)}).to_netcdf(p)
+    assert _config_matches(p, cfg)
+    old["triaxial"]["strain_rate"] = 1.0
+    xr.Dataset(attrs={"config": json.dumps(old)}).to_netcdf(p)
+    assert not _config_matches(p, cfg)

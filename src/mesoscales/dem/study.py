@@ -35,9 +35,15 @@ def _attrs(cfg: Config, **extra) -> dict[str, str]:
 
 
 def _config_matches(path: Path, cfg: Config) -> bool:
+    """Whether the product at ``path`` was made with ``cfg``. Its stored config is read back
+    through :func:`mesoscales.config.from_dict`, so that options added to the package since, at
+    their defaults, do not make finished results look stale."""
+    from ..config import from_dict
+
     try:
         with xr.open_dataset(path) as ds:
-            return json.loads(ds.attrs.get("config", "{}")) == json.loads(cfg.to_json())
+            old = json.loads(ds.attrs.get("config", "{}"))
+        return from_dict(old, name=str(old.pop("name", cfg.name))).to_json() == cfg.to_json()
     except Exception:
         return False
 
