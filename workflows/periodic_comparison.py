@@ -8,7 +8,8 @@ Every directory is a finished study (``run_all.py``: DEM, analyses). For each sa
 the walled study and in a periodic one, the report compares the chained fraction, the chained
 autocorrelation lengths L'_i, the pore and constriction radius PDFs, D-bar(r) and q, at the start
 and at the end of the test, and gives the run times (DEM wall times from the products; total
-wall times from ``--times``, a JSON ``{directory: seconds}``, where given). Writes
+and preparation wall times from ``--times``, a JSON ``{directory: {"total": s, "preparation": s}}``,
+where given: products written before the preparation recorded its wall time lack it). Writes
 ``report.md``, ``comparison.json`` and ``periodic_vs_walled.png`` to ``--out``.
 """
 from __future__ import annotations
@@ -225,14 +226,39 @@ def report(walled: dict, periodic: list[dict], out: Path, times: dict) -> Path:
             f"{r['km_0']:.1f}, {r['km_02']:.1f} / {r['walled_km_0']:.1f}, {r['walled_km_02']:.1f} | "
             f"{100 * r['km_rel_rms']:.0f} / {100 * r['km_rel_rms_end']:.0f} % | {100 * r['D_bar_rel_rms']:.0f} % | "
             f"{r['D_bar_max']:.1f} / {r['walled_D_bar_max']:.1f} | {r['q_peak'] / 1e3:.0f} / {r['walled_q_peak'] / 1e3:.0f} |")
-    lines += ["", "PDF L1 distance: half the integral of |PDF_periodic - PDF_walled| (0: identical, 1: disjoint).", "",
+    lines += ["", "PDF L1 distance: half the integral of |PDF_periodic - PDF_walled| (0: identical, 1: disjoint). "
+              "KM: the Kaplan-Meier restricted mean travel distance, which counts the paths censored by the core "
+              "boundary (walled) or the travel cap (periodic); D-bar, the mean over the uncensored paths, depends on "
+              "where the censoring happens (the periodic cap is 3 cell lengths, so it grows with N), which is why "
+              "D-bar differs by 100-400 % while KM agrees.", "",
+              "## Largest difference from the walled samples, per size (over the samples)", "",
+              "| N | chained fraction 0 % | L' 0 % | L'_z end | KM travel 0 % / end | PDF L1 pore / constriction |",
+              "|---|---|---|---|---|---|"]
+    for n in sorted({r["n"] for r in cmp["rows"]}):
+        rr = [r for r in cmp["rows"] if r["n"] == n]
+
+        def worst(key):
+            return max(abs(r[key]) for r in rr)
+        lines.append(f"| {n} | {100 * worst('err_chained_fraction_0'):.0f} % | {100 * worst('err_L_prime_0'):.0f} % | "
+                     f"{100 * worst('err_L_prime_z_end'):.0f} % | {100 * worst('km_rel_rms'):.0f} / {100 * worst('km_rel_rms_end'):.0f} % | "
+                     f"{worst('pdf_l1_pore'):.3f} / {worst('pdf_l1_constriction'):.3f} |")
+    lines += ["", "The deviatoric stress differs by a factor of about 2 (q peak above) for a reason that is not the "
+              "sample size: in the walled samples Cundall local damping acts on the "
+              "particles' absolute velocities, which follow the walls' mean deformation, and inflates q (walled, "
+              "N = 2000: q = 77 / 180 / 333 kPa for damping 0 / 0.2 / 0.4, benchmarks/README.md); the periodic cell "
+              "imposes the mean deformation by remapping the positions, so the damping acts on fluctuations only "
+              "(N = 1000, medium: q = 75 / 87 / 92 kPa).", "",
               "## Run times (this 2-core machine)", "",
+              "Periodic studies: one process (the other core busy with another job for most of the time); the walled "
+              "study: the DEM on 2 MPI ranks (serial about 1.86x longer). Analyses: summed over worker processes.", "",
               "| study | N | preparation [min] | triaxial per sample [min] | analyses [min] | total [min] |",
               "|---|---|---|---|---|---|"]
     for st in [*periodic, walled]:
         tri = [r["triaxial_s"] for r in st["samples"].values()]
-        tot = times.get(st["dir"], float("nan"))
-        lines.append(f"| {st['boundary']} | {st['n']} | {st['prep_s'] / 60:.1f} | {np.nanmean(tri) / 60:.1f} | "
+        t = times.get(st["dir"], {})
+        tot = float(t.get("total", float("nan")))
+        prep = st["prep_s"] if np.isfinite(st["prep_s"]) else float(t.get("preparation", float("nan")))
+        lines.append(f"| {st['boundary']} | {st['n']} | {prep / 60:.1f} | {np.nanmean(tri) / 60:.1f} | "
                      f"{st['analysis_s'] / 60:.1f} | {tot / 60:.1f} |")
     lines += ["", "![comparison](periodic_vs_walled.png)", ""]
     p = out / "report.md"
