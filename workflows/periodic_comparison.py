@@ -193,8 +193,10 @@ def figure(walled: dict, periodic: list[dict], path: Path, sample: str = "medium
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=6.5, title="solid: medium, dotted: loose, dashed: dense", title_fontsize=6.5, loc="upper right")
     ax2 = ax.twinx()
-    tn = sorted((st["n"], sum(r["triaxial_s"] for r in st["samples"].values()) / max(len(st["samples"]), 1) / 60)
-                for st in periodic)
+    per_n: dict[int, list[float]] = {}
+    for st in periodic:  # one size may come in several directories (samples run separately)
+        per_n.setdefault(st["n"], []).extend(r["triaxial_s"] for r in st["samples"].values())
+    tn = sorted((n, float(np.mean(v)) / 60) for n, v in per_n.items())
     ax2.plot(*zip(*tn), "k-", marker="x", alpha=0.5)
     ax2.set_ylabel("triaxial wall time per sample [min] (black x)")
     fig.suptitle(f"periodic cells against the walled N = {walled['n']} samples (walled: core boxes)", fontsize=11)

@@ -462,7 +462,7 @@ class Engine:
                 A = self.lmp.numpy.extract_compute("cpl", self.K.STYLE_LOCAL, self.K.TYPE_ARRAY)
                 I = self.lmp.numpy.extract_compute("cpp", self.K.STYLE_LOCAL, self.K.TYPE_ARRAY)
             if A is None or I is None or np.size(A) == 0:
-                A, I = np.zeros((0, 8)), np.zeros((0, 2), np.int64)
+                return self._empty_pair_contacts()
             A = np.array(A).reshape(-1, 8)
             I = np.array(I).reshape(-1, 2).astype(np.int64)
         return {"id_i": I[:, 0], "id_j": I[:, 1], "dist": A[:, 0], "fn_signed": A[:, 1], "fn": A[:, 2:5], "ft": A[:, 5:8]}
