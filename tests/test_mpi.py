@@ -128,3 +128,26 @@ def test_run_all_under_two_ranks(tmp_path, lammps_available):
     mtime = (out / "snapshots_loose.nc").stat().st_mtime
     _run(cmd)
     assert (out / "snapshots_loose.nc").stat().st_mtime == mtime
+
+
+def test_killed_mpi_run_resumes_identically(tmp_path, lammps_available):
+    """``mpiexec -n 2 run_all`` killed right after its first triaxial checkpoint (every rank exits
+    abruptly) and started again resumes from the restart file and ends with the same records as an
+    uninterrupted 2-rank run, value for value."""
+    from mesoscales.dem.protocol import KILL_SWITCH
+
+    def cmd(out):
+        return [_mpiexec(), "-n", "2", sys.executable, "workflows/run_all.py", "--preset", "ci", "--out", str(out),
+                "--samples", "loose", "--set", "triaxial.strain=0.03", "--set", "triaxial.snapshot_every=0.01", "-v"]
+
+    _run(cmd(tmp_path / "ref"))
+    killed = subprocess.run(cmd(tmp_path / "b"), capture_output=True, text=True, timeout=600, cwd=ROOT,
+                            env={**os.environ, KILL_SWITCH: "1"})
+    assert killed.returncode != 0
+    assert (tmp_path / "b" / "restart" / "loose" / "checkpoint.json").exists()
+    assert not (tmp_path / "b" / "macro_loose.nc").exists()
+    r = _run(cmd(tmp_path / "b"))
+    assert "resuming" in r.stderr
+    with xr.open_dataset(tmp_path / "ref" / "macro_loose.nc") as a, xr.open_dataset(tmp_path / "b" / "macro_loose.nc") as b:
+        for v in a.data_vars:
+            assert np.array_equal(a[v].values, b[v].values, equal_nan=True), v

@@ -455,6 +455,20 @@ def _engine_from_checkpoint(ck: dict, cfg: Config) -> Engine:
                                wall_init=np.array(ck["wall_init"]), time=ck["time"], steps=ck["steps"])
 
 
+KILL_SWITCH = "MESOSCALES_KILL_AFTER_CHECKPOINT"
+
+
+def _kill_switch(checkpoint: int) -> None:
+    """For the resume tests: with ``$MESOSCALES_KILL_AFTER_CHECKPOINT = k`` every rank exits
+    abruptly (status 3, no clean-up) right after the k-th checkpoint is written, as a killed run
+    would; the ranks first wait for each other, so that rank 0 has finished writing."""
+    if os.environ.get(KILL_SWITCH) == str(checkpoint):
+        from . import _lammps
+
+        _lammps.barrier()
+        os._exit(3)
+
+
 def clear_checkpoint(restart_dir: str) -> None:
     """Forget an interrupted test (its restart files stay)."""
     for f in [CHECKPOINT] + (os.listdir(restart_dir) if os.path.isdir(restart_dir) else []):
@@ -578,6 +592,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                             "wall_time": wall_before + _time.perf_counter() - t_start}
                         if eng.rank == 0:
                             _write_json_atomic(os.path.join(restart_dir, CHECKPOINT), ck)
+                        _kill_switch(next_snap)
                         # carry on from the restart file, exactly as a resumed run would: the
                         # restart stores full-step velocities, so the first step's damping forces
                         # differ from those of a run that never stopped; re-reading it here makes
