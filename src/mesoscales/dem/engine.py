@@ -627,6 +627,7 @@ class PeriodicEngine(Engine):
         lo, hi = packing.box[:, 0], packing.box[:, 1]
         span = hi - lo
         pos = lo + np.mod(packing.positions - lo, span)  # wrapped into the cell
+        pos = np.where(pos >= hi, lo, pos)  # lo + mod can round up to the upper face
         types = assign_types(packing.radii, self.edges)
         L.commands_list([
             "units si",
