@@ -158,16 +158,20 @@ def walk(succ: np.ndarray, x: np.ndarray, start: np.ndarray, in_core: np.ndarray
     # J, D, S, U live on the flat (radius, pore) index; terminals point at themselves
     J = np.where(term, cols, nxt.ravel().astype(it)) + base
     D = np.zeros(nr * n)
-    U = [np.zeros(nr * n) for _ in range(3)]
     mv = np.flatnonzero(~term)
     a, b = J[mv] - base[mv], cols[mv]
+    # the displacement is accumulated only for explicit (periodic) steps; otherwise it is x_end - x_0
+    U = [np.zeros(nr * n) for _ in range(3)] if step is not None else []
+    d2 = np.zeros(mv.size)
     for c in range(3):  # 1-D takes: much faster than fancy indexing of (n, 3) rows
         if step is None:
             xc = np.ascontiguousarray(x[:, c])
-            U[c][mv] = xc.take(a) - xc.take(b)
+            dc = xc.take(a) - xc.take(b)
         else:
-            U[c][mv] = np.ascontiguousarray(step[..., c]).ravel().take(mv)
-    D[mv] = np.sqrt(U[0][mv] ** 2 + U[1][mv] ** 2 + U[2][mv] ** 2)
+            dc = np.ascontiguousarray(step[..., c]).ravel().take(mv)
+            U[c][mv] = dc
+        d2 += dc**2
+    D[mv] = np.sqrt(d2)
     S = (~term).astype(it)
     capped = np.zeros(nr * n, bool)
     act = mv[~term.take(J.take(mv))]  # entries whose pointer is not yet a terminal
@@ -183,8 +187,8 @@ def walk(succ: np.ndarray, x: np.ndarray, start: np.ndarray, in_core: np.ndarray
         # every right-hand side is gathered before its scatter: a synchronous doubling round
         D[act] = D.take(act) + D.take(Ja)
         S[act] = S.take(act) + S.take(Ja)
-        for c in range(3):
-            U[c][act] = U[c].take(act) + U[c].take(Ja)
+        for u in U:
+            u[act] = u.take(act) + u.take(Ja)
         J[act] = J.take(Ja)
         act = act[~term.take(J.take(act))]
     else:  # pragma: no cover - impossible with strictly decreasing pressure
@@ -194,14 +198,17 @@ def walk(succ: np.ndarray, x: np.ndarray, start: np.ndarray, in_core: np.ndarray
     sel = (slice(None), start)
     end = np.where(capped.reshape(nr, n)[sel], -1, J[sel])
     cap_s = capped.reshape(nr, n)[sel]
+    disp = (np.stack([u.reshape(nr, n)[sel] for u in U], -1) if U
+            else x[np.maximum(end, 0)] - x[start][None])
     return {"distance": D.reshape(nr, n)[sel], "end": end, "steps": S.reshape(nr, n)[sel],
-            "percolating": ~cap_s & ~in_core[np.maximum(end, 0)], "capped": cap_s,
-            "displacement": np.stack([u.reshape(nr, n)[sel] for u in U], -1)}
+            "percolating": ~cap_s & ~in_core[np.maximum(end, 0)], "capped": cap_s, "displacement": disp}
 
 
-def next_links(net: xr.Dataset, flow: xr.Dataset, radii: np.ndarray, *, rule: str = "default") -> tuple[np.ndarray, np.ndarray]:
+def next_links(net: xr.Dataset, flow: xr.Dataset, radii: np.ndarray, *, rule: str = "default",
+               with_step: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
     """Next pore and step displacement of every pore for every radius: shapes (n_radius, n) (-1:
-    stops) and (n_radius, n, 3) [m] (0 where it stops).
+    stops) and (n_radius, n, 3) [m] (0 where it stops; None without ``with_step``: a walled
+    network's steps follow from the pore positions, and the array is large).
 
     In a periodic network the step goes to the image of the next pore adjacent to the current
     one (it crosses the periodic faces), and the pressure drop includes the jump dp of the flow
@@ -226,7 +233,8 @@ def next_links(net: xr.Dataset, flow: xr.Dataset, radii: np.ndarray, *, rule: st
     drop = np.r_[p[i] - p[j] + jump, p[j] - p[i] - jump]
     e = choose_links(n, src, dst, np.r_[R, R], drop, np.linalg.norm(dv, axis=1), radii, rule=rule)
     moves = e >= 0
-    return np.where(moves, dst[np.maximum(e, 0)], -1), dv[np.maximum(e, 0)] * moves[..., None]
+    succ = np.where(moves, dst[np.maximum(e, 0)], -1)
+    return succ, (dv[np.maximum(e, 0)] * moves[..., None] if with_step else None)
 
 
 def restricted_mean(distance: np.ndarray, censored: np.ndarray, horizon: float) -> tuple[np.ndarray, np.ndarray]:
@@ -255,7 +263,9 @@ def restricted_mean(distance: np.ndarray, censored: np.ndarray, horizon: float) 
     d = np.asarray(distance, float)
     c = np.asarray(censored, bool)
     nrow, npath = d.shape
-    order = np.argsort(d, axis=1, kind="stable")
+    # quicksort: 5x faster than a stable sort; the order within ties does not change the estimate
+    # (tied events give the same product; a censored path is never at distance 0, where ties are)
+    order = np.argsort(d, axis=1)
     ds = np.take_along_axis(d, order, 1)
     cs = np.take_along_axis(c, order, 1)
     at_risk = npath - np.arange(npath)  # paths with D >= the sorted value (ties: sequential = grouped product)
@@ -304,7 +314,7 @@ def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None
     periodic = net.attrs.get("boundary") == "periodic"
     if periodic and not cap_cells > 0:
         raise PathError(f"cap_cells = {cap_cells!r} must be > 0")
-    succ, step = next_links(net, flow, radii, rule=rule)
+    succ, step = next_links(net, flow, radii, rule=rule, with_step=periodic)
     cap = np.inf
     if periodic:
         ext = np.diff(np.asarray(net.attrs["box"]).reshape(3, 2), axis=1)[:, 0]
