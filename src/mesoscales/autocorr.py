@@ -479,11 +479,10 @@ def periodic_images(positions: np.ndarray, radii: np.ndarray, box: np.ndarray) -
 
     Returns positions (m, 3), radii (m,) and the original index of each (m,).
     """
+    from .cell import SHIFTS, lengths, wrap
+
     lo, hi = box[:, 0], box[:, 1]
-    L = hi - lo
-    pos = lo + np.mod(positions - lo, L)
-    shifts = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)])
-    img = pos[None] + shifts[:, None, :] * L
+    img = wrap(positions, box)[None] + SHIFTS[:, None, :] * lengths(box)
     near = ((img + radii[:, None] > lo) & (img - radii[:, None] < hi)).all(-1)  # (27, n)
     s_idx, p_idx = np.nonzero(near)
     return img[s_idx, p_idx], radii[p_idx], p_idx

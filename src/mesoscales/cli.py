@@ -77,6 +77,12 @@ def _is_periodic(path: str, flag: bool) -> bool:
         return ds.attrs.get("boundary") == "periodic"
 
 
+def _need_cell(path, pk) -> None:
+    """A text packing given as periodic must name its cell."""
+    if pk.box is None:
+        raise InputError(f"{path}: --periodic needs the cell: a '# box xlo xhi ylo yhi zlo zhi' line")
+
+
 def _load_snapshots(packing: str, contacts: str | None, periodic: bool = False):
     """Snapshots from a project .nc file, or one snapshot from a text packing + text contacts."""
     import xarray as xr
@@ -96,8 +102,8 @@ def _load_snapshots(packing: str, contacts: str | None, periodic: bool = False):
     if contacts is None:
         raise InputError(f"{p}: a text packing needs a CONTACTS file (i j fx fy fz [cx cy cz])")
     c = read_contacts_text(contacts, pk)
-    if periodic and pk.box is None:
-        raise InputError(f"{p}: --periodic needs the cell: a '# box xlo xhi ylo yhi zlo zhi' line")
+    if periodic:
+        _need_cell(p, pk)
     return from_arrays(pk.positions, pk.radii, pk.bounding_box(), c["i"], c["j"], c["force"], c["point"], periodic=periodic)
 
 
@@ -175,8 +181,8 @@ def cmd_autocorr(args):
         from .snapshots import from_arrays
 
         pk = read_packing_text(args.packing)
-        if args.periodic and pk.box is None:
-            raise InputError(f"{args.packing}: --periodic needs the cell: a '# box xlo xhi ylo yhi zlo zhi' line")
+        if args.periodic:
+            _need_cell(args.packing, pk)
         z = np.zeros(0, np.int64)
         snaps = from_arrays(pk.positions, pk.radii, pk.bounding_box(), z, z, np.zeros((0, 3)), np.zeros((0, 3)),
                             periodic=args.periodic)
@@ -209,8 +215,8 @@ def cmd_network(args):
         raise InputError(f"--core {args.core} must be in (0, 1]")
     pk = read_packing(args.packing)
     periodic = _is_periodic(args.packing, args.periodic)
-    if periodic and pk.box is None:
-        raise InputError(f"{args.packing}: --periodic needs the cell: a '# box xlo xhi ylo yhi zlo zhi' line")
+    if periodic:
+        _need_cell(args.packing, pk)
     net = build_network(pk.positions, pk.radii, box=pk.bounding_box(), core=args.core, periodic=periodic)
     net.attrs.update(provenance({"core": args.core, "source": str(args.packing)}), product="network")
     write_dataset(net, args.out)

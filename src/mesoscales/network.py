@@ -31,6 +31,7 @@ import xarray as xr
 from scipy.spatial import ConvexHull
 
 from . import schema
+from .cell import SHIFTS, wrap
 from .schema import Var
 
 schema.register("network", {
@@ -135,7 +136,6 @@ def facets(tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # ---------------------------------------------------------------------------------------------
 # periodic cells
 
-_SHIFTS = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], np.int64)
 
 
 def _canonical(ids: np.ndarray, shifts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -196,8 +196,7 @@ def periodic_triangulation(positions: np.ndarray, radii: np.ndarray, box: np.nda
     box = np.asarray(box, float)
     lo, hi = box[:, 0], box[:, 1]
     Lc = hi - lo
-    pos = lo + np.mod(np.asarray(positions, float) - lo, Lc)
-    pos = np.where(pos >= hi, lo, pos)  # mod can round up to the upper face
+    pos = wrap(positions, box)
     rmax = float(radii.max())
     margin = 3 * rmax if margin is None else float(margin)
     # degenerate input (a lattice: 8 cospherical centres per cube) has no unique triangulation, and
@@ -210,7 +209,7 @@ def periodic_triangulation(positions: np.ndarray, radii: np.ndarray, box: np.nda
         if margin >= Lc.min():
             raise NetworkError(f"periodic cell too small for its spheres: an image layer of {margin:.3g} m is needed, "
                                f"the cell edge is {Lc.min():.3g} m")
-        img = pos[None] + _SHIFTS[:, None, :] * Lc
+        img = pos[None] + SHIFTS[:, None, :] * Lc
         inside = ((img >= lo - margin) & (img <= hi + margin)).all(-1)
         s_idx, p_idx = np.nonzero(inside)
         tri = regular_triangulation(img[s_idx, p_idx], rt[p_idx])
@@ -227,7 +226,7 @@ def periodic_triangulation(positions: np.ndarray, radii: np.ndarray, box: np.nda
     else:
         raise NetworkError("periodic triangulation: the image layer did not cover every orthosphere after 4 enlargements")
     tets = p_idx[tri["tets"][keep]]
-    shifts = _SHIFTS[s_idx[tri["tets"][keep]]]
+    shifts = SHIFTS[s_idx[tri["tets"][keep]]]
     keys, _ = _canonical(tets, shifts)
     order, first = _group(keys)
     one = np.sort(order[first])  # one image per class (a centre on a face can be kept twice)

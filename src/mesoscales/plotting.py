@@ -180,8 +180,9 @@ def plot_chains_3d(positions: np.ndarray, link_i: np.ndarray, link_j: np.ndarray
     cmap = plt.get_cmap("tab20")
     colors = cmap((chain_id[link_i] % 20) / 19.0) if link_i.size else np.zeros((0, 4))
     if cell is not None and link_i.size:
-        L = np.diff(np.asarray(cell, float).reshape(3, 2), axis=1)[:, 0]
-        d = (b - a) - L * np.round((b - a) / L)
+        from .cell import lengths, minimum_image
+
+        d = minimum_image(b - a, lengths(cell))
         wrap = np.abs(d - (b - a)).max(1) > 0
         a = np.concatenate([a, b[wrap]])
         b = np.concatenate([a[: link_i.size] + d, b[wrap] - d[wrap]])

@@ -189,8 +189,9 @@ def from_arrays(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, i: np
     j = np.asarray(j, np.int64)
     d = positions[np.maximum(j, 0)] - positions[i]
     if periodic:
-        L = np.diff(np.asarray(box, float).reshape(3, 2), axis=1)[:, 0]
-        d = d - L * np.round(d / L)
+        from .cell import lengths, minimum_image
+
+        d = minimum_image(d, lengths(box))
     branch = np.where((j >= 0)[:, None], d, 2 * (point - positions[i]))
     c = Contacts(i, j, np.asarray(force, float), np.zeros_like(force, dtype=float), branch, np.asarray(point, float))
     n = radii.shape[0]

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..cell import minimum_image, wrap
 from ..config import MaterialConfig
 from ..io import Packing
 from ..schema import WALL_NAMES
@@ -625,9 +626,7 @@ class PeriodicEngine(Engine):
     def _setup(self, packing: Packing, timestep_factor: float) -> None:
         L = self.lmp
         lo, hi = packing.box[:, 0], packing.box[:, 1]
-        span = hi - lo
-        pos = lo + np.mod(packing.positions - lo, span)  # wrapped into the cell
-        pos = np.where(pos >= hi, lo, pos)  # lo + mod can round up to the upper face
+        pos = wrap(packing.positions, packing.box)
         types = assign_types(packing.radii, self.edges)
         L.commands_list([
             "units si",
@@ -751,8 +750,7 @@ class PeriodicEngine(Engine):
 
     def minimum_image(self, d: np.ndarray) -> np.ndarray:
         """Vectors ``d`` of shape (k, 3) folded to their minimum image in the current cell."""
-        Ls = self.walls.lengths
-        return d - Ls * np.round(d / Ls)
+        return minimum_image(d, self.walls.lengths)
 
     def contacts(self, *, exact: bool = False) -> Contacts:
         """The contact table, indices 0-based by id, minimum-image branch vectors.
@@ -780,6 +778,4 @@ class PeriodicEngine(Engine):
         return Contacts(i, j, pc["fn"], pc["ft"], branch, point)
 
     def packing(self) -> Packing:
-        lo, hi = self.walls.lo, self.walls.hi
-        pos = lo + np.mod(self.per_atom("x") - lo, hi - lo)
-        return Packing(pos, self.radii(), self.walls.box.copy())
+        return Packing(wrap(self.per_atom("x"), self.walls.box), self.radii(), self.walls.box.copy())
