@@ -159,25 +159,29 @@ class Engine:
             raise DEMError(f"LAMMPS runs as rank {self.rank} of {self.nprocs}, the MPI environment says rank "
                            f"{env[0]} of {env[1]}: start every rank with the same mpiexec")
 
+    def _cell(self, packing: Packing) -> tuple[str, np.ndarray, np.ndarray, np.ndarray, str]:
+        """LAMMPS boundary style, simulation box (lo, hi), atom positions and the number format of
+        the box: a shrink-wrapped box twice the wall box, around the walls."""
+        span = packing.box[:, 1] - packing.box[:, 0]
+        return "m m m", packing.box[:, 0] - 0.5 * span, packing.box[:, 1] + 0.5 * span, packing.positions, ".12g"
+
     def _setup(self, packing: Packing, timestep_factor: float) -> None:
         L = self.lmp
-        span = packing.box[:, 1] - packing.box[:, 0]
-        lo = packing.box[:, 0] - 0.5 * span
-        hi = packing.box[:, 1] + 0.5 * span
+        boundary, lo, hi, pos, f = self._cell(packing)
         types = assign_types(packing.radii, self.edges)
         cmds = [
             "units si",
             "atom_style sphere 1",
             "dimension 3",
-            "boundary m m m",
+            f"boundary {boundary}",
             "atom_modify map array",
             "comm_modify vel yes",
-            f"region simbox block {lo[0]:.12g} {hi[0]:.12g} {lo[1]:.12g} {hi[1]:.12g} {lo[2]:.12g} {hi[2]:.12g}",
+            f"region simbox block {lo[0]:{f}} {hi[0]:{f}} {lo[1]:{f}} {hi[1]:{f}} {lo[2]:{f}} {hi[2]:{f}}",
             f"create_box {self.n_types} simbox",
         ]
         L.commands_list(cmds)
         ids = np.arange(1, self.n + 1, dtype=np.int64)
-        L.create_atoms(self.n, ids.tolist(), types.tolist(), packing.positions.ravel().tolist())
+        L.create_atoms(self.n, ids.tolist(), types.tolist(), np.asarray(pos).ravel().tolist())
         if L.get_natoms() != self.n:
             raise DEMError(f"LAMMPS created {L.get_natoms()} of {self.n} atoms")
         self._set_per_atom_radius(packing.radii)
@@ -623,27 +627,9 @@ class PeriodicEngine(Engine):
 
     periodic = True
 
-    def _setup(self, packing: Packing, timestep_factor: float) -> None:
-        L = self.lmp
-        lo, hi = packing.box[:, 0], packing.box[:, 1]
-        pos = wrap(packing.positions, packing.box)
-        types = assign_types(packing.radii, self.edges)
-        L.commands_list([
-            "units si",
-            "atom_style sphere 1",
-            "dimension 3",
-            "boundary p p p",
-            "atom_modify map array",
-            "comm_modify vel yes",
-            f"region simbox block {lo[0]:.17g} {hi[0]:.17g} {lo[1]:.17g} {hi[1]:.17g} {lo[2]:.17g} {hi[2]:.17g}",
-            f"create_box {self.n_types} simbox",
-        ])
-        ids = np.arange(1, self.n + 1, dtype=np.int64)
-        L.create_atoms(self.n, ids.tolist(), types.tolist(), pos.ravel().tolist())
-        if L.get_natoms() != self.n:
-            raise DEMError(f"LAMMPS created {L.get_natoms()} of {self.n} atoms")
-        self._set_per_atom_radius(packing.radii)
-        self._configure(skin=0.2 * float(packing.radii.min()), dt=self._timestep(packing.radii, timestep_factor), fresh=True)
+    def _cell(self, packing: Packing) -> tuple[str, np.ndarray, np.ndarray, np.ndarray, str]:
+        """Fully periodic: the box is the cell itself (exact digits), positions wrapped into it."""
+        return "p p p", packing.box[:, 0], packing.box[:, 1], wrap(packing.positions, packing.box), ".17g"
 
     def _configure(self, *, skin: float, dt: float, fresh: bool) -> None:
         self._deform: str | None = None
