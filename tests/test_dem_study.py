@@ -195,3 +195,26 @@ def test_triaxial_resumes_from_its_checkpoint(ci_study, tmp_path, caplog):
     cfg = load("ci", overrides={"triaxial.strain": 0.06, "triaxial.snapshot_every": 0.02})
     ref, _ = check_resume(read_packing_text(out / "prepared_dense.txt"), cfg, tmp_path, caplog)
     assert len(ref.snapshots) == 4
+
+
+def test_density_scaled_triaxial_keeps_the_servo(ci_study):
+    """triaxial.mass_scaling = 4: the time step is 4x longer, the servo chunk 4x fewer steps (the
+    same physical update interval, servo_chunk), so the test needs about 4x fewer steps, and the
+    lateral stress is held to the same bar as the unscaled tests (test_lateral_stress_held). The
+    old behaviour, 100-step chunks of the 4x longer step (here: chunk_steps = 400), let the wall
+    servo oscillate (N = 10,000: lateral stress error 10 % rms instead of 1.4 %)."""
+    from mesoscales.config import load
+    from mesoscales.dem.protocol import servo_chunk, triaxial
+    from mesoscales.io import read_packing_text
+
+    pk = read_packing_text(ci_study[0] / "prepared_dense.txt")
+    over = {"triaxial.strain": 0.03, "triaxial.snapshot_every": 0.03}
+    plain = load("ci", overrides=over)
+    scaled = load("ci", overrides={**over, "triaxial.mass_scaling": 4.0})
+    assert servo_chunk(plain) == 100 and servo_chunk(scaled) == 25
+    assert servo_chunk(load("ci", overrides={"triaxial.mass_scaling": 3.0})) == 33
+    assert servo_chunk(load("ci", overrides={"preparation.mass_scaling": 2.0}), "preparation") == 50
+    a, b = triaxial(pk, plain), triaxial(pk, scaled)
+    assert b.steps == pytest.approx(a.steps / 4, rel=0.15)  # consolidation lengths differ a little
+    err = b.records["lateral_stress_error"]
+    assert abs(err.mean()) < 0.02 and np.sqrt((err**2).mean()) < 0.12

@@ -83,9 +83,10 @@ def test_per_atom_arrays_sorted_by_id(engine_factory):
 
 def test_density_scaling_raises_the_time_step(lammps_available):
     """mass_floor = 2 r_min: the small spheres get the mass of a sphere of radius 2 r_min (the others
-    keep theirs), and the time step, min sqrt(m / (2 E r)), doubles exactly; radius growth, whose
-    fix adapt would reset the masses, is refused."""
-    from mesoscales.dem.engine import DEMError, Engine
+    keep theirs), and the time step, min sqrt(m / (2 E r)), doubles exactly. Under radius growth
+    (fix adapt, over several runs with the growth re-based at each set-up) the floor grows with the
+    radii: every mass stays density x volume of max(r, floor x scale), to roundoff."""
+    from mesoscales.dem.engine import Engine
 
     r = np.array([2e-4, 4e-4, 1e-3, 1.5e-3])  # a sphere at the floor radius: the step is exactly 2x
     pos = np.array([[-3e-3, 0, 0], [0, 3e-3, 0], [3e-3, 0, 0], [0, -3e-3, 0.0]])
@@ -97,5 +98,12 @@ def test_density_scaling_raises_the_time_step(lammps_available):
         assert m == pytest.approx(3000.0 * vol, rel=1e-12)
         assert plain.per_atom("rmass") == pytest.approx(3000.0 * 4 / 3 * np.pi * r**3, rel=1e-12)
         assert scaled.dt / plain.dt == pytest.approx(2.0, rel=1e-12)
-        with pytest.raises(DEMError, match="density scaling"):
-            scaled.set_growth_rate(1.0)
+        for rate in (40.0, 25.0, -10.0):  # three runs, each re-basing fix adapt's scale
+            scaled.set_growth_rate(rate)
+            scaled.run(200)
+        scaled.set_growth_rate(0.0)
+        assert scaled.scale == pytest.approx(np.exp(55.0 * 200 * scaled.dt), rel=1e-12)
+        assert scaled.radii() == pytest.approx(r * scaled.scale, rel=1e-12)
+        want = 3000.0 * 4 / 3 * np.pi * np.maximum(r, 4e-4) ** 3 * scaled.scale**3
+        assert scaled.per_atom("rmass") == pytest.approx(want, rel=1e-12)
+        assert scaled.masses(scaled.radii()) == pytest.approx(want, rel=1e-12)

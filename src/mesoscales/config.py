@@ -124,8 +124,12 @@ class PreparationConfig:
     # state (the growth end for too-loose targets, the frictionless state for too-dense ones) and
     # flag it (preparation.nc: target_reached = 0)
     unreachable: str = "error"
+    # density scaling during the radius expansion and the friction stages (as triaxial.mass_scaling;
+    # the floor grows with the radii): the time step grows by this factor (1 = off)
+    mass_scaling: float = 1.0
 
     def validate(self) -> None:
+        _check("preparation.mass_scaling", self.mass_scaling, 1.0, 10.0)
         _check("preparation.growth_pressure", self.growth_pressure, 0.0, 1e8, lo_open=True)
         if len(self.void_ratios) != len(self.names) or not self.void_ratios:
             raise ConfigError("preparation.void_ratios and preparation.names must have the same, non-zero length")
@@ -168,7 +172,7 @@ class TriaxialConfig:
     periodic_gain: float = 100.0
     # density scaling during consolidation and shear: spheres smaller than mass_scaling x r_min
     # get the mass of a sphere of that radius, which raises the time step by the same factor
-    # (1 = off; the preparation never scales)
+    # (1 = off; preparation.mass_scaling sets the preparation's)
     mass_scaling: float = 1.0
 
     def validate(self) -> None:

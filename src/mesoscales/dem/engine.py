@@ -72,8 +72,10 @@ class Engine:
     mass_floor : float
         Density scaling [m]: spheres smaller than this radius get the mass of a sphere of this
         radius (0: none). The time step, set by min_i sqrt(m_i / (2 E r_i)), grows by
-        ``mass_floor / r_min`` when a sphere has about the floor radius (a continuous PSD). Radii
-        must not grow with it (``fix adapt`` resets the masses).
+        ``mass_floor / r_min`` when a sphere has about the floor radius (a continuous PSD). The
+        floor follows uniform radius growth: ``fix adapt ... scale yes mass yes`` multiplies each
+        mass by the cube of the radius ratio (per-atom density kept), so a grown packing carries
+        the floor ``mass_floor * scale``.
     """
 
     periodic = False
@@ -237,7 +239,7 @@ class Engine:
 
     def masses(self, radii: np.ndarray) -> np.ndarray:
         """Particle masses [kg]: density x volume, with the :attr:`mass_floor` density scaling."""
-        return self.density * 4.0 / 3.0 * math.pi * np.maximum(radii, self.mass_floor) ** 3
+        return self.density * 4.0 / 3.0 * math.pi * np.maximum(radii, self.mass_floor * self.scale) ** 3
 
     def _timestep(self, radii: np.ndarray, factor: float) -> float:
         """factor x min_i sqrt(m_i / (2 E r_i)): the stiffest spring a sphere meets (a wall, or a much
@@ -317,8 +319,6 @@ class Engine:
 
     def set_growth_rate(self, rate: float) -> None:
         """Relative radius growth rate d(ln r)/dt [1/s] applied continuously during the next runs."""
-        if rate != 0.0 and self.mass_floor > 0:
-            raise DEMError("radius growth with density scaling (mass_floor): fix adapt would reset the masses")
         self.growth_rate = float(rate)
         if rate != 0.0 and not self._grow_fix:
             self.lmp.command("fix grow all adapt 1 atom diameter v_gscale scale yes reset no mass yes")

@@ -71,13 +71,25 @@ def coordination(contacts: Contacts, n: int) -> tuple[float, float]:
 
 
 def make_engine(packing: Packing, cfg: Config, *, edges: np.ndarray | None = None, friction: float | None = None,
-                scaled: bool = False) -> Engine:
-    """A walled :class:`Engine` or a :class:`PeriodicEngine` for ``cfg.boundary``; ``scaled``: with
-    the density scaling of ``triaxial.mass_scaling`` (consolidation and shear only)."""
+                stage: str = "preparation") -> Engine:
+    """A walled :class:`Engine` or a :class:`PeriodicEngine` for ``cfg.boundary``, with the density
+    scaling of ``preparation.mass_scaling`` or ``triaxial.mass_scaling`` (``stage``: "preparation"
+    or "triaxial", the latter for consolidation and shear)."""
     cls = PeriodicEngine if cfg.boundary == "periodic" else Engine
-    floor = cfg.triaxial.mass_scaling * float(packing.radii.min()) if scaled and cfg.triaxial.mass_scaling > 1 else 0.0
+    s = {"preparation": cfg.preparation, "triaxial": cfg.triaxial}[stage].mass_scaling
+    floor = s * float(packing.radii.min()) if s > 1 else 0.0
     return cls(packing, cfg.material, cfg.sample.density, timestep_factor=cfg.triaxial.timestep_factor, edges=edges,
                friction=friction, mass_floor=floor)
+
+
+def servo_chunk(cfg: Config, stage: str = "triaxial") -> int:
+    """Steps per servo chunk at the time step of ``stage`` ("preparation" or "triaxial"):
+    ``triaxial.chunk_steps`` divided by the stage's density scaling, so that the servos (whose
+    gains are per chunk) update at the same physical interval whatever the time step. A chunk of
+    the same step count but a s-fold longer step lets the walls' stress servo oscillate
+    (benchmarks: lateral stress error 10 % rms at s = 4, against 1.3 % at s = 1)."""
+    s = {"preparation": cfg.preparation, "triaxial": cfg.triaxial}[stage].mass_scaling
+    return max(1, int(round(cfg.triaxial.chunk_steps / s)))
 
 
 def sample_core_void_ratio(packing: Packing, cfg: Config, box_void_ratio: float) -> float:
@@ -213,8 +225,11 @@ def _advance_axial(eng: Engine, servo, steps: int, vz: float) -> None:
     eng.set_walls(lo_new, hi_new)
 
 
+DILUTE_STEP = 1e-5  # relative radius growth per (unscaled) time step in a dilute cloud
+
+
 def growth_servo(eng: Engine, pressure: float, target: float, young_modulus: float, steps: int, *,
-                 gain: float = 0.6, dilute_step: float = 1e-5, collisional: bool = False) -> None:
+                 gain: float = 0.6, dilute_step: float = DILUTE_STEP, collisional: bool = False) -> None:
     """Set the continuous radius growth rate of the next chunk to drive the mean wall pressure to ``target``.
 
     Near jamming the relative growth over a chunk is gain (1 - p/p_t) p_t / E, about half the
@@ -257,7 +272,7 @@ def _relax_growth(eng: Engine, cfg: Config, stages: list[dict], label: str, *, s
     ``stop_below`` (checked every chunk) before equilibrium.
     """
     pc = cfg.preparation
-    M = cfg.triaxial.chunk_steps
+    M = servo_chunk(cfg, "preparation")
     check_every = 10
     steps0 = eng.steps
     k = 0
@@ -281,7 +296,10 @@ def _relax_growth(eng: Engine, cfg: Config, stages: list[dict], label: str, *, s
                 f"preparation stage '{label}' did not reach equilibrium at {pc.growth_pressure:g} Pa within "
                 f"preparation.max_stage_steps = {pc.max_stage_steps} (p = {m.pressure:.4g} Pa, e = {m.void_ratio:.4f}); "
                 f"raise max_stage_steps or lower the tolerances")
-        growth_servo(eng, m.pressure, pc.growth_pressure, cfg.material.young_modulus, M, collisional=collisional)
+        # the dilute growth per step scales with the step (density scaling): the same growth per
+        # unit of time as unscaled, as the servo chunk (servo_chunk)
+        growth_servo(eng, m.pressure, pc.growth_pressure, cfg.material.young_modulus, M, collisional=collisional,
+                     dilute_step=DILUTE_STEP * pc.mass_scaling)
         eng.run(M)
         k += 1
     eng.set_growth_rate(0.0)
@@ -392,7 +410,7 @@ def consolidate(eng: Engine, cfg: Config) -> Measure:
     servo-controlled to ``triaxial.confining`` at the material friction, until each axis is within
     ``preparation.pressure_tol`` and the unbalanced force ratio within ``preparation.unbalanced_tol``."""
     tc, pc = cfg.triaxial, cfg.preparation
-    M = tc.chunk_steps
+    M = servo_chunk(cfg)
     steps0 = eng.steps
     k = 0
     servo = _servo(cfg, (0, 1, 2))
@@ -502,7 +520,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
     ident = _identity(packing, cfg, friction, edges)
     ck = _load_checkpoint(restart_dir, ident)
     if ck is None:
-        eng = make_engine(packing, cfg, edges=edges, friction=mu, scaled=True)
+        eng = make_engine(packing, cfg, edges=edges, friction=mu, stage="triaxial")
     else:
         log.info("triaxial: resuming from %s", ck["restart"])
         eng = _engine_from_checkpoint(ck, cfg)
@@ -511,7 +529,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
         snap_targets = [round(k * tc.snapshot_every, 10) for k in range(n_snap + 1)]
         n_log = int(round(tc.strain / tc.log_every))
         log_targets = [k * tc.log_every for k in range(n_log + 1)]
-        M = tc.chunk_steps
+        M = servo_chunk(cfg)
         servo = _servo(cfg, (0, 1))
         if ck is None:
             m = consolidate(eng, cfg)

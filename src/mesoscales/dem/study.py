@@ -248,7 +248,8 @@ def estimate_cost(cfg: Config, *, ranks: int = 1) -> dict[str, float]:
     return {
         "timestep_s": dt,
         "triaxial_steps": tri_steps,
-        "preparation_s": PREP_STEPS * s.n_particles / rate,
+        # density scaling: the same physical time in mass_scaling-fold fewer steps
+        "preparation_s": PREP_STEPS / cfg.preparation.mass_scaling * s.n_particles / rate,
         "triaxial_s_per_sample": 1.1 * tri_steps * s.n_particles / rate,  # +10 % consolidation
         "analysis_s": ANALYSIS_S_PER_PARTICLE * s.n_particles * n_snap * n_samples,
         "n_snapshots": n_snap * n_samples,
