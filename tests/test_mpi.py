@@ -7,6 +7,7 @@ writes one complete, valid set of products.
 """
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -117,6 +118,11 @@ def test_run_all_under_two_ranks(tmp_path, lammps_available):
     _run(cmd)
     log = (out / "run_all.log").read_text()
     assert "DEM on 2 MPI ranks" in log
+    # the 3 snapshots' networks are shared: rank 0 logs its 2, rank 1 made the third, and
+    # analyse_study (whose lines read "network loose 1 %: 0.3 s") computed none
+    assert "(rank 0 of 2): 2/2" in log and "(rank 0 of 2): 3/3" not in log
+    assert len(list((out / "network").glob("network_*.nc"))) == 3
+    assert not re.search(r"network loose \d+ %: ", log)
     for f in ("preparation.nc", "snapshots_loose.nc", "macro_loose.nc", "paths.nc", "chains.nc"):
         with xr.open_dataset(out / f) as ds:
             assert ds.attrs["product"]

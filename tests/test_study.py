@@ -190,3 +190,32 @@ def test_dask_client_computes_the_same_files(analysed, tmp_path):
         with xr.open_dataset(f) as a, xr.open_dataset(out / "network" / f.name) as b:
             for v in a.data_vars:
                 assert np.array_equal(a[v].values, b[v].values, equal_nan=a[v].dtype.kind == "f"), (f.name, v)
+
+
+def test_ranks_share_the_snapshot_analyses(analysed, tmp_path):
+    """``analyse_share`` on ranks 0 and 1 of 2 (as every MPI rank runs it after the DEM) splits the
+    missing snapshots between them, computes each once (together: all of them, value for value the
+    serial run's files) and leaves nothing for :func:`analyse_study` to compute; a rank outside
+    [0, n_ranks) is refused."""
+    import shutil
+
+    from mesoscales.study import analyse_share, analyse_study
+
+    out, _ = analysed
+    for f in ("preparation.nc", "snapshots_loose.nc", "macro_loose.nc"):
+        shutil.copy(out / f, tmp_path / f)
+    n_snap = xr.open_dataset(tmp_path / "snapshots_loose.nc").sizes["strain"]
+    counts = [analyse_share(tmp_path, rank=r, n_ranks=2) for r in (0, 1)]
+    assert counts == [(n_snap + 1) // 2, n_snap // 2]
+    assert analyse_share(tmp_path, rank=0, n_ranks=2) == 0  # nothing left: nothing recomputed
+    made = sorted((tmp_path / "network").glob("*.nc"))
+    assert len(made) == 3 * n_snap
+    for f in made:
+        with xr.open_dataset(f) as a, xr.open_dataset(out / "network" / f.name) as b:
+            for v in a.data_vars:
+                assert np.array_equal(a[v].values, b[v].values, equal_nan=a[v].dtype.kind == "f"), (f.name, v)
+    lines = []
+    analyse_study(tmp_path, progress=lines.append)
+    assert not [s for s in lines if s.startswith("network loose")]  # read, not computed
+    with pytest.raises(ValueError, match="rank = 2"):
+        analyse_share(tmp_path, rank=2, n_ranks=2)

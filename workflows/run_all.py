@@ -11,7 +11,8 @@ With ``--realizations K`` the study is run K times with seeds S, S+1, ... in
 ``DIR/realization_<k>/``; ``mesoscales.open_study(DIR)`` stacks them along ``realization`` and the
 report shows means +- one standard deviation. ``--jobs N`` runs the samples' triaxial tests and
 the per-snapshot analyses in N processes. Under ``mpiexec -n N python workflows/run_all.py`` the DEM
-runs LAMMPS on the N ranks (every rank runs it; rank 0 writes the files and does the analyses).
+runs LAMMPS on the N ranks (every rank runs it; rank 0 writes the files); then the ranks share the
+per-snapshot networks, flows and paths, and rank 0 does the rest of the analyses.
 """
 from __future__ import annotations
 
@@ -104,12 +105,17 @@ def main(argv=None) -> int:
     if n_ranks > 1 and args.jobs > 1:
         return fail(f"--jobs {args.jobs}: under mpiexec the DEM runs on the {n_ranks} MPI ranks; leave --jobs at 1")
     barrier()
-    if rank > 0:  # under mpiexec: every rank runs the DEM (LAMMPS splits the atoms), rank 0 does the rest
-        code = 0
+    if rank > 0:  # under mpiexec: every rank runs the DEM (LAMMPS splits the atoms) and its share of
+        code = 0  # the per-snapshot analyses; rank 0 does the rest
+        from mesoscales.study import analyse_share
+
         try:
             for d, cfg in zip(dirs, cfgs):
                 if not args.skip_dem:
                     run_dem(cfg, d)
+                barrier()  # rank 0 has written the snapshots
+                analyse_share(d, rank=rank, n_ranks=n_ranks)
+                barrier()
         except DEMError:
             code = 3
         barrier()  # a rank that exits ends the others: wait for rank 0's analyses
@@ -139,16 +145,17 @@ def _main_root(args, out, dirs, cfgs, argv, n_ranks) -> int:
 
         client = Client(args.dask)
     try:
-        return _run_study(args, out, dirs, cfgs, progress, logfile, client)
+        return _run_study(args, out, dirs, cfgs, progress, logfile, client, n_ranks)
     finally:
         if client is not None:
             client.close()
 
 
-def _run_study(args, out, dirs, cfgs, progress, logfile, client) -> int:
+def _run_study(args, out, dirs, cfgs, progress, logfile, client, n_ranks) -> int:
+    from mesoscales.dem._lammps import barrier
     from mesoscales.dem.engine import DEMError
     from mesoscales.dem.study import run_dem
-    from mesoscales.study import analyse_study, figures, realization_report, report
+    from mesoscales.study import analyse_share, analyse_study, figures, realization_report, report
 
     try:
         for d, cfg in zip(dirs, cfgs):
@@ -157,7 +164,12 @@ def _run_study(args, out, dirs, cfgs, progress, logfile, client) -> int:
                 progress(f"{d.name}: seed {cfg.sample.seed}")
             if not args.skip_dem:
                 run_dem(cfg, d, progress=progress, jobs=args.jobs)
-            progress("DEM done; analysing" + (f" on the dask cluster at {args.dask}" if args.dask else ""))
+            progress("DEM done; analysing" + (f" on the dask cluster at {args.dask}" if args.dask else "")
+                     + (f" (networks shared by the {n_ranks} MPI ranks)" if n_ranks > 1 else ""))
+            if n_ranks > 1:  # the same barriers as the other ranks' loop in main()
+                barrier()
+                analyse_share(d, rank=0, n_ranks=n_ranks, progress=progress)
+                barrier()
             analyse_study(d, progress=progress, jobs=args.jobs, client=client)
             figures(d)
             rep = report(d)

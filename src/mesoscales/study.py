@@ -72,34 +72,92 @@ def _snapshot_job(*args) -> list[float]:
     return _snapshot_products(*args)[3]
 
 
+DEFAULT_PARAMS = {"angle_deg": 45.0, "core_autocorr": 0.8, "core_network": 0.83, "axis": "x", "dp": 10.0,
+                  "conductance": "pfv", "rule": "default"}
+
+
+class _Plan:
+    """What the analyses of a results directory read and share: the snapshots, the parameters,
+    the provenance attributes, the radius grid of the paths and the per-snapshot job arguments."""
+
+    def __init__(self, out: Path, params: dict | None):
+        from .dem.study import open_snapshots
+        from .snapshots import select
+
+        self.out = out
+        self.params = {**DEFAULT_PARAMS, **(params or {})}
+        self.snaps = snaps = open_snapshots(out)
+        self.boundary = snaps.attrs.get("boundary", "walls")
+        self.params["periodic"] = self.boundary == "periodic"
+        # analyses carry the LAMMPS version of the snapshots they were computed from
+        self.attrs = provenance(self.params, lammps_version=snaps.attrs.get("lammps_version", "unknown"),
+                                dem_config=snaps.attrs.get("config", "{}"), boundary=self.boundary)
+        self.samples = [str(s) for s in snaps["sample"].values]
+        self.strains = snaps["strain"].values
+        self.ndir = out / "network"
+        self.ndir.mkdir(exist_ok=True)
+        self.rm0 = float(select(snaps, sample=self.samples[0], strain=float(self.strains[0]))["radius"].values.mean())
+        self.radii_grid = np.round(np.arange(0, 0.605, 0.01), 10) * self.rm0  # one grid for the whole study
+
+    def job_args(self, s: str, e: float) -> tuple:
+        from .snapshots import select
+
+        snap = select(self.snaps, sample=s, strain=float(e))
+        return (self.ndir, _snap_key(s, float(e)), snap["position"].values, snap["radius"].values,
+                snap["wall_position"].values.reshape(3, 2), self.params, self.radii_grid, self.attrs)
+
+    def todo(self) -> list[tuple[str, float]]:
+        """The (sample, strain) pairs whose network, flow or paths file is missing."""
+        return [(s, float(e)) for s in self.samples for e in self.strains
+                if not all((self.ndir / f"{k}_{_snap_key(s, float(e))}.nc").exists() for k in ("network", "flow", "paths"))]
+
+
+def analyse_share(out: str | Path, *, rank: int, n_ranks: int, params: dict | None = None, progress=None) -> int:
+    """The per-snapshot network, flow and paths products of every ``n_ranks``-th snapshot, starting
+    at the ``rank``-th, where missing: run on every MPI rank after the DEM (whose ranks would otherwise
+    wait idle), so that :func:`analyse_study` finds them all. Returns how many were computed.
+
+    Each rank writes its own files (atomically); the ranks need only see the same ``out``.
+    """
+    if not (0 <= rank < n_ranks):
+        raise ValueError(f"rank = {rank} must be in [0, n_ranks = {n_ranks})")
+    plan = _Plan(Path(out), params)
+    # split the whole list, not the missing ones: the ranks start at different times, and a
+    # file written by one rank must not shift the others' shares
+    every = [(s, float(e)) for s in plan.samples for e in plan.strains]
+    missing = set(plan.todo())
+    mine = [job for job in every[rank::n_ranks] if job in missing]
+    t0 = time.perf_counter()
+    for k, (s, e) in enumerate(mine):
+        _snapshot_products(*plan.job_args(s, e))
+        if progress:
+            el = time.perf_counter() - t0
+            progress(f"network {s} {100 * e:.0f} % (rank {rank} of {n_ranks}): {k + 1}/{len(mine)}, "
+                     f"ETA {el * (len(mine) - k - 1) / (k + 1):.0f} s")
+    return len(mine)
+
+
 def analyse_study(out: str | Path, *, params: dict | None = None, progress=print, jobs: int = 1,
                   client=None) -> dict[str, Path]:
     """Run chains, autocorrelation, network, flow and paths on every snapshot in ``out``.
 
     ``jobs > 1`` computes the per-snapshot networks, flows and paths in that many worker
     processes; a dask ``distributed.Client`` given as ``client`` computes them on its cluster
-    instead (its workers must see ``out``: they write the per-snapshot files). Either way the
-    results are the same files as a serial run's.
+    instead (its workers must see ``out``: they write the per-snapshot files); under MPI,
+    :func:`analyse_share` on every rank first. Either way the results are the same files as a
+    serial run's.
     """
     from .autocorr import autocorr_dataset
     from .chains import chains_dataset
-    from .dem.study import open_snapshots
     from .network import radius_pdfs
-    from .snapshots import select
 
     if int(jobs) != jobs or jobs < 1:
         raise ValueError(f"jobs = {jobs!r} must be an integer >= 1")
     out = Path(out)
-    params = {"angle_deg": 45.0, "core_autocorr": 0.8, "core_network": 0.83, "axis": "x", "dp": 10.0,
-              "conductance": "pfv", "rule": "default", **(params or {})}
-    snaps = open_snapshots(out)
-    boundary = snaps.attrs.get("boundary", "walls")
-    params["periodic"] = boundary == "periodic"
-    # analyses carry the LAMMPS version of the snapshots they were computed from
-    attrs = provenance(params, lammps_version=snaps.attrs.get("lammps_version", "unknown"),
-                       dem_config=snaps.attrs.get("config", "{}"), boundary=boundary)
-    samples = [str(s) for s in snaps["sample"].values]
-    strains = snaps["strain"].values
+    plan = _Plan(out, params)
+    snaps, params, attrs = plan.snaps, plan.params, plan.attrs
+    samples, strains, rm0 = plan.samples, plan.strains, plan.rm0
+    job_args = plan.job_args
     timings: dict[str, float] = {}
     paths: dict[str, Path] = {}
 
@@ -124,19 +182,8 @@ def analyse_study(out: str | Path, *, params: dict | None = None, progress=print
     if progress:
         progress("chains and autocorrelation done")
 
-    ndir = out / "network"
-    ndir.mkdir(exist_ok=True)
-    rm0 = float(select(snaps, sample=samples[0], strain=float(strains[0]))["radius"].values.mean())
-    radii_grid = np.round(np.arange(0, 0.605, 0.01), 10) * rm0  # one grid for the whole study
-
-    def job_args(s, e):
-        snap = select(snaps, sample=s, strain=float(e))
-        return (ndir, _snap_key(s, float(e)), snap["position"].values, snap["radius"].values,
-                snap["wall_position"].values.reshape(3, 2), params, radii_grid, attrs)
-
     t_net = t_flow = t_paths = 0.0
-    todo = [(s, e) for s in samples for e in strains
-            if not all((ndir / f"{k}_{_snap_key(s, float(e))}.nc").exists() for k in ("network", "flow", "paths"))]
+    todo = plan.todo()
     if (jobs > 1 or client is not None) and len(todo) > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
