@@ -72,6 +72,9 @@ def dem(n: int):
     rows += [run(f"Cundall {c:g}, rate 5", **{"triaxial.strain_rate": 5.0, "material.cundall_damping": c}) for c in (0.0, 0.4)]
     rows += [run("chunk 400 steps, rate 5", **{"triaxial.strain_rate": 5.0, "triaxial.chunk_steps": 400})]
     rows += [run(f"mass scaling {m:g}, rate 5", **{"triaxial.strain_rate": 5.0, "triaxial.mass_scaling": m}) for m in (2.0, 4.0)]
+    # before servo_chunk: 100 steps per chunk whatever the step, i.e. a 4x longer servo interval
+    rows += [run("mass scaling 4, 100-step chunks, rate 5", **{"triaxial.strain_rate": 5.0, "triaxial.mass_scaling": 4.0,
+                                                               "triaxial.chunk_steps": 400})]
     w = int(round(0.01 / 0.002))
     qr = _smooth(np.array(ref["q"]), w)
     for r in rows:

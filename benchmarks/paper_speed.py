@@ -1,0 +1,228 @@
+#!/usr/bin/env python
+"""Paper-scale time to solution and the accuracy it costs (issue 8).
+
+Compares finished ``run_all`` studies (or single ``mesoscales triaxial`` outputs) of the same
+preset made with different cost knobs against a slower reference run:
+
+    python benchmarks/paper_speed.py --reference results/paper_slow --run fast=results/paper_fast \
+        [--run noise=DIR ...] [--label-reference "..."] [--note "LABEL::how it was made" ...]
+
+For every sample both have: q(|eps_zz|) on a 0.1 % grid, smoothed by a moving average (1 % and
+2 % of strain), the max and rms of the difference over the whole curve relative to the
+reference's max q (the measure of issue 8: 2 %), the mean q over 2-20 %, and the lateral stress
+error of the servo; every pair of runs is compared the same way. Where a directory holds a
+``run_all.log``, the wall time of each stage (preparation per sample, triaxial per sample,
+analyses) is read from it; where both hold analyses (``summary.json``, ``paths.nc``), their key
+microstructure numbers are set side by side.
+
+Writes benchmarks/results/paper_speed.json and paper_speed.png.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+OUT = Path(__file__).parent / "results"
+GRID = np.round(np.arange(0, 0.2 + 1e-9, 0.001), 6)
+WINDOWS = (0.01, 0.02)  # moving-average widths [strain]
+
+
+def _smooth(x: np.ndarray, w: int) -> np.ndarray:
+    if w <= 1:
+        return x
+    k = np.ones(w) / w
+    return np.convolve(np.pad(x, (w // 2, w - 1 - w // 2), mode="edge"), k, mode="valid")
+
+
+def curves(d: Path) -> dict[str, dict]:
+    """Per sample: q and the lateral stress error on GRID, and the DEM wall time / steps."""
+    out = {}
+    for f in sorted(d.glob("macro_*.nc")):
+        with xr.open_dataset(f) as ds:
+            for s in ds["sample"].values:
+                m = ds.sel(sample=s)
+                e = m["axial_strain"].values
+                ok = np.isfinite(e)
+                top = float(e[ok].max())
+                g = GRID[GRID <= top + 1e-9]
+                out[str(s)] = {
+                    "strain_max": top,
+                    "q": np.interp(g, e[ok], m["deviatoric_stress"].values[ok]),
+                    "lateral_stress_error_rms": float(np.sqrt(np.nanmean(m["lateral_stress_error"].values ** 2))),
+                    "dem_wall_time_s": float(ds.attrs.get("dem_wall_time_s", np.nan)),
+                    "dem_steps": int(ds.attrs.get("dem_steps", -1)),
+                    "config": json.loads(ds.attrs.get("config", "{}")),
+                }
+    return out
+
+
+def stage_times(d: Path) -> dict[str, float]:
+    """Wall time [s] of each stage, from the last complete run in ``d/run_all.log``."""
+    p = d / "run_all.log"
+    if not p.exists():
+        return {}
+    runs = re.split(r"\n(?=\S+ \S+ \[\s*0\.0 s\] run_all)", p.read_text())
+    text = [r for r in runs if "report:" in r]
+    if not text:
+        return {}
+    t: dict[str, float] = {}
+    last, open_tri = 0.0, None  # end of the last preparation; the triaxial test under way (name, start)
+    for line in text[-1].splitlines():
+        m = re.search(r"\[\s*([\d.]+) s\] (.*)", line)
+        if not m:
+            continue
+        sec, msg = float(m.group(1)), m.group(2)
+        words = msg.split()
+        if open_tri and (msg.startswith("DEM done") or (len(words) == 2 and words[0] == "triaxial")):
+            t[f"triaxial {open_tri[0]}"] = sec - open_tri[1]
+            open_tri = None
+        if msg.startswith("prepared "):
+            t[f"preparation {words[1].rstrip(':')}"] = sec - last
+            last = sec
+        elif len(words) == 2 and words[0] == "triaxial":
+            open_tri = (words[1], sec)
+        elif msg.startswith("DEM done"):
+            t["dem_total"] = sec
+            last = sec
+        elif msg.startswith("report:"):
+            t["analyses"] = sec - last
+            t["total"] = sec
+    return t
+
+
+def compare(ref: dict, run: dict) -> dict:
+    rows = {}
+    for s, r in ref.items():
+        if s not in run:
+            continue
+        n = min(r["q"].size, run[s]["q"].size)
+        qa, qb = r["q"][:n], run[s]["q"][:n]
+        row = {"strain_compared": float(GRID[n - 1]),
+               "q_mean_ref_kpa": float(qa[GRID[:n] >= 0.02].mean() / 1e3),
+               "q_mean_kpa": float(qb[GRID[:n] >= 0.02].mean() / 1e3),
+               "lateral_stress_error_rms": run[s]["lateral_stress_error_rms"],
+               "dem_wall_time_s": run[s]["dem_wall_time_s"], "dem_steps": run[s]["dem_steps"]}
+        for w in WINDOWS:
+            k = int(round(w / 0.001))
+            sa, sb = _smooth(qa, k), _smooth(qb, k)
+            row[f"max_error_{100 * w:g}pct"] = float(np.abs(sb - sa).max() / sa.max())
+            row[f"rms_error_{100 * w:g}pct"] = float(np.sqrt(np.mean((sb - sa) ** 2)) / sa.max())
+        rows[s] = row
+    return rows
+
+
+KM = "restricted_mean_travel_distance_normalized"
+
+
+def key_numbers(ref_dir: Path, d: Path) -> dict:
+    """The study's key microstructure numbers of both directories side by side (summary.json), and
+    the Kaplan-Meier restricted mean travel distance at 0 % (paths.nc), where both have them."""
+    out: dict = {}
+    fa, fb = ref_dir / "summary.json", d / "summary.json"
+    if fa.exists() and fb.exists():
+        a, b = json.loads(fa.read_text()), json.loads(fb.read_text())
+        for s in a:
+            if s not in b:
+                continue
+            row = {}
+            for k in ("chained_fraction_start", "chained_fraction_end", "pore_mode", "constriction_mode"):
+                row[k] = [a[s][k], b[s][k]]
+            for k in ("L_prime_chained_start", "L_prime_chained_end"):
+                row[k] = [float(np.mean(a[s][k])), float(np.mean(b[s][k]))]
+            out[s] = row
+    pa, pb = ref_dir / "paths.nc", d / "paths.nc"
+    if pa.exists() and pb.exists():
+        with xr.open_dataset(pa) as a, xr.open_dataset(pb) as b:
+            if KM in a and KM in b:
+                for s in a["sample"].values:
+                    if str(s) not in out or s not in b["sample"].values:
+                        continue
+                    for key, at in (("km_max_rel_diff_0pct", 0), ("km_max_rel_diff_end", -1)):
+                        x = a[KM].sel(sample=s).isel(strain=at).values
+                        y = b[KM].sel(sample=s).isel(strain=at).values
+                        ok = np.isfinite(x) & np.isfinite(y) & (x > 1.0)  # where the paths travel > 1 r_mean
+                        out[str(s)][key] = float(np.max(np.abs(y[ok] / x[ok] - 1))) if ok.any() else None
+    return out
+
+
+def _knobs(c: dict) -> dict:
+    t, p = c.get("triaxial", {}), c.get("preparation", {})
+    return {"strain_rate": t.get("strain_rate"), "triaxial.mass_scaling": t.get("mass_scaling", 1.0),
+            "preparation.mass_scaling": p.get("mass_scaling", 1.0), "chunk_steps": t.get("chunk_steps"),
+            "cundall_damping": c.get("material", {}).get("cundall_damping")}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--reference", required=True, help="the slower reference study (or triaxial output) directory")
+    ap.add_argument("--label-reference", default="reference")
+    ap.add_argument("--run", action="append", default=[], metavar="LABEL=DIR", help="a run to compare (repeatable)")
+    ap.add_argument("--note", action="append", default=[], metavar="LABEL::TEXT", help="how a run was made (repeatable)")
+    args = ap.parse_args()
+    notes = dict(n.split("::", 1) for n in args.note)
+    ref_dir = Path(args.reference)
+    ref = curves(ref_dir)
+    res = {"cores": os.cpu_count(), "reference": {"label": args.label_reference, "dir": str(ref_dir),
+                                                   "stages_s": stage_times(ref_dir),
+                                                   "knobs": _knobs(next(iter(ref.values()))["config"]),
+                                                   "note": notes.get(args.label_reference, ""),
+                                                   "dem_wall_time_s": {s: v["dem_wall_time_s"] for s, v in ref.items()},
+                                                   "lateral_stress_error_rms": {s: v["lateral_stress_error_rms"] for s, v in ref.items()}},
+           "error_measure": "max and rms over the whole curve of |q - q_ref| / max q_ref after a moving average of "
+                            + " / ".join(f"{100 * w:g} %" for w in WINDOWS) + " strain",
+           "runs": []}
+    runs = []
+    for spec in args.run:
+        label, d = spec.rsplit("=", 1)
+        c = curves(Path(d))
+        runs.append((label, c))
+        res["runs"].append({"label": label, "dir": d, "stages_s": stage_times(Path(d)), "note": notes.get(label, ""),
+                            "knobs": _knobs(next(iter(c.values()))["config"]), "samples": compare(ref, c),
+                            "key_numbers": key_numbers(ref_dir, Path(d))})
+    # every pair (the reference included), over the strain range both cover: how far apart runs
+    # with the same knobs (a rerun on another rank count) are tells the floor of the error
+    everyone = [(args.label_reference, ref)] + runs
+    res["pairwise"] = [{"a": la, "b": lb, "samples": compare(ca, cb)}
+                       for k, (la, ca) in enumerate(everyone) for lb, cb in everyone[k + 1:]]
+    OUT.mkdir(exist_ok=True)
+    (OUT / "paper_speed.json").write_text(json.dumps(res, indent=1))
+    from mesoscales import plotting
+
+    order = []
+    if (ref_dir / "preparation.nc").exists():
+        with xr.open_dataset(ref_dir / "preparation.nc") as prep:
+            order = [str(x) for x in prep["sample"].values]
+    samples = sorted(ref, key=lambda s: order.index(s) if s in order else len(order))
+    fig, axes = plotting.plt.subplots(1, len(samples), figsize=(4.2 * len(samples), 3.8), squeeze=False)
+    k = int(round(WINDOWS[0] / 0.001))
+    for ax, s in zip(axes[0], samples):
+        q = ref[s]["q"]
+        ax.plot(GRID[:q.size] * 100, _smooth(q, k) / 1e3, "k", lw=2, label=args.label_reference)
+        for j, (label, c) in enumerate(runs):
+            if s in c:
+                ax.plot(GRID[:c[s]["q"].size] * 100, _smooth(c[s]["q"], k) / 1e3, color=f"C{j}", lw=1, label=label)
+        ax.set_title(s)
+        ax.set_xlabel(r"$|\varepsilon_{zz}|$ [%]")
+        ax.set_ylabel(f"q [kPa] ({100 * WINDOWS[0]:g} % moving average)")
+        ax.grid(alpha=0.3)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    for ax in axes[0][1:]:  # every run, also those that have only some of the samples
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    fig.savefig(OUT / "paper_speed.png", dpi=110)
+    print(json.dumps({r["label"]: {s: {k2: round(v, 4) if isinstance(v, float) else v for k2, v in row.items()}
+                                   for s, row in r["samples"].items()} for r in res["runs"]}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
