@@ -28,7 +28,7 @@ if (res / "paper_speed.json").exists():
                          + " | ".join("" if c is None else f"{c / 60:.1f} min" for c in cells) + " |")
         lines.append("")
     lines += ["| run | sample | knobs | DEM wall time [s] | max q error (1 % / 2 % avg) | rms q error (1 % / 2 %) | "
-              "mean q 2-20 % [kPa] (ref) | lateral stress error rms (ref) |", "|---|---|---|---|---|---|---|---|"]
+              "mean q from 2 % on [kPa] (ref) | lateral stress error rms (ref) |", "|---|---|---|---|---|---|---|---|"]
     for r in runs:
         kn = r["knobs"]
         knobs = (f"rate {kn['strain_rate']:g}/s, mass scaling {kn['preparation.mass_scaling']:g}/{kn['triaxial.mass_scaling']:g}")
@@ -64,13 +64,26 @@ if (res / "paper_speed.json").exists():
                          f"{v['pore_mode'][0]:.3f} -> {v['pore_mode'][1]:.3f} | {v['constriction_mode'][0]:.3f} -> "
                          f"{v['constriction_mode'][1]:.3f} | {km} |")
     lines += ["", "![paper speed](results/paper_speed.png)", ""]
-if (res / "dem.json").exists():
-    d = json.loads((res / "dem.json").read_text())
-    lines += ["## DEM throughput (`dem_bench.py`)", "", f"cores: {d['cores']}", "",
-              "| N | steps | ours [atom-steps/s] | plain lmp input [atom-steps/s] | ratio (target >= 0.9) |", "|---|---|---|---|---|"]
-    lines += [f"| {r['n']} | {r['steps']} | {r['ours_atom_steps_per_s']:.3g} | {r['plain_lmp_atom_steps_per_s']:.3g} | {r['ratio']:.2f} |"
-              for r in d["runs"]]
+for name, title in (("dem.json", "DEM throughput (`dem_bench.py`)"),
+                    ("dem_packed.json", "DEM throughput on a dense packing (`dem_bench.py --packing`)")):
+    if not (res / name).exists():
+        continue
+    d = json.loads((res / name).read_text())
+    lines += [f"## {title}", "", f"cores: {d['cores']}; state: {d.get('state', 'a dilute cloud')}", "",
+              "| N | steps | ours [atom-steps/s] | plain lmp input [atom-steps/s] | ratio (target >= 0.9) | LIGGGHTS 1 core | LIGGGHTS 2 ranks |",
+              "|---|---|---|---|---|---|---|"]
+
+    def _lg(r, k):
+        v = r.get(f"liggghts_{k}_rank_atom_steps_per_s")
+        return r.get("liggghts", "not run") if v is None else f"{v:.3g}"
+
+    lines += [f"| {r['n']} | {r['steps']} | {r['ours_atom_steps_per_s']:.3g} | {r['plain_lmp_atom_steps_per_s']:.3g} | "
+              f"{r['ratio']:.2f} | {_lg(r, 1)} | {_lg(r, 2)} |" for r in d["runs"]]
     lines.append("")
+    if name == "dem_packed.json":
+        lines += ["LIGGGHTS runs the same state with `gran model hooke/stiffness tangential history` (the same per-type-pair "
+                  "k_n, k_t, friction; restitution damping), six fixed primitive plane walls and no Cundall damping "
+                  "(it has none), so it does less work per step than ours (how much less we did not measure). It is 3.3x faster per core than LAMMPS here, as issue 8 found; we stay with the PyPI LAMMPS wheel (servo walls, fix deform/pressure, restart files, the Python interface), and this factor is the price.", ""]
 if (res / "dem_mpi.json").exists():
     d = json.loads((res / "dem_mpi.json").read_text())
     lines += ["## DEM on MPI ranks (`dem_mpi.py`, servo loop on a prepared packing)", "",

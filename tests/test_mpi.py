@@ -157,3 +157,19 @@ def test_killed_mpi_run_resumes_identically(tmp_path, lammps_available):
     with xr.open_dataset(tmp_path / "ref" / "macro_loose.nc") as a, xr.open_dataset(tmp_path / "b" / "macro_loose.nc") as b:
         for v in a.data_vars:
             assert np.array_equal(a[v].values, b[v].values, equal_nan=True), v
+
+
+def test_cli_triaxial_under_two_ranks_writes_its_products(ci_study, tmp_path):
+    """``mpiexec -n 2 mesoscales triaxial``: rank 1 has nothing to write and used to return (and
+    exit) first, and under Hydra a rank that exits ends the others, so rank 0 was killed in the
+    middle of writing its products (seen at N = 10,000: a half-written temporary file, no
+    products). Now every rank waits for rank 0's writes: both products are complete and nothing
+    half-written is left. (At this size rank 0's write is short and may win the race even without
+    the wait, so this guards the behaviour rather than reproducing the failure every time.)"""
+    out = tmp_path / "tri"
+    _run([_mpiexec(), "-n", "2", sys.executable, "-m", "mesoscales.cli", "triaxial", str(ci_study[0] / "prepared_dense.txt"),
+          "--preset", "ci", "--strain", "0.01", "--set", "triaxial.snapshot_every=0.01", "--out", str(out), "--name", "d"])
+    for f in ("snapshots_d.nc", "macro_d.nc"):
+        with xr.open_dataset(out / f) as ds:
+            assert ds.attrs["product"]
+    assert not list(out.glob("**/.*.tmp*"))

@@ -76,8 +76,14 @@ def _prepared(cfg: Config, out: Path, *, progress: Callable[[str], None] | None 
     res = prepare(cfg, progress=progress)
     wall = time.perf_counter() - t0
     packings = {st.name: (paths[st.name], st.packing) for st in res.states}
-    if not _lammps.is_root():
-        return packings
+    if _lammps.is_root():
+        _write_preparation(cfg, res, paths, prep_nc, wall)
+    _lammps.barrier()  # no rank leaves before rank 0 has written (see run_triaxial)
+    return packings
+
+
+def _write_preparation(cfg: Config, res, paths: dict[str, Path], prep_nc: Path, wall: float) -> None:
+    names = list(cfg.preparation.names)
     for st in res.states:
         write_packing_text(paths[st.name], st.packing,
                            header=f"mesoscales prepared sample '{st.name}': e = {st.void_ratio:.5f} at "
@@ -103,7 +109,6 @@ def _prepared(cfg: Config, out: Path, *, progress: Callable[[str], None] | None 
     )
     ds.attrs["product"] = "preparation"
     write_dataset(ds, prep_nc)
-    return packings
 
 
 def run_triaxial(packing: Packing, cfg: Config, out: str | Path, name: str, *,
@@ -121,8 +126,15 @@ def run_triaxial(packing: Packing, cfg: Config, out: str | Path, name: str, *,
         clear_checkpoint(str(rdir))
     # a test of the same packing and config killed mid-way resumes from its last checkpoint
     res = triaxial(packing, cfg, progress=progress, restart_dir=str(rdir))
-    if not _lammps.is_root():  # under MPI rank 0 writes the products (and then clears the checkpoint)
-        return snap_p, macro_p
+    if _lammps.is_root():  # under MPI rank 0 writes the products (and then clears the checkpoint)
+        _write_triaxial(res, cfg, name, snap_p, macro_p, rdir)
+    # under mpiexec a rank that returns may exit, which ends the others: none leaves before rank 0
+    # has written (else `mpiexec -n 2 mesoscales triaxial` killed rank 0 in the middle of its write)
+    _lammps.barrier()
+    return snap_p, macro_p
+
+
+def _write_triaxial(res, cfg: Config, name: str, snap_p: Path, macro_p: Path, rdir: Path) -> None:
     attrs = _attrs(cfg, sample_name=name, consolidated_void_ratio=res.consolidated_void_ratio,
                    dem_wall_time_s=res.wall_time, dem_steps=res.steps)
     snaps = concat_strains(res.snapshots).expand_dims(sample=[name])
@@ -137,7 +149,6 @@ def run_triaxial(packing: Packing, cfg: Config, out: str | Path, name: str, *,
                        coords={"sample": [name], "record": np.arange(n)}, attrs=dict(attrs, product="macro"))
     write_dataset(macro, macro_p)
     clear_checkpoint(str(rdir))
-    return snap_p, macro_p
 
 
 def _eta_printer(name: str, target: float, progress: Callable[[str], None]) -> Callable[[float], None]:
