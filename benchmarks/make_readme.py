@@ -27,6 +27,11 @@ if (res / "paper_speed.json").exists():
             lines.append(f"| {'**whole study**' if k == 'total' else k} | "
                          + " | ".join("" if c is None else f"{c / 60:.1f} min" for c in cells) + " |")
         lines.append("")
+    for r in [ref] + with_stages:
+        if r.get("prepared"):
+            lines.append(f"- prepared void ratios, box / core ({r['label']}): "
+                         + ", ".join(f"{k} {v[0]:.4f} / {v[1]:.4f}" for k, v in r["prepared"].items()) + ".")
+    lines.append("")
     lines += ["| run | sample | knobs | DEM wall time [s] | max q error (1 % / 2 % avg) | rms q error (1 % / 2 %) | "
               "mean q from 2 % on [kPa] (ref) | lateral stress error rms (ref) |", "|---|---|---|---|---|---|---|---|"]
     for r in runs:
@@ -38,6 +43,16 @@ if (res / "paper_speed.json").exists():
                          f"{v['q_mean_kpa']:.0f} ({v['q_mean_ref_kpa']:.0f}) | {100 * v['lateral_stress_error_rms']:.1f} % "
                          f"({100 * ref['lateral_stress_error_rms'][s_]:.1f} %) |")
     pw = [p for p in d.get("pairwise", []) if p["samples"]]
+    lines += ["", "How to read it. A rerun with the reference's knobs exactly, on one core instead of 2 ranks (the "
+              "same test up to round-off, which a granular packing amplifies chaotically), is at least as far from the "
+              "reference as the density-scaled runs are: that is the noise floor of a single 10,000-sphere sample, "
+              "and it is above the 2 % bar of issue 8 in max error (after a 1 % or 2 % moving average). The rms error "
+              "and the mean q are within it. The slower reference (rate / 4, unscaled, 16x the cost) sits lower in "
+              "q than every rate-2.5 run (a rate effect, not a time-step one), and the density-scaled run is no "
+              "farther from it than the unscaled one. The loose sample is the exception: its state is where the "
+              "growth at 35 deg ends (the target e = 0.8 is out of reach), which depends on the dynamics, and "
+              "density scaling leaves it looser (e above); the medium and dense samples are prepared to a target "
+              "void ratio and agree."]
     if pw:
         lines += ["", "Every pair of runs, per sample they share (over the strain range both cover): max / rms q error "
                   "after the 1 % moving average, relative to the first run's max q.", "",
@@ -104,6 +119,24 @@ if (res / "dem_neighbor.json").exists():
               f"`multi` runs at {d['multi_over_bin']:.2f}x the speed of `bin` here, so we keep `bin`. Our reading, not "
               "measured: granular `bin` lists already keep only the pairs within r_i + r_j + skin, so `multi` can only "
               "shorten the bin search, and its stencils for each pair of the 16 types cost more than they save.", ""]
+if (res / "dem_walls.json").exists():
+    d = json.loads((res / "dem_walls.json").read_text())
+    rows = {}
+    for r in d["runs"]:
+        rows.setdefault(r["variant"], []).append(r)
+    names = {"ours": "six moving region walls, 2 wall groups (ours)",
+             "recreated": "plain `fix wall/gran ... xplane lo hi` re-created per chunk (3 axes x 2 groups)"}
+    lines += ["## What the walls cost (`dem_walls.py`, one core, `paper` step and chunk)", "",
+              f"Packing `{d['packing']}` (N = {d['n_particles']}), {d['chunk_steps']}-step chunks, two runs of each:", "",
+              "| walls | atom-steps/s | vs ours | resident memory growth per chunk [MB] |", "|---|---|---|---|"]
+    for v, rs in rows.items():
+        lines.append(f"| {names.get(v, v)} | {sum(r['atom_steps_per_s'] for r in rs) / len(rs):.3g} | "
+                     f"{sum(r['over_ours'] for r in rs) / len(rs):.2f}x | {max(r['rss_growth_mb_per_chunk'] for r in rs):.3f} |")
+    lines += ["", "The re-created plain walls are as much faster as issue 8 found, but not usable as they stand: without "
+              "the `contacts` keyword (whose re-creation leaks memory in this LAMMPS) they give the stress servo no wall "
+              "forces, and they jump between chunks instead of moving (`fix wall/gran` planes only wiggle or shear). "
+              "Kept: the region walls. A cheaper wall that reports its force would be worth up to this factor on "
+              "the triaxial stages.", ""]
 if (res / "dem_scaling.json").exists():
     d = json.loads((res / "dem_scaling.json").read_text())
     lines += ["## DEM cost vs particle count (`dem_scaling.py`, one core, servo loop)", "",

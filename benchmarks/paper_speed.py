@@ -96,6 +96,16 @@ def stage_times(d: Path) -> dict[str, float]:
     return t
 
 
+def prepared(d: Path) -> dict:
+    """Box and core void ratio of each prepared sample (preparation.nc), where there is one."""
+    p = d / "preparation.nc"
+    if not p.exists():
+        return {}
+    with xr.open_dataset(p) as ds:
+        return {str(s): [float(ds["void_ratio"].sel(sample=s)), float(ds["core_void_ratio"].sel(sample=s))]
+                for s in ds["sample"].values}
+
+
 def compare(ref: dict, run: dict) -> dict:
     rows = {}
     for s, r in ref.items():
@@ -169,7 +179,7 @@ def main() -> None:
     ref_dir = Path(args.reference)
     ref = curves(ref_dir)
     res = {"cores": os.cpu_count(), "reference": {"label": args.label_reference, "dir": str(ref_dir),
-                                                   "stages_s": stage_times(ref_dir),
+                                                   "stages_s": stage_times(ref_dir), "prepared": prepared(ref_dir),
                                                    "knobs": _knobs(next(iter(ref.values()))["config"]),
                                                    "note": notes.get(args.label_reference, ""),
                                                    "dem_wall_time_s": {s: v["dem_wall_time_s"] for s, v in ref.items()},
@@ -182,7 +192,8 @@ def main() -> None:
         label, d = spec.rsplit("=", 1)
         c = curves(Path(d))
         runs.append((label, c))
-        res["runs"].append({"label": label, "dir": d, "stages_s": stage_times(Path(d)), "note": notes.get(label, ""),
+        res["runs"].append({"label": label, "dir": d, "stages_s": stage_times(Path(d)), "prepared": prepared(Path(d)),
+                            "note": notes.get(label, ""),
                             "knobs": _knobs(next(iter(c.values()))["config"]), "samples": compare(ref, c),
                             "key_numbers": key_numbers(ref_dir, Path(d))})
     # every pair (the reference included), over the strain range both cover: how far apart runs
