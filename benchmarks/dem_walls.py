@@ -19,11 +19,11 @@ memory per re-creation (LAMMPS 2024.8.29 leaks when ``fix wall/gran`` is re-crea
 import json
 import os
 import resource
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
+
+from _servo_loop import prepared_from_argv, timed_chunks, wall_servo
 
 OUT = Path(__file__).parent / "results"
 CHUNKS = 80
@@ -34,56 +34,47 @@ def _rss_mb() -> float:
 
 
 def run(pk, cfg, variant: str) -> dict:
-    from mesoscales.dem.protocol import WallServo, make_engine, servo_chunk
+    from mesoscales.dem.protocol import make_engine, servo_chunk
 
     eng = make_engine(pk, cfg, stage="triaxial")
     m = servo_chunk(cfg)
-    tc = cfg.triaxial
     try:
         eng.run(200)
         if variant != "ours":
             for fid, _ in eng._wall_fixes:
                 eng.lmp.command(f"unfix {fid}")
             eng._wall_fixes = []
-        servo = WallServo((0, 1, 2), np.full(3, tc.confining), gain=tc.servo_gain, max_rate=tc.max_wall_rate,
-                          integral_chunks=tc.servo_integral_chunks)
+        servo = wall_servo(cfg)
         kw = eng.wall_stiffness()
-        per = eng.n_types // eng.n_wall
-        lo, hi = eng.walls.lo.copy(), eng.walls.hi.copy()
+        walls = [eng.walls.lo.copy(), eng.walls.hi.copy()]
+
+        def recreate(k: int) -> None:
+            lo, hi = walls
+            d = 1e-7 * (hi - lo)  # close in slowly
+            walls[:] = [lo + d, hi - d]
+            cmds = []
+            for a, axis in enumerate("xyz"):
+                for g in range(eng.n_wall):
+                    fid = f"P{axis}{g}"
+                    if k > 0:
+                        cmds.append(f"unfix {fid}")
+                    cmds.append(f"fix {fid} wg{g + 1} wall/gran granular hooke {kw[g]:.10g} {cfg.material.restitution:.6g} "
+                                f"tangential linear_nohistory 0 0 damping coeff_restitution limit_damping "
+                                f"{axis}plane {walls[0][a]:.17g} {walls[1][a]:.17g}")
+            eng.lmp.commands_list(cmds)
+            eng._needs_setup = True
+
+        before = (lambda k: servo.update(eng, m)) if variant == "ours" else recreate
         rss0 = _rss_mb()
-        t = time.perf_counter()
-        for k in range(CHUNKS):
-            if variant == "ours":
-                servo.update(eng, m)
-            elif variant == "recreated":
-                d = 1e-7 * (hi - lo)  # close in slowly
-                lo, hi = lo + d, hi - d
-                cmds = []
-                for a, axis in enumerate("xyz"):
-                    for g in range(eng.n_wall):
-                        fid = f"P{axis}{g}"
-                        if k > 0:
-                            cmds.append(f"unfix {fid}")
-                        cmds.append(f"fix {fid} wg{g + 1} wall/gran granular hooke {kw[g]:.10g} {cfg.material.restitution:.6g} "
-                                    f"tangential linear_nohistory 0 0 damping coeff_restitution limit_damping "
-                                    f"{axis}plane {lo[a]:.17g} {hi[a]:.17g}")
-                eng.lmp.commands_list(cmds)
-                eng._needs_setup = True
-            eng.run(m)
-        el = time.perf_counter() - t
-        return {"variant": variant, "atom_steps_per_s": eng.n * CHUNKS * m / el, "steps": CHUNKS * m,
+        rate = timed_chunks(eng, CHUNKS, m, before)
+        return {"variant": variant, "atom_steps_per_s": rate, "steps": CHUNKS * m,
                 "rss_growth_mb_per_chunk": (_rss_mb() - rss0) / CHUNKS}
     finally:
         eng.close()
 
 
 def main() -> None:
-    from mesoscales.config import load
-    from mesoscales.io import read_packing_text
-
-    results, sample = sys.argv[1], (sys.argv[2] if len(sys.argv) > 2 else "medium")
-    cfg = load("paper")
-    pk = read_packing_text(Path(results) / f"prepared_{sample}.txt")
+    path, cfg, pk = prepared_from_argv()
     rows = []
     for v in ("ours", "recreated", "ours", "recreated"):
         rows.append(run(pk, cfg, v))
@@ -91,7 +82,7 @@ def main() -> None:
     ours = np.mean([r["atom_steps_per_s"] for r in rows if r["variant"] == "ours"])
     for r in rows:
         r["over_ours"] = r["atom_steps_per_s"] / ours
-    res = {"cores": os.cpu_count(), "packing": f"{results}/prepared_{sample}.txt", "n_particles": pk.n,
+    res = {"cores": os.cpu_count(), "packing": path, "n_particles": pk.n,
            "chunk_steps": rows[0]["steps"] // CHUNKS, "runs": rows}
     OUT.mkdir(exist_ok=True)
     (OUT / "dem_walls.json").write_text(json.dumps(res, indent=1))

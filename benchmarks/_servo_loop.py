@@ -1,0 +1,36 @@
+"""What the one-core DEM benchmarks on a prepared packing share: reading ``RESULTS_DIR [SAMPLE]``
+and timing chunks of the `paper` preset's triaxial servo loop."""
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+
+def prepared_from_argv():
+    """(packing path, config, packing) from ``sys.argv``: RESULTS_DIR [SAMPLE] (default medium)."""
+    from mesoscales.config import load
+    from mesoscales.io import read_packing_text
+
+    results, sample = sys.argv[1], (sys.argv[2] if len(sys.argv) > 2 else "medium")
+    path = f"{results}/prepared_{sample}.txt"
+    return path, load("paper"), read_packing_text(Path(path))
+
+
+def wall_servo(cfg):
+    """The preset's stress servo on all three axes, at the confining stress."""
+    from mesoscales.dem.protocol import WallServo
+
+    tc = cfg.triaxial
+    return WallServo((0, 1, 2), np.full(3, tc.confining), gain=tc.servo_gain, max_rate=tc.max_wall_rate,
+                     integral_chunks=tc.servo_integral_chunks)
+
+
+def timed_chunks(eng, chunks: int, steps: int, before: Callable[[int], None]) -> float:
+    """Atom-steps/s of ``chunks`` runs of ``steps`` steps, ``before(k)`` called ahead of the k-th."""
+    t = time.perf_counter()
+    for k in range(chunks):
+        before(k)
+        eng.run(steps)
+    return eng.n * chunks * steps / (time.perf_counter() - t)
