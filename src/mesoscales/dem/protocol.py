@@ -70,13 +70,18 @@ def coordination(contacts: Contacts, n: int) -> tuple[float, float]:
     return z, zm
 
 
+def _mass_scaling(cfg: Config, stage: str) -> float:
+    """The density scaling factor of ``stage``: "preparation" or "triaxial" (consolidation and shear)."""
+    return {"preparation": cfg.preparation, "triaxial": cfg.triaxial}[stage].mass_scaling
+
+
 def make_engine(packing: Packing, cfg: Config, *, edges: np.ndarray | None = None, friction: float | None = None,
                 stage: str = "preparation") -> Engine:
     """A walled :class:`Engine` or a :class:`PeriodicEngine` for ``cfg.boundary``, with the density
     scaling of ``preparation.mass_scaling`` or ``triaxial.mass_scaling`` (``stage``: "preparation"
     or "triaxial", the latter for consolidation and shear)."""
     cls = PeriodicEngine if cfg.boundary == "periodic" else Engine
-    s = {"preparation": cfg.preparation, "triaxial": cfg.triaxial}[stage].mass_scaling
+    s = _mass_scaling(cfg, stage)
     floor = s * float(packing.radii.min()) if s > 1 else 0.0
     return cls(packing, cfg.material, cfg.sample.density, timestep_factor=cfg.triaxial.timestep_factor, edges=edges,
                friction=friction, mass_floor=floor)
@@ -88,7 +93,7 @@ def servo_chunk(cfg: Config, stage: str = "triaxial") -> int:
     gains are per chunk) update at the same physical interval whatever the time step. A chunk of
     the same step count but a s-fold longer step lets the walls' stress servo oscillate
     (benchmarks: lateral stress error 10 % rms at s = 4, against 1.3 % at s = 1)."""
-    s = {"preparation": cfg.preparation, "triaxial": cfg.triaxial}[stage].mass_scaling
+    s = _mass_scaling(cfg, stage)
     return max(1, int(round(cfg.triaxial.chunk_steps / s)))
 
 
