@@ -2,7 +2,13 @@
 """What the walls cost: the `paper` preset's servo loop on a prepared packing (one core), with
 
 - ours: six moving plane regions (``fix wall/gran/region ... contacts``, one fix per face and
-  wall group), moved continuously, the stress servo reading the fixes' contact forces;
+  wall group), moved continuously, the stress servo reading the fixes' contact forces; each fix
+  acts on the spheres of its group near the walls (re-assigned every chunk, ``Engine._define_shells``);
+- all spheres: the same walls acting on the whole wall groups (before the near-wall groups; the
+  same trajectory bit for bit, tests/test_engine.py);
+- with contacts: the walls as they were before this change, acting on the whole wall groups and
+  with the ``contacts`` per-atom output the servo used to read (re-created with it between the
+  two ``fix store/force``, so the servo reads the same forces);
 - re-created plain walls: the region walls removed, and before every chunk one
   ``fix wall/gran ... {x,y,z}plane lo hi`` per axis and wall group re-created at the new wall
   positions (the walls jump between chunks; no per-contact output, so no servo: the walls close
@@ -34,13 +40,30 @@ def _rss_mb() -> float:
 
 
 def run(pk, cfg, variant: str) -> dict:
+    from mesoscales.dem.engine import Engine
     from mesoscales.dem.protocol import make_engine, servo_chunk
 
-    eng = make_engine(pk, cfg, stage="triaxial")
+    from mesoscales.dem.engine import wall_fix_command
+
+    Engine.wall_shells = variant == "ours"
+    try:
+        eng = make_engine(pk, cfg, stage="triaxial")
+        eng.wall_shells = Engine.wall_shells
+    finally:
+        Engine.wall_shells = True
     m = servo_chunk(cfg)
     try:
+        if variant == "with contacts":
+            kw = eng.wall_stiffness()
+            eng.lmp.commands_list([f"unfix {fid}" for fid, _ in eng._wall_fixes] + ["unfix wfb"])
+            for fid, f in eng._wall_fixes:
+                g = int(fid[4:])
+                eng.lmp.command(wall_fix_command(fid, f"wg{g}", kw[g - 1], cfg.material.restitution, f"R{fid[1:4]}")
+                                + " contacts")
+            eng.lmp.command("fix wfb all store/force")
+            eng._needs_setup = True
         eng.run(200)
-        if variant != "ours":
+        if variant == "recreated":
             for fid, _ in eng._wall_fixes:
                 eng.lmp.command(f"unfix {fid}")
             eng._wall_fixes = []
@@ -64,7 +87,7 @@ def run(pk, cfg, variant: str) -> dict:
             eng.lmp.commands_list(cmds)
             eng._needs_setup = True
 
-        before = (lambda k: servo.update(eng, m)) if variant == "ours" else recreate
+        before = recreate if variant == "recreated" else (lambda k: servo.update(eng, m))
         rss0 = _rss_mb()
         rate = timed_chunks(eng, CHUNKS, m, before)
         return {"variant": variant, "atom_steps_per_s": rate, "steps": CHUNKS * m,
@@ -76,7 +99,7 @@ def run(pk, cfg, variant: str) -> dict:
 def main() -> None:
     path, cfg, pk = prepared_from_argv()
     rows = []
-    for v in ("ours", "recreated", "ours", "recreated"):
+    for v in ("ours", "all spheres", "with contacts", "recreated") * 2:
         rows.append(run(pk, cfg, v))
         print(rows[-1], flush=True)
     ours = np.mean([r["atom_steps_per_s"] for r in rows if r["variant"] == "ours"])

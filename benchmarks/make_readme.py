@@ -124,19 +124,34 @@ if (res / "dem_walls.json").exists():
     rows = {}
     for r in d["runs"]:
         rows.setdefault(r["variant"], []).append(r)
-    names = {"ours": "six moving region walls, 2 wall groups (ours)",
+    names = {"ours": "six moving region walls, 2 wall groups, near-wall groups, forces from `fix store/force` (ours)",
+             "all spheres": "the same walls acting on whole wall groups",
+             "with contacts": "the same walls on whole wall groups, with the `contacts` output (before)",
              "recreated": "plain `fix wall/gran ... xplane lo hi` re-created per chunk (3 axes x 2 groups)"}
+    ref = "ours" if "all spheres" in rows else None
     lines += ["## What the walls cost (`dem_walls.py`, one core, `paper` step and chunk)", "",
-              f"Packing `{d['packing']}` (N = {d['n_particles']}), {d['chunk_steps']}-step chunks, two runs of each:", "",
+              f"Packing `{d['packing']}` (N = {d['n_particles']}), {d['chunk_steps']}-step chunks of the `paper` "
+              f"triaxial servo loop, two runs of each:", "",
               "| walls | atom-steps/s | vs ours | resident memory growth per chunk [MB] |", "|---|---|---|---|"]
     for v, rs in rows.items():
         lines.append(f"| {names.get(v, v)} | {sum(r['atom_steps_per_s'] for r in rs) / len(rs):.3g} | "
                      f"{sum(r['over_ours'] for r in rs) / len(rs):.2f}x | {max(r['rss_growth_mb_per_chunk'] for r in rs):.3f} |")
-    lines += ["", "The re-created plain walls are as much faster as issue 8 found, but not usable as they stand: without "
-              "the `contacts` keyword (whose re-creation leaks memory in this LAMMPS) they give the stress servo no wall "
-              "forces, and they jump between chunks instead of moving (`fix wall/gran` planes only wiggle or shear). "
-              "Kept: the region walls. A cheaper wall that reports its force would be worth up to this factor on "
-              "the triaxial stages.", ""]
+    if ref:
+        lines += ["", "The walls were the largest DEM cost, and most of it was not the contact law. Each `fix wall/gran/region "
+                  "... contacts` clears an (atoms, 8) per-atom array every step: 12 such fixes cost 3.9 ms per step at "
+                  "N = 10,000, three times the pair forces (1.2 ms; LAMMPS timer, one run of 300 steps). The walls now "
+                  "have no `contacts`: two `fix store/force` around them give each sphere's wall force, split between the "
+                  "faces by its components (frictionless axis-aligned planes). Each fix also acts only on the spheres of "
+                  "its group within reach of a wall (re-assigned before every chunk and checked after it; the trajectory is "
+                  "bit for bit the same, tests/test_engine.py). The re-created "
+                  "plain walls, which have no servo (no forces) and jump between chunks, are now only "
+                  f"{sum(r['over_ours'] for r in rows['recreated']) / len(rows['recreated']):.2f}x as fast as ours.", ""]
+    else:
+        lines += ["", "The re-created plain walls are as much faster as issue 8 found, but not usable as they stand: without "
+                  "the `contacts` keyword (whose re-creation leaks memory in this LAMMPS) they give the stress servo no wall "
+                  "forces, and they jump between chunks instead of moving (`fix wall/gran` planes only wiggle or shear). "
+                  "Kept: the region walls. A cheaper wall that reports its force would be worth up to this factor on "
+                  "the triaxial stages.", ""]
 if (res / "dem_scaling.json").exists():
     d = json.loads((res / "dem_scaling.json").read_text())
     lines += ["## DEM cost vs particle count (`dem_scaling.py`, one core, servo loop)", "",

@@ -15,7 +15,9 @@ error of the servo; every pair of runs is compared the same way. Where a directo
 analyses) is read from it; where both hold analyses (``summary.json``, ``paths.nc``), their key
 microstructure numbers are set side by side.
 
-Writes benchmarks/results/paper_speed.json and paper_speed.png.
+Writes benchmarks/results/paper_speed.json and paper_speed.png, and each run's curves to
+results/paper_curves/<label>.json: a later comparison may name that file instead of a results
+directory (``--reference results/paper_curves/unscaled_s_1.json``; no microstructure numbers then).
 """
 from __future__ import annotations
 
@@ -40,8 +42,29 @@ def _smooth(x: np.ndarray, w: int) -> np.ndarray:
     return np.convolve(np.pad(x, (w // 2, w - 1 - w // 2), mode="edge"), k, mode="valid")
 
 
+def _stored(d: Path) -> dict | None:
+    """A run stored by an earlier call (``results/paper_curves/<label>.json``), or None for a
+    results directory."""
+    return json.loads(d.read_text()) if d.suffix == ".json" else None
+
+
+def store(label: str, d: Path, c: dict[str, dict]) -> Path:
+    """Write a run's curves, stage times and prepared states to ``results/paper_curves/``, so that
+    later comparisons need not keep its results directory (pass the JSON file as its DIR)."""
+    slug = re.sub(r"[^A-Za-z0-9]+", "_", label).strip("_").lower()
+    path = OUT / "paper_curves" / f"{slug}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = {"label": label, "dir": str(d), "stages_s": stage_times(d), "prepared": prepared(d),
+            "samples": {s: {**v, "q": np.round(v["q"], 1).tolist()} for s, v in c.items()}}
+    path.write_text(json.dumps(data))
+    return path
+
+
 def curves(d: Path) -> dict[str, dict]:
     """Per sample: q and the lateral stress error on GRID, and the DEM wall time / steps."""
+    st = _stored(d)
+    if st is not None:
+        return {s: {**v, "q": np.array(v["q"])} for s, v in st["samples"].items()}
     out = {}
     for f in sorted(d.glob("macro_*.nc")):
         with xr.open_dataset(f) as ds:
@@ -64,6 +87,8 @@ def curves(d: Path) -> dict[str, dict]:
 
 def stage_times(d: Path) -> dict[str, float]:
     """Wall time [s] of each stage, from the last complete run in ``d/run_all.log``."""
+    if _stored(d) is not None:
+        return _stored(d)["stages_s"]
     p = d / "run_all.log"
     if not p.exists():
         return {}
@@ -98,6 +123,8 @@ def stage_times(d: Path) -> dict[str, float]:
 
 def prepared(d: Path) -> dict:
     """Box and core void ratio of each prepared sample (preparation.nc), where there is one."""
+    if _stored(d) is not None:
+        return _stored(d)["prepared"]
     p = d / "preparation.nc"
     if not p.exists():
         return {}
@@ -202,10 +229,14 @@ def main() -> None:
     res["pairwise"] = [{"a": la, "b": lb, "samples": compare(ca, cb)}
                        for k, (la, ca) in enumerate(everyone) for lb, cb in everyone[k + 1:]]
     OUT.mkdir(exist_ok=True)
+    for label, d, c in [(args.label_reference, ref_dir, ref)] + [(la, Path(sp.rsplit("=", 1)[1]), c)
+                                                                  for sp, (la, c) in zip(args.run, runs)]:
+        if _stored(d) is None:
+            store(label, d, c)
     (OUT / "paper_speed.json").write_text(json.dumps(res, indent=1))
     from mesoscales import plotting
 
-    order = []
+    order = ["loose", "medium", "dense"]
     if (ref_dir / "preparation.nc").exists():
         with xr.open_dataset(ref_dir / "preparation.nc") as prep:
             order = [str(x) for x in prep["sample"].values]

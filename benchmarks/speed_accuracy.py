@@ -7,7 +7,8 @@
 
 dem: the dense sample of the `ci` preset (N particles), sheared to 10 % with strain rates 10, 5, 2.5
      /s, Cundall damping 0, 0.2, 0.4, servo chunks 100, 400 steps and density scaling of the
-     small spheres (mass_scaling 2, 4: time step x2, x4), each against a reference
+     small spheres (mass_scaling 2, 4: time step x2, x4) and an adaptive strain rate
+     (rate_control = "kinetic", between r and 4 r), each against a reference
      4x slower than the preset (rate 1.25 /s). Error: max |q - q_ref| / max q_ref over the whole
      curve after a 1 %-strain moving average (the measure of issue 8), and its rms.
 analysis: the network core fraction (0.6-1.0), the conductance model (pfv, poiseuille) and the
@@ -64,6 +65,8 @@ def dem(n: int):
         return {"label": label, "knobs": kw, "time_s": dt, "steps": res.steps, "q": q.tolist(),
                 "mean_unbalanced_force_ratio": float(np.mean(rec["unbalanced_force_ratio"][late])),
                 "mean_kinetic_elastic_ratio": float(np.mean(rec["kinetic_elastic_ratio"][late])),
+                "median_kinetic_elastic_ratio": float(np.median(rec["kinetic_elastic_ratio"][late])),
+                "mean_strain_rate": float(res.records["axial_strain"][-1] / res.records["time"][-1]),
                 "mean_inertial_number": float(np.mean(rec["inertial_number"][late])),
                 "q_mean_2_10": float(np.mean(rec["deviatoric_stress"][rec["axial_strain"] > 0.02]))}
 
@@ -75,6 +78,15 @@ def dem(n: int):
     # before servo_chunk: 100 steps per chunk whatever the step, i.e. a 4x longer servo interval
     rows += [run("mass scaling 4, 100-step chunks, rate 5", **{"triaxial.strain_rate": 5.0, "triaxial.mass_scaling": 4.0,
                                                                "triaxial.chunk_steps": 400})]
+    # adaptive strain rate (triaxial.rate_control = "kinetic"): between rate r and 4 r, aiming at the
+    # median kinetic / elastic energy ratio K that the constant rate 2 r gave (faster than 2 r where
+    # the packing is quieter than that run was, slower where it is louder)
+    k_med = {float(r["knobs"]["triaxial.strain_rate"]): r["median_kinetic_elastic_ratio"] for r in rows[:3]}
+    for lo in (1.25, 2.5):
+        target = k_med[2 * lo]
+        rows += [run(f"adaptive rate {lo:g}-{4 * lo:g} /s, K target {target:.1e}",
+                     **{"triaxial.strain_rate": lo, "triaxial.rate_control": "kinetic", "triaxial.max_strain_rate": 4 * lo,
+                        "triaxial.kinetic_target": target})]
     w = int(round(0.01 / 0.002))
     qr = _smooth(np.array(ref["q"]), w)
     for r in rows:
@@ -96,6 +108,11 @@ def dem(n: int):
     a1.set_ylabel("q [kPa]")
     a1.legend(fontsize=7)
     a1.grid(alpha=0.3)
+    from matplotlib.ticker import FixedLocator, NullFormatter, ScalarFormatter
+
+    a2.xaxis.set_major_locator(FixedLocator([10, 20, 50, 100, 200, 500]))
+    a2.xaxis.set_major_formatter(ScalarFormatter())
+    a2.xaxis.set_minor_formatter(NullFormatter())
     a2.set_xlabel("wall time [s] (one core)")
     a2.set_ylabel("max q error vs reference [%]")
     a2.legend(fontsize=7)

@@ -23,6 +23,9 @@ def test_presets_load(preset):
         ({"nonsense": {}}, ["unknown section [nonsense]"]),
         ({"sample": {"n_particles": "many"}}, ["sample.n_particles", "integer"]),
         ({"preparation": {"void_ratios": [0.7, 0.8], "names": ["a", "b"]}}, ["strictly decreasing"]),
+        ({"triaxial": {"rate_control": "fast"}}, ["triaxial.rate_control", "'constant'", "'kinetic'"]),
+        ({"triaxial": {"strain_rate": 2.0, "max_strain_rate": 1.0}}, ["triaxial.max_strain_rate", "[2, 1000]"]),
+        ({"triaxial": {"kinetic_target": 0.0}}, ["triaxial.kinetic_target", "(0, 1]"]),
     ],
 )
 def test_bad_config_one_line(data, words):

@@ -218,3 +218,23 @@ def test_density_scaled_triaxial_keeps_the_servo(ci_study):
     assert b.steps == pytest.approx(a.steps / 4, rel=0.15)  # consolidation lengths differ a little
     err = b.records["lateral_stress_error"]
     assert abs(err.mean()) < 0.02 and np.sqrt((err**2).mean()) < 0.12
+
+
+def test_adaptive_rate_law():
+    """triaxial.rate_control = "kinetic": the rate is multiplied by (target / K)^(1/4) per log
+    point, within [strain_rate, max_strain_rate] (4 x strain_rate when 0); "constant" never
+    changes it; a ratio that is not finite and positive keeps it."""
+    from mesoscales.config import TriaxialConfig
+    from mesoscales.dem.protocol import adapt_rate
+
+    tc = TriaxialConfig(strain_rate=1.0, rate_control="kinetic", kinetic_target=1e-3)
+    assert tc.rate_bounds == (1.0, 4.0)
+    assert adapt_rate(1.0, 1e-3 / 16, tc) == pytest.approx(2.0)  # 16x quieter than the target: x2
+    assert adapt_rate(3.0, 1e-3 / 16, tc) == 4.0  # capped
+    assert adapt_rate(2.0, 1e-3 * 16, tc) == pytest.approx(1.0)  # 16x louder: /2, and the floor
+    assert adapt_rate(2.0, 1.0, tc) == 1.0
+    for bad in (float("nan"), float("inf"), 0.0):
+        assert adapt_rate(2.0, bad, tc) == 2.0
+    const = TriaxialConfig(strain_rate=1.0, max_strain_rate=8.0)
+    assert const.rate_bounds == (1.0, 1.0) and adapt_rate(1.0, 1e-9, const) == 1.0
+    assert TriaxialConfig(strain_rate=1.0, rate_control="kinetic", max_strain_rate=8.0).rate_bounds == (1.0, 8.0)

@@ -107,3 +107,81 @@ def test_density_scaling_raises_the_time_step(lammps_available):
         want = 3000.0 * 4 / 3 * np.pi * np.maximum(r, 4e-4) ** 3 * scaled.scale**3
         assert scaled.per_atom("rmass") == pytest.approx(want, rel=1e-12)
         assert scaled.masses(scaled.radii()) == pytest.approx(want, rel=1e-12)
+
+
+def _compress(eng, chunks: int, steps: int) -> None:
+    for _ in range(chunks):  # walls close in by 0.2 % of the box per chunk: a violent compression
+        d = 0.002 * eng.walls.lengths
+        eng.set_walls(eng.walls.lo + d, eng.walls.hi - d)
+        eng.run(steps)
+
+
+def _cloud_engine(cls, growth=0.0):
+    from mesoscales.generate import cloud, radii_uniform
+
+    pk = cloud(radii_uniform(300, 2e-4, 2e-3, seed=3), seed=4, solid_fraction=0.3)
+    eng = cls(pk, MaterialConfig(n_types=8, wall_types=2, cundall_damping=0.2), 3000.0)
+    eng.set_growth_rate(growth)
+    return eng
+
+
+def _group_count(eng, group: str) -> int:
+    eng.lmp.command(f"variable mesocount equal count({group})")
+    return int(round(eng.lmp.extract_variable("mesocount")))
+
+
+@pytest.mark.parametrize("growth", [0.0, 30.0])
+def test_near_wall_groups_change_nothing(lammps_available, growth):
+    """The wall fixes act only on the spheres near a wall (re-assigned every chunk): the trajectory is
+    bit-for-bit that of walls acting on every sphere (a sphere outside the shell has no wall contact,
+    so no force changes and the summation order is the same), through a violent compression of a
+    300-sphere cloud, with and without radius growth; and the shells did leave spheres out."""
+    from mesoscales.dem.engine import Engine
+
+    class AllSpheres(Engine):
+        wall_shells = False
+
+    shell, full = _cloud_engine(Engine, growth), _cloud_engine(AllSpheres, growth)
+    try:
+        for eng in (shell, full):
+            _compress(eng, 40, 50)
+        assert shell.wall_shells and shell._shell_on.all()
+        assert _group_count(shell, "ws2") < _group_count(shell, "wg2")
+        assert np.array_equal(shell.per_atom("x"), full.per_atom("x"))
+        assert np.array_equal(shell.wall_forces()[0], full.wall_forces()[0])
+        assert (shell.wall_forces()[0] > 0).sum() >= 4  # the walls are loaded
+    finally:
+        shell.close()
+        full.close()
+
+
+@pytest.mark.parametrize("end, outcome", [(-1e-5, "error"), (2.5e-5, "warning")])
+def test_a_sphere_outside_the_shells_reaching_a_wall(engine_factory, monkeypatch, caplog, end, outcome):
+    """A sphere of radius r_hi (its group's largest) starts just outside the shell (width r_hi + m,
+    the margin m patched to 0.1 mm) and flies at the xlo wall, alone, at a speed that ends the chunk
+    ``end`` from touching it: within reach of the wall (end < 0) is a DEMError, never a sphere that
+    silently passes through a wall; within half the margin switches the shells off with a warning,
+    so that from then on every wall fix acts on its whole group."""
+    import logging
+
+    from mesoscales.dem.engine import DEMError
+
+    m, steps = 1e-4, 100
+    eng = engine_factory([[0, 0, 0], [0, 0, 0]], [5e-4, 1e-3])
+    r_hi = eng.edges[-1] * eng.scale
+    monkeypatch.setattr(eng, "shell_widths", lambda n, speed: np.array([r_hi + m]))
+    d0 = r_hi + m + 1e-5  # centre to wall: outside the shell
+    speed = (d0 - (r_hi + end)) / (steps * eng.dt)
+    eng.lmp.commands_list(["group mesofly id 2", f"set atom 2 x {eng.walls.lo[0] + d0:.17g}",
+                           f"velocity mesofly set {-speed:.17g} 0 0"])
+    if outcome == "error":
+        with pytest.raises(DEMError, match="reached a wall from outside"):
+            eng.run(steps)
+        return
+    with caplog.at_level(logging.WARNING, logger="mesoscales.dem.engine"):
+        eng.run(steps)
+    assert eng.per_atom("x")[1, 0] - eng.walls.lo[0] == pytest.approx(r_hi + end, rel=1e-9)
+    assert not eng.wall_shells and "act on whole wall groups" in caplog.text
+    assert _group_count(eng, "ws1") == 2
+    eng.run(2 * steps)  # it now hits the wall and comes back
+    assert eng.per_atom("v")[1, 0] > 0

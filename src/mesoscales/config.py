@@ -26,6 +26,7 @@ below e ~ 0.4 (solid fraction ~ 0.72), so a smaller target cannot be reached by 
 
 
 BOUNDARIES = ("walls", "periodic")
+RATE_CONTROLS = ("constant", "kinetic")
 TOP_LEVEL = ("name", "boundary")
 
 
@@ -174,8 +175,29 @@ class TriaxialConfig:
     # get the mass of a sphere of that radius, which raises the time step by the same factor
     # (1 = off; preparation.mass_scaling sets the preparation's)
     mass_scaling: float = 1.0
+    # adaptive strain rate (issue 8): "constant", or "kinetic": at every log point the axial rate
+    # is multiplied by (kinetic_target / K)^(1/4), K the measured kinetic / elastic energy ratio
+    # (K grows as the rate squared in a steady flow, so this closes half the gap), and kept
+    # within [strain_rate, max_strain_rate]: the test runs faster where it is quiet (elastic,
+    # steady flow) and falls back to strain_rate where the packing rearranges (near the peak)
+    rate_control: str = "constant"
+    kinetic_target: float = 1e-3
+    max_strain_rate: float = 0.0  # 0: 4 x strain_rate
+
+    @property
+    def rate_bounds(self) -> tuple[float, float]:
+        """(lowest, highest) axial strain rate [1/s]; equal under ``rate_control = "constant"``."""
+        if self.rate_control == "constant":
+            return self.strain_rate, self.strain_rate
+        return self.strain_rate, (self.max_strain_rate or 4.0 * self.strain_rate)
 
     def validate(self) -> None:
+        if self.rate_control not in RATE_CONTROLS:
+            raise ConfigError(f"triaxial.rate_control = {self.rate_control!r} must be one of "
+                              f"{', '.join(map(repr, RATE_CONTROLS))}")
+        _check("triaxial.kinetic_target", self.kinetic_target, 0.0, 1.0, lo_open=True)
+        if self.max_strain_rate != 0.0:
+            _check("triaxial.max_strain_rate", self.max_strain_rate, self.strain_rate, 1e3)
         _check("triaxial.confining", self.confining, 0.0, 1e9, lo_open=True)
         _check("triaxial.strain", self.strain, 0.0, 1.0, lo_open=True, hi_open=True)
         _check("triaxial.strain_rate", self.strain_rate, 0.0, 1e3, lo_open=True)

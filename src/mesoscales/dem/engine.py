@@ -2,8 +2,11 @@
 
 Walls are moving ``region plane`` + ``fix wall/gran/region`` pairs (one fix per face and wall
 group, so the wall stiffness 2 E r follows the particle's size), displaced continuously by
-internal variables set before each chunk of ``run M``. Per-face forces are summed from the
-fixes' ``contacts`` per-atom arrays (force on the particle, contact point).
+internal variables set before each chunk of ``run M``. Each fix acts on the spheres of its group
+near the walls (re-assigned every chunk). Per-face forces come from two ``fix store/force``
+around the wall fixes: their difference is each sphere's wall force, which a frictionless
+axis-aligned plane exerts along its axis only, so the force's components split it between the
+faces exactly.
 
 Under ``mpiexec -n N`` every rank runs the same Python code and LAMMPS splits the atoms: per-atom
 arrays and the wall contacts are gathered to every rank (ordered by atom id), the pair contacts
@@ -13,6 +16,7 @@ are broadcast with :meth:`Engine.broadcast`, so that every rank takes the same d
 """
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -27,6 +31,7 @@ from . import _lammps
 from .contact import assign_types, bin_edges, normal_stiffness, pair_coeff_commands, representative_radii
 
 
+_log = logging.getLogger(__name__)
 _BCAST_WIDTH = 8  # columns of the per-atom broadcast channel (a flag and 7 values)
 
 
@@ -80,6 +85,7 @@ class Engine:
 
     periodic = False
     mass_floor = 0.0
+    wall_shells = True  # wall fixes on the near-wall groups (``_define_shells``)
 
     def __init__(self, packing: Packing, material: MaterialConfig, density: float, *, timestep_factor: float = 0.3,
                  edges: np.ndarray | None = None, friction: float | None = None, mass_floor: float = 0.0):
@@ -232,6 +238,8 @@ class Engine:
         self.dt = float(dt)
         L.command(f"timestep {self.dt:.17g}")
         self._wall_fixes: list[tuple[str, int]] = []
+        self._wall_store = False
+        self._wall_group = self._wall_groups_by_id()
         self._define_walls()
         self._place_walls()
         self._needs_setup = True
@@ -284,20 +292,116 @@ class Engine:
             L.commands_list([f"variable p0_{name} internal {cur[f]:.17g}", f"variable u_{name} internal 0.0",
                              f"variable D_{name} equal v_p0_{name}+v_u_{name}*(time-v_wt0)-{self._wall_init[f]:.17g}"])
             L.command(wall_region_command(f, self._wall_init[f], f"D_{name}"))
+        if self.wall_shells:
+            self._define_shells()
+
+    def _define_shells(self) -> None:
+        """Near-wall groups ``ws<g>``: the spheres of wall group g whose centre lies within the shell
+        width ``shw<g>`` of a wall (outside a block that follows the walls inwards by that width),
+        re-assigned before every chunk (:meth:`_set_shells`; LAMMPS refuses dynamic groups for
+        ``wall/gran/region``). The wall fixes act on these groups, so each of them evaluates its
+        plane only for the spheres that can reach it during the chunk, not for all of them.
+
+        The width is the group's largest radius plus a margin: the smallest radius, or four times
+        the distance the fastest sphere and wall can close in during the chunk, whichever is
+        larger. After each chunk, two blocks check the spheres outside the shell
+        (:meth:`_check_shells`)."""
+        L = self.lmp
+        L.command("group mesotmp empty")
+        for g in range(1, self.n_wall + 1):
+            for kind in ("sh", "ck", "tc"):
+                L.command(f"variable {kind}w{g} internal 0.0")
+                bounds = []
+                for f, name in enumerate(WALL_NAMES):
+                    sign = "+" if f % 2 == 0 else "-"
+                    L.command(f"variable {kind}{name}{g} equal v_p0_{name}+v_u_{name}*(time-v_wt0){sign}v_{kind}w{g}")
+                    bounds.append(f"v_{kind}{name}{g}")
+                L.command(f"region R{kind}{g} block {' '.join(bounds)} side out units box")
+            L.command(f"group ws{g} union wg{g}")
+        for kind in ("ck", "tc"):  # spheres of group g within the check width of a wall, outside the shell
+            L.command(f"variable {kind}miss equal " + "+".join(f"count(wg{g},R{kind}{g})-count(ws{g},R{kind}{g})"
+                                                               for g in range(1, self.n_wall + 1)))
+        L.commands_list(["compute vhi all reduce max vx vy vz", "compute vlo all reduce min vx vy vz"])
+        self._shell_on = np.zeros(self.n_wall, bool)
+
+    def shell_widths(self, steps: int, wall_speed: float) -> np.ndarray:
+        """Shell width of each wall group [m], shape (wall_types,), for a chunk of ``steps`` steps:
+        its largest radius at the end of the chunk plus the margin ``max(r_min, 4 (v_max +
+        wall_speed) steps dt)`` (v_max: the fastest sphere now, bounded by sqrt(3) times its
+        largest velocity component)."""
+        per = self.n_types // self.n_wall
+        grow = math.exp(max(self.growth_rate, 0.0) * steps * self.dt)
+        v = np.abs(np.r_[self._global_vector("vhi", 3), self._global_vector("vlo", 3)]).max()
+        margin = max(self.edges[0] * self.scale, 4.0 * (math.sqrt(3.0) * v + wall_speed) * steps * self.dt)
+        return self.edges[per::per] * self.scale * grow + margin
+
+    def _global_vector(self, compute: str, n: int) -> np.ndarray:
+        return np.array(self.lmp.numpy.extract_compute(compute, self.K.STYLE_GLOBAL, self.K.TYPE_VECTOR)[:n])
+
+    def _set_shells(self, steps: int, vel: np.ndarray, lengths: np.ndarray) -> None:
+        """Re-assign the near-wall groups for a chunk of ``steps`` steps with wall velocities ``vel``
+        (shape (6,), m/s); ``lengths``: the smallest wall box lengths over the chunk, shape (3,)
+        [m]. Where the width reaches 0.45 of the box, the group is its whole wall group."""
+        L = self.lmp
+        w = self.shell_widths(steps, float(np.abs(vel).max()))
+        per = self.n_types // self.n_wall
+        r_hi = self.edges[per::per] * self.scale * math.exp(max(self.growth_rate, 0.0) * steps * self.dt)
+        self._shell_on = w < 0.45 * float(lengths.min())
+        cmds = []
+        for g in range(1, self.n_wall + 1):
+            cmds.append(f"group ws{g} clear")
+            on = bool(self._shell_on[g - 1])
+            L.set_internal_variable(f"shw{g}", float(w[g - 1]) if on else 0.0)
+            # after the chunk: within half the margin (ck) or within the largest radius (tc) of a wall
+            L.set_internal_variable(f"ckw{g}", float(0.5 * (w[g - 1] + r_hi[g - 1])) if on else 0.0)
+            L.set_internal_variable(f"tcw{g}", float(r_hi[g - 1]) if on else 0.0)
+            cmds += (["group mesotmp clear", f"group mesotmp region Rsh{g}", f"group ws{g} intersect mesotmp wg{g}"]
+                     if on else [f"group ws{g} union wg{g}"])
+        L.commands_list(cmds)
+
+    def _check_shells(self) -> None:
+        """After a chunk. A sphere outside its shell that ended within its group's largest radius of
+        a wall may have touched it without a force: an error. One that ended within half the
+        margin moved more than twice as far as the margin allowed for: the shells are switched
+        off for the rest of this engine's life (every wall fix on its whole group; a warning)."""
+        if not self._shell_on.any():
+            return
+        touched = int(round(self.lmp.extract_variable("tcmiss")))
+        if touched:
+            raise DEMError(f"{touched} spheres reached a wall from outside its near-wall group within one chunk "
+                           f"(they moved over a smallest radius or 4x the fastest sphere's travel): the packing "
+                           f"is exploding or the chunk is too long")
+        near = int(round(self.lmp.extract_variable("ckmiss")))
+        if near:
+            _log.warning(
+                "%d spheres came within half the margin of a wall from outside their near-wall group in one chunk: "
+                "the wall fixes act on whole wall groups from now on", near)
+            self.wall_shells = False
+            self._shell_on[:] = False
+            self.lmp.commands_list([f"group ws{g} union wg{g}" for g in range(1, self.n_wall + 1)])
 
     def _place_walls(self) -> None:
-        """(Re-)create the wall fixes: one per face and wall group (stiffness 2 E r_g)."""
+        """(Re-)create the wall fixes: one per face and wall group (stiffness 2 E r_g), between two
+        ``fix store/force`` (``wfa`` before them, ``wfb`` after), whose difference is the force the
+        walls added to each sphere in the last step (post_force runs the fixes in the order they
+        were defined). The fixes' own ``contacts`` output costs more than the pair forces: each of
+        the 12 fixes clears an (atoms, 8) array every step (12 fixes at N = 10,000: 3.9 ms per
+        step, against 1.2 ms for the pair forces)."""
         L = self.lmp
-        for fid, _ in self._wall_fixes:
+        for fid in [f for f, _ in self._wall_fixes] + (["wfa", "wfb"] if self._wall_store else []):
             L.command(f"unfix {fid}")
         self._wall_fixes = []
         kw = self.wall_stiffness()
         self._wall_k = kw.copy()
-        for f, name in enumerate(("xlo", "xhi", "ylo", "yhi", "zlo", "zhi")):
+        L.command("fix wfa all store/force")
+        for f, name in enumerate(WALL_NAMES):
             for g in range(1, self.n_wall + 1):
                 fid = f"W{name}{g}"
-                L.command(wall_fix_command(fid, f"wg{g}", kw[g - 1], self.mat.restitution, f"R{name}"))
+                group = f"ws{g}" if self.wall_shells else f"wg{g}"
+                L.command(wall_fix_command(fid, group, kw[g - 1], self.mat.restitution, f"R{name}"))
                 self._wall_fixes.append((fid, f))
+        L.command("fix wfb all store/force")
+        self._wall_store = True
         self._wall_scale = self.scale
         self._needs_setup = True
 
@@ -346,9 +450,13 @@ class Engine:
             L.set_internal_variable(f"u_{name}", float(vel[f]))
         L.set_internal_variable("grate", self.growth_rate)
         L.set_internal_variable("tg", now)
+        if self.wall_shells:
+            self._set_shells(steps, vel, np.minimum(self.walls.lengths, target.lengths))
         pre = "yes" if (self._needs_setup or self.growth_rate != 0.0) else "no"
         L.command(f"run {int(steps)} pre {pre} post no")
         self._needs_setup = False
+        if self.wall_shells:
+            self._check_shells()
         self.walls = WallState(target.lo.copy(), target.hi.copy())
         self._target = None
         self.scale *= math.exp(self.growth_rate * steps * self.dt)
@@ -414,35 +522,69 @@ class Engine:
             raise DEMError("MPI rank 0 owns no particle, so it cannot broadcast: run on fewer ranks")
         return tot[1:1 + v.size].copy()
 
-    def wall_contacts_raw(self) -> tuple[np.ndarray, list[tuple[int, np.ndarray]]]:
-        """Atom ids and, per wall fix, (face 0..5, contacts array of shape (len(ids), 8)): flag,
-        force on the particle, contact point, radius. Local atoms in serial, all atoms (by id)
-        gathered to every rank under MPI."""
-        out = []
+    def _wall_groups_by_id(self) -> np.ndarray:
+        """Wall group (0-based) of each sphere by id, shape (n,): atom types never change."""
+        per = self.n_types // self.mat.wall_types
         if self.nprocs > 1:
-            for fid, a in self._wall_fixes:
-                arr = np.ctypeslib.as_array(self.lmp.gather(f"f_{fid}", 1, 8)).reshape(-1, 8).copy()
-                out.append((a, arr))
-            return np.arange(1, self.n + 1, dtype=np.int64), out
+            types = np.ctypeslib.as_array(self.lmp.gather_atoms("type", 0, 1)).astype(np.int64)
+        else:
+            types = np.empty(self.n, np.int64)
+            types[self.ids() - 1] = self.lmp.numpy.extract_atom("type")[: self.nlocal()]
+        return (types - 1) // per
+
+    def _wall_force_per_atom(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(ids, positions [m], wall force [N]) of the spheres, shapes (n,), (n, 3), (n, 3): the
+        force the wall fixes added in the last step (``wfb - wfa``; exactly 0 without a wall
+        contact). Local atoms in serial, all atoms by id on every rank under MPI."""
+        if self.nprocs > 1:
+            fa, fb = (np.ctypeslib.as_array(self.lmp.gather(f"f_{k}", 1, 3)).reshape(-1, 3) for k in ("wfa", "wfb"))
+            x = np.ctypeslib.as_array(self.lmp.gather_atoms("x", 1, 3)).reshape(-1, 3)
+            return np.arange(1, self.n + 1, dtype=np.int64), x.copy(), fb - fa
         nl = self.nlocal()
-        for fid, a in self._wall_fixes:
-            arr = self.lmp.numpy.extract_fix(fid, self.K.STYLE_ATOM, self.K.TYPE_ARRAY)
-            out.append((a, np.asarray(arr)[:nl]))
-        return self.ids(), out
+        fa, fb = (np.asarray(self.lmp.numpy.extract_fix(k, self.K.STYLE_ATOM, self.K.TYPE_ARRAY))[:nl] for k in ("wfa", "wfb"))
+        return self.ids(), np.array(self.lmp.numpy.extract_atom("x")[:nl]), fb - fa
+
+    def _wall_contact_masks(self, x: np.ndarray, w: np.ndarray) -> list[np.ndarray]:
+        """Per face (xlo .. zhi), which spheres touch it: a frictionless plane of axis a pushes
+        along a only, and a sphere on the lo side of the box centre can only touch the lo face."""
+        centre = 0.5 * (self.walls.lo + self.walls.hi)
+        out = []
+        for f in range(6):
+            a, side = divmod(f, 2)
+            near = x[:, a] < centre[a] if side == 0 else x[:, a] >= centre[a]
+            out.append(near & (w[:, a] != 0.0))
+        return out
+
+    def wall_contacts_raw(self) -> tuple[np.ndarray, list[tuple[int, np.ndarray]]]:
+        """Atom ids and, per face (0..5), an array of shape (len(ids), 8): contact flag, force on
+        the particle (along the face's axis), contact point (on the wall plane), radius. Local
+        atoms in serial, all atoms (by id) on every rank under MPI."""
+        ids, x, w = self._wall_force_per_atom()
+        r = self.radii() if self.nprocs > 1 else np.array(self.lmp.numpy.extract_atom("radius")[: self.nlocal()])
+        planes = self.walls.as_vector()
+        out = []
+        for f, on in enumerate(self._wall_contact_masks(x, w)):
+            a = f // 2
+            arr = np.zeros((ids.size, 8))
+            arr[on, 0] = 1.0
+            arr[on, 1 + a] = w[on, a]
+            arr[on, 4:7] = x[on]
+            arr[on, 4 + a] = planes[f]
+            arr[on, 7] = r[on]
+            out.append((f, arr))
+        return ids, out
 
     def wall_forces(self) -> tuple[np.ndarray, np.ndarray]:
         """Outward normal force on each wall (xlo, xhi, ylo, yhi, zlo, zhi) [N] and the summed
         contact stiffness on each wall [N/m]."""
+        ids, x, w = self._wall_force_per_atom()
+        k = self._wall_k[self._wall_group[ids - 1]]
         F = np.zeros(6)
         K = np.zeros(6)
-        for (fid, f), (_, arr) in zip(self._wall_fixes, self.wall_contacts_raw()[1]):
-            on = arr[:, 0] != 0
-            if not on.any():
-                continue
+        for f, on in enumerate(self._wall_contact_masks(x, w)):
             a, side = divmod(f, 2)
-            g = int(fid[4:]) - 1
-            F[f] += (1 if side == 0 else -1) * arr[on, 1 + a].sum()
-            K[f] += self._wall_k[g] * on.sum()
+            F[f] = (1 if side == 0 else -1) * w[on, a].sum()
+            K[f] = k[on].sum()
         return F, K
 
     def wall_stress(self) -> np.ndarray:
@@ -608,9 +750,9 @@ def wall_region_command(face: int, position: float, displacement_var: str) -> st
 
 
 def wall_fix_command(fid: str, group: str, stiffness: float, restitution: float, region: str) -> str:
-    """A frictionless linear wall on ``region`` for ``group`` with per-atom ``contacts`` output."""
+    """A frictionless linear wall on ``region`` for ``group``."""
     return (f"fix {fid} {group} wall/gran/region granular hooke {stiffness:.10g} {restitution:.6g} "
-            f"tangential linear_nohistory 0 0 damping coeff_restitution limit_damping region {region} contacts")
+            f"tangential linear_nohistory 0 0 damping coeff_restitution limit_damping region {region}")
 
 
 class PeriodicEngine(Engine):
@@ -626,6 +768,7 @@ class PeriodicEngine(Engine):
     """
 
     periodic = True
+    wall_shells = False
 
     def _cell(self, packing: Packing) -> tuple[str, np.ndarray, np.ndarray, np.ndarray, str]:
         """Fully periodic: the box is the cell itself (exact digits), positions wrapped into it."""

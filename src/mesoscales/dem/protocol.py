@@ -218,6 +218,19 @@ def _servo(cfg: Config, axes: tuple[int, ...]):
     return cls(axes, np.full(3, tc.confining), gain=gain, max_rate=tc.max_wall_rate, integral_chunks=tc.servo_integral_chunks)
 
 
+def adapt_rate(rate: float, kinetic_ratio: float, tc) -> float:
+    """The axial strain rate [1/s] after a log point with measured kinetic / elastic energy ratio
+    ``kinetic_ratio`` (``triaxial.rate_control``): unchanged under "constant"; under "kinetic"
+    multiplied by (kinetic_target / ratio)^(1/4) and kept within ``tc.rate_bounds``. A ratio that
+    is not finite and positive (no elastic energy, no motion) keeps the rate."""
+    lo, hi = tc.rate_bounds
+    if tc.rate_control == "constant":
+        return rate
+    if not (math.isfinite(kinetic_ratio) and kinetic_ratio > 0):
+        return float(min(max(rate, lo), hi))
+    return float(min(max(rate * (tc.kinetic_target / kinetic_ratio) ** 0.25, lo), hi))
+
+
 def _advance_axial(eng: Engine, servo, steps: int, vz: float) -> None:
     """Set the next chunk of a triaxial test: lateral axes servo-held, the z length shortening at
     2 ``vz`` [m/s] (each z wall moving in at ``vz``)."""
@@ -544,7 +557,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
             recs: dict[str, list[float]] = {k: [] for k in (
                 "axial_strain", "time", "stress_xx", "stress_yy", "stress_zz", "mean_stress", "deviatoric_stress",
                 "strain_xx", "strain_yy", "strain_zz", "volumetric_strain", "void_ratio", "coordination_number",
-                "mechanical_coordination_number", "inertial_number", "kinetic_elastic_ratio", "unbalanced_force_ratio",
+                "mechanical_coordination_number", "axial_strain_rate", "inertial_number", "kinetic_elastic_ratio", "unbalanced_force_ratio",
                 "lateral_stress_error")}
             snaps = []
             snap_files: list[str] = []
@@ -559,9 +572,10 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
             next_snap, next_log = ck["next_snap"], ck["next_log"]
             servo.v_int = np.array(ck["v_int"])
             wall_before = ck["wall_time"]
+        rate = ck.get("rate", tc.strain_rate) if ck is not None else tc.strain_rate
         d_mean = 2 * float(eng.radii().mean())
         rho = cfg.sample.density
-        vz = tc.strain_rate * L0[2] / 2  # each z wall moves inwards at this speed
+        rate_lo, rate_hi = tc.rate_bounds
         while True:
             eps_z = (L0[2] - eng.walls.lengths[2]) / L0[2]
             at_log = next_log < len(log_targets) and eps_z >= log_targets[next_log] - 1e-12
@@ -576,8 +590,8 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                     "axial_strain": eps_z, "time": eng.time - t0, "stress_xx": s[0], "stress_yy": s[1], "stress_zz": s[2],
                     "mean_stress": p, "deviatoric_stress": q, "strain_xx": eps[0], "strain_yy": eps[1], "strain_zz": eps[2],
                     "volumetric_strain": float(eps.sum()), "void_ratio": m.void_ratio, "coordination_number": m.z,
-                    "mechanical_coordination_number": m.zm,
-                    "inertial_number": tc.strain_rate * d_mean * math.sqrt(rho / max(p, 1e-300)),
+                    "mechanical_coordination_number": m.zm, "axial_strain_rate": rate,
+                    "inertial_number": rate * d_mean * math.sqrt(rho / max(p, 1e-300)),
                     "kinetic_elastic_ratio": m.ke_ratio, "unbalanced_force_ratio": m.unbalanced,
                     "lateral_stress_error": float(0.5 * (s[0] + s[1]) / tc.confining - 1),
                 }
@@ -585,6 +599,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                     recs[key].append(float(v))
                 while next_log < len(log_targets) and eps_z >= log_targets[next_log] - 1e-12:
                     next_log += 1
+                rate = adapt_rate(rate, m.ke_ratio, tc)
                 if at_snap:
                     F, _ = eng.wall_forces()
                     pk = eng.packing()
@@ -610,7 +625,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                             "next_snap": next_snap, "next_log": next_log, "L0": L0.tolist(), "t0": t0,
                             "consolidated_void_ratio": e_cons, "v_int": servo.v_int.tolist(), "edges": eng.edges.tolist(),
                             "walls_lo": eng.walls.lo.tolist(), "walls_hi": eng.walls.hi.tolist(),
-                            "wall_init": eng._wall_init.tolist(), "friction": eng.friction,
+                            "wall_init": eng._wall_init.tolist(), "friction": eng.friction, "rate": rate,
                             "scale": eng.scale, "dt": eng.dt, "skin": eng.skin, "time": eng.time, "steps": eng.steps,
                             "wall_time": wall_before + _time.perf_counter() - t_start}
                         if eng.rank == 0:
@@ -627,6 +642,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
             if next_snap >= len(snap_targets):
                 break
             # steps to the next snapshot target (land on it), at most M
+            vz = rate * L0[2] / 2  # each z wall moves inwards at this speed
             remaining = snap_targets[next_snap] - eps_z
             steps = int(min(M, max(1, math.ceil(remaining * L0[2] / (2 * vz * eng.dt) - 1e-9))))
             _advance_axial(eng, servo, steps, vz)
