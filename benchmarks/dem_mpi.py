@@ -4,8 +4,8 @@
     python benchmarks/dem_mpi.py RESULTS_DIR [SAMPLE]      # e.g. a paper-scale run's directory
 
 Runs this file once serially and once under ``mpiexec -n 2`` (the environment's launcher, from the
-``mpich`` wheel) on ``RESULTS_DIR/prepared_<SAMPLE>.txt``: 200 warm-up steps, then 20 chunks of
-100 steps with the wall servo, then one logged measure and one snapshot contact table. Writes
+``mpich`` wheel) on ``RESULTS_DIR/prepared_<SAMPLE>.txt``, with the `paper` preset's triaxial
+engine (density scaling 4): 200 warm-up steps, then 80 chunks of its 25 steps with the wall servo, then one logged measure and one snapshot contact table. Writes
 ``results/dem_mpi.json`` with the ratio 2 ranks / 1 rank measured in the same run.
 """
 import json
@@ -17,29 +17,29 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+CHUNKS = 80
 
 
 def worker(packing_path: str, out: str) -> None:
     import numpy as np
 
     from mesoscales.config import load
-    from mesoscales.dem.engine import Engine
-    from mesoscales.dem.protocol import WallServo, measure
+    from mesoscales.dem.protocol import WallServo, make_engine, measure, servo_chunk
     from mesoscales.io import read_packing_text
 
     cfg = load("paper")
     tc = cfg.triaxial
-    eng = Engine(read_packing_text(packing_path), cfg.material, cfg.sample.density, timestep_factor=tc.timestep_factor)
+    eng = make_engine(read_packing_text(packing_path), cfg, stage="triaxial")
+    m = servo_chunk(cfg)
     servo = WallServo((0, 1, 2), np.full(3, tc.confining), gain=tc.servo_gain, max_rate=tc.max_wall_rate,
                       integral_chunks=tc.servo_integral_chunks)
     eng.run(200)
     t0, t_servo = time.perf_counter(), 0.0
-    for _ in range(20):
+    for _ in range(CHUNKS):
         t = time.perf_counter()
-        lo, hi = servo.update(eng, 100)
-        eng.set_walls(lo, hi)
+        servo.update(eng, m)
         t_servo += time.perf_counter() - t
-        eng.run(100)
+        eng.run(m)
     loop = time.perf_counter() - t0
     t = time.perf_counter()
     measure(eng, cfg, full=True)
@@ -49,8 +49,8 @@ def worker(packing_path: str, out: str) -> None:
     t_snap = time.perf_counter() - t
     if eng.rank == 0:
         Path(out).write_text(json.dumps({
-            "ranks": eng.nprocs, "n_particles": eng.n, "steps": 2000, "atom_steps_per_s": eng.n * 2000 / loop,
-            "servo_s_per_chunk": t_servo / 20, "measure_s": t_measure, "snapshot_contacts_s": t_snap,
+            "ranks": eng.nprocs, "n_particles": eng.n, "steps": CHUNKS * m, "chunk_steps": m,
+            "atom_steps_per_s": eng.n * CHUNKS * m / loop, "servo_s_per_chunk": t_servo / CHUNKS, "measure_s": t_measure, "snapshot_contacts_s": t_snap,
             "n_contacts": int(c.n)}))
     eng.close()
 

@@ -18,7 +18,11 @@ if (res / "paper_speed.json").exists():
             lines.append(f"- {r['label']}: {r['note']}")
     lines.append("")
     stages = [k for k in ref["stages_s"] if k not in ("dem_total", "total")]
-    with_stages = [r for r in runs if r["stages_s"]]
+    known = {ref["label"]} | {r["label"] for r in runs}
+    # runs stored after this table was made (results/paper_curves/), not compared to the reference
+    later = [json.loads(f.read_text()) for f in sorted((res / "paper_curves").glob("*.json"))
+             if json.loads(f.read_text())["label"] not in known] if (res / "paper_curves").exists() else []
+    with_stages = [r for r in runs if r["stages_s"]] + [r for r in later if r["stages_s"]]
     if ref["stages_s"] and with_stages:
         lines += ["| stage | " + " | ".join([ref["label"]] + [r["label"] for r in with_stages]) + " |",
                   "|---|" + "---|" * (1 + len(with_stages))]
@@ -31,6 +35,23 @@ if (res / "paper_speed.json").exists():
         if r.get("prepared"):
             lines.append(f"- prepared void ratios, box / core ({r['label']}): "
                          + ", ".join(f"{k} {v[0]:.4f} / {v[1]:.4f}" for k, v in r["prepared"].items()) + ".")
+    import numpy as np
+
+    for r in later:
+        qm = {k: float(np.mean(np.array(v["q"])[:len(v["q"])][np.arange(len(v["q"])) >= 20]) / 1e3)
+              for k, v in r["samples"].items()}
+        prev = {k: v["q_mean_kpa"] for r0 in runs if r0["label"].startswith("paper") for k, v in r0["samples"].items()}
+        lines.append(f"- mean q from 2 % on [kPa] ({r['label']}; in brackets the earlier paper run, then the "
+                     f"reference): " + ", ".join(f"{k} {v:.0f} ({prev.get(k, float('nan')):.0f}, "
+                                                 f"{runs[0]['samples'].get(k, {}).get('q_mean_ref_kpa', float('nan')):.0f})"
+                                                 for k, v in qm.items()) + ".")
+    if later:
+        lines += ["", "The last column is this project's `paper` preset after the wall change (`dem_walls.py` below), "
+                  "stored in `results/paper_curves/` but not rerun against the unscaled reference (whose curves were not "
+                  "kept; they are now stored for every run compared). Its physics is the earlier run's: the wall forces "
+                  "are the same fixes' forces (the near-wall groups change no bit of a trajectory; the readout differs "
+                  "from the fixes' own `contacts` output by round-off, tests/test_engine.py), so its accuracy is the "
+                  "earlier run's row below; the prepared states agree to the fourth digit and the mean q to 1 %."]
     lines.append("")
     lines += ["| run | sample | knobs | DEM wall time [s] | max q error (1 % / 2 % avg) | rms q error (1 % / 2 %) | "
               "mean q from 2 % on [kPa] (ref) | lateral stress error rms (ref) |", "|---|---|---|---|---|---|---|---|"]
@@ -196,11 +217,14 @@ if (res / "speed_accuracy_dem.json").exists():
     d = json.loads((res / "speed_accuracy_dem.json").read_text())
     lines += [f"## DEM speed vs accuracy (`speed_accuracy.py dem`, N = {d['n_particles']}, {d['sample']}, to {100 * d['strain']:g} %)", "",
               f"Reference: {d['reference']['label']}, {d['reference']['time_s']:.0f} s. Error: {d['error_measure']}.", "",
-              "| run | time [s] | max q error | rms q error | mean q (2-10 %) [kPa] | mean unbalanced force ratio |",
-              "|---|---|---|---|---|---|"]
+              "| run | time [s] | max q error | rms q error | mean q (2-10 %) [kPa] | mean unbalanced force ratio | "
+              "median kinetic / elastic energy | mean strain rate [1/s] |",
+              "|---|---|---|---|---|---|---|---|"]
     rows = [d["reference"]] + d["rows"]
+    nan = float("nan")
     lines += [f"| {r['label']} | {r['time_s']:.1f} | {100 * r.get('max_error', 0):.1f} % | {100 * r.get('rms_error', 0):.1f} % | "
-              f"{r.get('q_mean_2_10', float('nan')) / 1e3:.0f} | {r.get('mean_unbalanced_force_ratio', float('nan')):.3f} |" for r in rows]
+              f"{r.get('q_mean_2_10', nan) / 1e3:.0f} | {r.get('mean_unbalanced_force_ratio', nan):.3f} | "
+              f"{r.get('median_kinetic_elastic_ratio', nan):.2g} | {r.get('mean_strain_rate', nan):.2f} |" for r in rows]
     by = {r["label"]: r for r in rows}
     base, s2, s4 = by.get("rate 5 /s"), by.get("mass scaling 2, rate 5"), by.get("mass scaling 4, rate 5")
     old4 = by.get("mass scaling 4, 100-step chunks, rate 5")
@@ -214,12 +238,28 @@ if (res / "speed_accuracy_dem.json").exists():
                   f"against {base['q_mean_2_10'] / 1e3:.0f} kPa). Keeping 100 steps per chunk of the 4x longer step instead "
                   f"(the row '100-step chunks', as before the fix) about doubles the error (rms {100 * old4['rms_error']:.1f} %): the "
                   "wall servo, whose gains are per chunk, then oscillates, as the 'chunk 400 steps' row shows without "
-                  "density scaling. At this size the max error is dominated by the sample's own fluctuations (halving the "
-                  "rate does not bring it down either); at N = 10,000 see the `paper` section above. Cundall local damping, "
+                  "density scaling. At this size the max error is dominated by the sample's own fluctuations; at "
+                  "N = 10,000 see the `paper` section above. Cundall local damping, "
                   "in contrast, is not a cost knob in a walled sample: it acts on the particles' absolute velocities, which "
                   "follow the walls' mean deformation, and multiplies q (Cundall 0 / 0.2 / 0.4 above); in a periodic cell "
                   "the mean deformation is imposed by remapping the positions, the velocities are fluctuations only, and the "
                   "same three values gave q = 75 / 87 / 92 kPa (N = 1000, medium, 1-5 %; docs/periodic).", ""]
+    ad = [r for r in d["rows"] if r["label"].startswith("adaptive")]
+    if ad:
+        const = {float(r["knobs"]["triaxial.strain_rate"]): r for r in d["rows"] if r["label"].startswith("rate ")}
+        parts = []
+        for r in ad:
+            c = const.get(min(const, key=lambda v: abs(v - r["mean_strain_rate"])))
+            parts.append(f"'{r['label']}' ran at a mean {r['mean_strain_rate']:.2f} /s in {r['time_s']:.0f} s with "
+                         f"max / rms error {100 * r['max_error']:.1f} / {100 * r['rms_error']:.1f} %, the constant "
+                         f"{c['label']} in {c['time_s']:.0f} s with {100 * c['max_error']:.1f} / {100 * c['rms_error']:.1f} %")
+        lines += ["The adaptive strain rate (`triaxial.rate_control = \"kinetic\"`, between r and 4 r, aiming at the "
+                  "median kinetic / elastic energy ratio K of the constant rate 2 r) buys nothing here: " + "; ".join(parts)
+                  + ". K grows as the rate^1.4 (the constant rows), so it does track the rate, but it fluctuates with "
+                  "the rearrangements at every strain, not only near the peak: the controller spends the same time, "
+                  "moving faster in some stretches and slower in others, and the curve is no closer to the reference. "
+                  "The elastic stretch where a faster rate would be free is below 1 % strain, too short to pay. Kept as "
+                  "an option, off in every preset.", ""]
     lines += ["![DEM knobs](results/speed_accuracy_dem.png)", ""]
 if (res / "speed_accuracy_analysis.json").exists():
     d = json.loads((res / "speed_accuracy_analysis.json").read_text())

@@ -44,7 +44,6 @@ def dem(n: int):
     from mesoscales.dem.protocol import triaxial
     from mesoscales.dem.study import run_preparation
     from mesoscales.io import read_packing_text
-    from mesoscales import plotting
 
     over = {"sample.n_particles": n, "preparation.void_ratios": [0.78], "preparation.names": ["dense"],
             "triaxial.strain": 0.1, "triaxial.snapshot_every": 0.05, "triaxial.log_every": 0.002}
@@ -97,30 +96,42 @@ def dem(n: int):
            "preset_rate": base.triaxial.strain_rate, "reference": ref, "rows": rows,
            "error_measure": "max |q - q_ref| / max q_ref after a 1 % moving average"}
     (OUT / "speed_accuracy_dem.json").write_text(json.dumps(res, indent=1))
-    fig, (a1, a2) = plotting.plt.subplots(1, 2, figsize=(11, 4.2))
+    plot_dem(res)
+
+
+
+def plot_dem(res: dict) -> None:
+    """The DEM knobs chart from a ``speed_accuracy_dem.json`` result (``dem --replot`` redraws it)."""
+    from matplotlib.ticker import FixedLocator, NullFormatter, ScalarFormatter
+
+    from mesoscales import plotting
+
+    ref, rows, n = res["reference"], res["rows"], res["n_particles"]
+    grid = np.arange(0, res["strain"] + 1e-9, 0.002)
+    colors = plotting.plt.get_cmap("tab20").colors
+    fig, (a1, a2) = plotting.plt.subplots(1, 2, figsize=(11, 5.2))
     a1.plot(grid * 100, np.array(ref["q"]) / 1e3, "k", lw=2, label=ref["label"])
     for k, r in enumerate(rows):
-        a1.plot(grid * 100, np.array(r["q"]) / 1e3, color=f"C{k}", lw=1, label=r["label"])
-        a2.loglog(r["time_s"], 100 * r["max_error"], "o", color=f"C{k}", label=r["label"])
+        c = colors[(2 * k) % 20 + (2 * k) // 20]
+        a1.plot(grid * 100, np.array(r["q"]) / 1e3, color=c, lw=1)
+        a2.loglog(r["time_s"], 100 * r["max_error"], "o", color=c, label=r["label"])
     a2.axvline(ref["time_s"], color="k", ls=":", lw=1, label="reference time")
     a2.axhline(2.0, color="0.5", ls="--", lw=1, label="2 % (issue 8 bar)")
     a1.set_xlabel(r"$|\varepsilon_{zz}|$ [%]")
     a1.set_ylabel("q [kPa]")
-    a1.legend(fontsize=7)
     a1.grid(alpha=0.3)
-    from matplotlib.ticker import FixedLocator, NullFormatter, ScalarFormatter
-
     a2.xaxis.set_major_locator(FixedLocator([10, 20, 50, 100, 200, 500]))
     a2.xaxis.set_major_formatter(ScalarFormatter())
     a2.xaxis.set_minor_formatter(NullFormatter())
     a2.set_xlabel("wall time [s] (one core)")
     a2.set_ylabel("max q error vs reference [%]")
-    a2.legend(fontsize=7)
     a2.grid(alpha=0.3, which="both")
-    fig.suptitle(f"DEM knobs: N = {n}, dense, 10 % strain; preset rate {base.triaxial.strain_rate:g} /s")
-    fig.tight_layout()
+    h1, l1 = a1.get_legend_handles_labels()
+    h2, l2 = a2.get_legend_handles_labels()
+    fig.legend(h1 + h2, l1 + l2, loc="lower center", ncol=4, fontsize=7)
+    fig.suptitle(f"DEM knobs: N = {n}, dense, {100 * res['strain']:g} % strain; preset rate {res['preset_rate']:g} /s")
+    fig.tight_layout(rect=(0, 0.17, 1, 1))
     fig.savefig(OUT / "speed_accuracy_dem.png", dpi=100)
-
 
 def analysis(results: str, sample: str = "dense", strain: float = 0.0):
     from mesoscales import plotting
@@ -255,6 +266,7 @@ def main():
     sub = ap.add_subparsers(dest="part", required=True)
     p = sub.add_parser("dem")
     p.add_argument("--n", type=int, default=300)
+    p.add_argument("--replot", action="store_true", help="redraw the chart from results/speed_accuracy_dem.json")
     p = sub.add_parser("analysis")
     p.add_argument("results")
     p.add_argument("--sample", default="dense")
@@ -262,7 +274,9 @@ def main():
     p.add_argument("dirs", nargs="+")
     a = ap.parse_args()
     OUT.mkdir(exist_ok=True)
-    if a.part == "dem":
+    if a.part == "dem" and a.replot:
+        plot_dem(json.loads((OUT / "speed_accuracy_dem.json").read_text()))
+    elif a.part == "dem":
         dem(a.n)
     elif a.part == "analysis":
         analysis(a.results, a.sample)

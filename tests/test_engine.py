@@ -185,3 +185,54 @@ def test_a_sphere_outside_the_shells_reaching_a_wall(engine_factory, monkeypatch
     assert _group_count(eng, "ws1") == 2
     eng.run(2 * steps)  # it now hits the wall and comes back
     assert eng.per_atom("v")[1, 0] > 0
+
+
+def test_store_force_readout_equals_the_wall_fixes_contacts(lammps_available):
+    """The face forces and wall contacts read from the two ``fix store/force`` around the wall fixes
+    equal what the fixes themselves report with their ``contacts`` output (the readout used before;
+    LAMMPS' own per-contact numbers), after a violent compression that loads every face and puts
+    spheres on edges (two faces at once): forces to 1e-12 of the largest, the same contacts (also
+    those whose force the damping limit cut to exactly 0), the same stiffness sums."""
+    from mesoscales.dem.engine import Engine, wall_fix_command
+
+    eng = _cloud_engine(Engine)
+    try:
+        _compress(eng, 100, 50)
+        kw = eng.wall_stiffness()
+        # the same fixes again, with contacts, in the same place between wfa and wfb
+        eng.lmp.commands_list([f"unfix {fid}" for fid, _ in eng._wall_fixes] + ["unfix wfb"])
+        for fid, _ in eng._wall_fixes:
+            g = int(fid[4:])
+            eng.lmp.command(wall_fix_command(fid, f"ws{g}", kw[g - 1], eng.mat.restitution, f"R{fid[1:4]}") + " contacts")
+        eng.lmp.command("fix wfb all store/force")
+        eng._needs_setup = True
+        eng.run(1)
+        ids, per_face = eng.wall_contacts_raw()
+        F, K = eng.wall_forces()
+        nl = eng.nlocal()
+        F_scale = np.abs(F).max()
+        F_fix, K_fix = np.zeros(6), np.zeros(6)
+        on_fix = [np.zeros(nl, bool) for _ in range(6)]
+        zero_force = 0
+        for fid, f in eng._wall_fixes:
+            arr = np.asarray(eng.lmp.numpy.extract_fix(fid, eng.K.STYLE_ATOM, eng.K.TYPE_ARRAY))[:nl]
+            # touching spheres whose force limit_damping cut to exactly 0 count too (in the servo's
+            # stiffness sum), as they did with the fixes' contacts
+            zero_force += int(((arr[:, 0] != 0) & ~(arr[:, 1:4] != 0).any(1)).sum())
+            on = arr[:, 0] != 0
+            a, side = divmod(f, 2)
+            F_fix[f] += (1 if side == 0 else -1) * arr[on, 1 + a].sum()
+            K_fix[f] += kw[int(fid[4:]) - 1] * on.sum()
+            on_fix[f] |= on
+            mine = per_face[f][1]
+            assert np.allclose(mine[on, 1:7], arr[on, 1:7], rtol=0, atol=1e-12 * F_scale)
+        assert (F_fix > 0).sum() >= 4
+        assert zero_force > 0  # the violent compression has some
+        assert F == pytest.approx(F_fix, rel=1e-12, abs=1e-12 * F_fix.max())
+        assert K == pytest.approx(K_fix, rel=1e-12)  # the same contacts, summed in another order
+        for f in range(6):
+            assert np.array_equal(per_face[f][1][:, 0] != 0, on_fix[f])
+        touching = np.array([c[1][:, 0] != 0 for c in per_face])  # (face, sphere)
+        assert touching.sum() > touching.any(axis=0).sum()  # some spheres sit on two faces
+    finally:
+        eng.close()

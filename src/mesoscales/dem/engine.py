@@ -534,8 +534,8 @@ class Engine:
 
     def _wall_force_per_atom(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(ids, positions [m], wall force [N]) of the spheres, shapes (n,), (n, 3), (n, 3): the
-        force the wall fixes added in the last step (``wfb - wfa``; exactly 0 without a wall
-        contact). Local atoms in serial, all atoms by id on every rank under MPI."""
+        force the wall fixes added in the last step (``wfb - wfa``, exactly 0 without a wall
+        force). Local atoms in serial, all atoms by id on every rank under MPI."""
         if self.nprocs > 1:
             fa, fb = (np.ctypeslib.as_array(self.lmp.gather(f"f_{k}", 1, 3)).reshape(-1, 3) for k in ("wfa", "wfb"))
             x = np.ctypeslib.as_array(self.lmp.gather_atoms("x", 1, 3)).reshape(-1, 3)
@@ -544,26 +544,31 @@ class Engine:
         fa, fb = (np.asarray(self.lmp.numpy.extract_fix(k, self.K.STYLE_ATOM, self.K.TYPE_ARRAY))[:nl] for k in ("wfa", "wfb"))
         return self.ids(), np.array(self.lmp.numpy.extract_atom("x")[:nl]), fb - fa
 
-    def _wall_contact_masks(self, x: np.ndarray, w: np.ndarray) -> list[np.ndarray]:
-        """Per face (xlo .. zhi), which spheres touch it: a frictionless plane of axis a pushes
-        along a only, and a sphere on the lo side of the box centre can only touch the lo face."""
-        centre = 0.5 * (self.walls.lo + self.walls.hi)
+    def _wall_contact_masks(self, x: np.ndarray, r: np.ndarray) -> list[np.ndarray]:
+        """Per face (xlo .. zhi), which spheres touch it (centre closer to the plane than the
+        radius, as the wall fix decides; a touching sphere's force may be exactly 0 where the
+        damping limit cuts it). A frictionless plane of axis a pushes along a only, so the wall
+        force's component a is that face's (a sphere cannot touch both faces of an axis)."""
+        planes = self.walls.as_vector()
         out = []
         for f in range(6):
             a, side = divmod(f, 2)
-            near = x[:, a] < centre[a] if side == 0 else x[:, a] >= centre[a]
-            out.append(near & (w[:, a] != 0.0))
+            gap = x[:, a] - planes[f] if side == 0 else planes[f] - x[:, a]
+            out.append(gap < r)
         return out
+
+    def _local_radii(self) -> np.ndarray:
+        return self.radii() if self.nprocs > 1 else np.array(self.lmp.numpy.extract_atom("radius")[: self.nlocal()])
 
     def wall_contacts_raw(self) -> tuple[np.ndarray, list[tuple[int, np.ndarray]]]:
         """Atom ids and, per face (0..5), an array of shape (len(ids), 8): contact flag, force on
         the particle (along the face's axis), contact point (on the wall plane), radius. Local
         atoms in serial, all atoms (by id) on every rank under MPI."""
         ids, x, w = self._wall_force_per_atom()
-        r = self.radii() if self.nprocs > 1 else np.array(self.lmp.numpy.extract_atom("radius")[: self.nlocal()])
+        r = self._local_radii()
         planes = self.walls.as_vector()
         out = []
-        for f, on in enumerate(self._wall_contact_masks(x, w)):
+        for f, on in enumerate(self._wall_contact_masks(x, r)):
             a = f // 2
             arr = np.zeros((ids.size, 8))
             arr[on, 0] = 1.0
@@ -581,7 +586,7 @@ class Engine:
         k = self._wall_k[self._wall_group[ids - 1]]
         F = np.zeros(6)
         K = np.zeros(6)
-        for f, on in enumerate(self._wall_contact_masks(x, w)):
+        for f, on in enumerate(self._wall_contact_masks(x, self._local_radii())):
             a, side = divmod(f, 2)
             F[f] = (1 if side == 0 else -1) * w[on, a].sum()
             K[f] = k[on].sum()
