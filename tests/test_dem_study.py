@@ -238,3 +238,24 @@ def test_adaptive_rate_law():
     const = TriaxialConfig(strain_rate=1.0, max_strain_rate=8.0)
     assert const.rate_bounds == (1.0, 1.0) and adapt_rate(1.0, 1e-9, const) == 1.0
     assert TriaxialConfig(strain_rate=1.0, rate_control="kinetic", max_strain_rate=8.0).rate_bounds == (1.0, 8.0)
+
+
+def test_cost_estimate_follows_the_knobs():
+    """run_all --dry-run's estimate: the triaxial steps are strain / (rate dt) with dt ~ mass
+    scaling; density scaling s cuts the DEM time s-fold, 2 MPI ranks by their measured speed-up,
+    and the analyses grow with N and the snapshot count."""
+    from mesoscales.config import load
+    from mesoscales.dem.study import MPI_EFFICIENCY, estimate_cost
+
+    plain = load("paper", overrides={"preparation.mass_scaling": 1.0, "triaxial.mass_scaling": 1.0})
+    fast = load("paper")
+    a, b = estimate_cost(plain), estimate_cost(fast)
+    assert b["timestep_s"] == pytest.approx(4 * a["timestep_s"])
+    assert a["triaxial_steps"] == pytest.approx(plain.triaxial.strain / (plain.triaxial.strain_rate * a["timestep_s"]))
+    assert b["triaxial_s_per_sample"] == pytest.approx(a["triaxial_s_per_sample"] / 4)
+    assert b["preparation_s"] == pytest.approx(a["preparation_s"] / 4)
+    two = estimate_cost(fast, ranks=2)
+    assert two["triaxial_s_per_sample"] == pytest.approx(b["triaxial_s_per_sample"] / (2 * MPI_EFFICIENCY))
+    assert two["analysis_s"] == b["analysis_s"] and b["n_snapshots"] == 63
+    half = estimate_cost(load("paper", overrides={"sample.n_particles": 5000}))
+    assert half["analysis_s"] == pytest.approx(b["analysis_s"] / 2)

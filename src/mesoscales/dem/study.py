@@ -235,11 +235,13 @@ def open_macro(out: str | Path) -> xr.Dataset:
     return xr.concat(parts, dim="sample", join="outer", combine_attrs="drop_conflicts")
 
 
-# measured on this project's 2-core reference machine, one core, the other one busy (2026-12-15:
-# quick preset and a 10,000-sphere medium sample; benchmarks/results)
-RATE_ATOM_STEPS = 2.8e6        # atom-steps / s of preparation and triaxial (2.2e6 at N = 2000, 3.1e6 at N = 1e4)
-PREP_STEPS = 450_000           # steps of a preparation (quick preset 415k, N = 1e4 to e = 0.70: 474k)
-MPI_EFFICIENCY = 0.93          # speed-up per rank under mpiexec (2 ranks: 1.86x, benchmarks/dem_mpi.py)
+# measured on this project's 2-core reference machine (2026-12-16, after the wall change:
+# benchmarks/results/dem_mpi.json and the paper run in benchmarks/results/paper_curves/)
+RATE_ATOM_STEPS = 3.5e6        # atom-steps / s of the triaxial servo loop on one core, N = 1e4, paper preset
+# step-equivalents of the three preparations at N = 1e4, unscaled: their steps (~450k) plus the
+# set-ups, measures and short runs of the growth servo (the paper run: 11.3 min on 2 ranks at s = 4)
+PREP_STEPS = 1_450_000
+MPI_EFFICIENCY = 0.77          # speed-up per rank under mpiexec (2 ranks: 1.54x, benchmarks/dem_mpi.py)
 ANALYSIS_S_PER_PARTICLE = 5e-4  # s per particle and snapshot: network + flow + paths + autocorrelation + I/O
 
 
