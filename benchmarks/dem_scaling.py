@@ -6,7 +6,7 @@
 The packings all come from one prepared dense sample (``prepared_<SAMPLE>.txt``, ~1e4 spheres),
 so that the contact structure is the same: a sub-cube of it (~1e3), the whole sample, and 2 x 2 x 2
 copies of it side by side (~8e4; the copies' wall layers touch but do not overlap). Each runs 200
-warm-up steps and 10 servo chunks of 100 steps. A flat atom-steps/s means a cost linear in N.
+warm-up steps and servo chunks of 100 steps (4e7 atom-steps, at least 10 chunks). A flat atom-steps/s means a cost linear in N.
 Writes ``results/dem_scaling.json`` and ``results/dem_scaling.png``.
 """
 import json
@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+ATOM_STEPS = 4e7  # timed work per packing (at least 10 chunks): ~10 s each, so that timer noise stays small
 
 
 def packings(path):
@@ -48,12 +49,13 @@ def run(packing, cfg):
         servo = WallServo((0, 1, 2), np.full(3, tc.confining), gain=tc.servo_gain, max_rate=tc.max_wall_rate,
                           integral_chunks=tc.servo_integral_chunks)
         eng.run(200)
+        chunks = max(10, int(round(ATOM_STEPS / (100 * eng.n))))
         t = time.perf_counter()
-        for _ in range(10):
+        for _ in range(chunks):
             lo, hi = servo.update(eng, 100)
             eng.set_walls(lo, hi)
             eng.run(100)
-        return eng.n * 1000 / (time.perf_counter() - t)
+        return eng.n * 100 * chunks / (time.perf_counter() - t)
     finally:
         eng.close()
 
@@ -70,19 +72,20 @@ def main() -> None:
     cfg = load("paper")
     rows = []
     for name, pk in packings(Path(results) / f"prepared_{sample}.txt"):
-        rate = run(pk, cfg)
-        rows.append({"packing": name, "n_particles": int(pk.n), "atom_steps_per_s": rate})
+        rates = [run(pk, cfg) for _ in range(2)]
+        rows.append({"packing": name, "n_particles": int(pk.n), "atom_steps_per_s": float(np.mean(rates)),
+                     "runs_atom_steps_per_s": rates})
         print(rows[-1], flush=True)
     res = {"cores": os.cpu_count(), "ranks": 1, "source": str(results), "runs": rows,
            "max_over_min_rate": max(r["atom_steps_per_s"] for r in rows) / min(r["atom_steps_per_s"] for r in rows)}
     (HERE / "results" / "dem_scaling.json").write_text(json.dumps(res, indent=1))
     fig, ax = plt.subplots(figsize=(5, 3.5))
     n = [r["n_particles"] for r in rows]
-    ax.plot(n, [r["atom_steps_per_s"] for r in rows], "o-")
+    ax.plot(n, [r["atom_steps_per_s"] / 1e6 for r in rows], "o-")
     ax.set_xscale("log")
     ax.set_ylim(0, None)
     ax.set_xlabel("particles N")
-    ax.set_ylabel("atom-steps / s (one core)")
+    ax.set_ylabel("million atom-steps / s (one core)")
     ax.set_title("DEM throughput vs N (flat = cost linear in N)")
     ax.grid(alpha=0.3)
     fig.tight_layout()

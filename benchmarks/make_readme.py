@@ -119,7 +119,13 @@ for name, title in (("dem.json", "DEM throughput (`dem_bench.py`)"),
     if name == "dem_packed.json":
         lines += ["LIGGGHTS runs the same state with `gran model hooke/stiffness tangential history` (the same per-type-pair "
                   "k_n, k_t, friction; restitution damping), six fixed primitive plane walls and no Cundall damping "
-                  "(it has none), so it does less work per step than ours (how much less we did not measure). It is 3.3x faster per core than LAMMPS here, as issue 8 found; we stay with the PyPI LAMMPS wheel (servo walls, fix deform/pressure, restart files, the Python interface), and this factor is the price.", ""]
+                  "(it has none), so it does less work per step than ours (how much less we did not measure). "
+                  + "; ".join(f"At N = {r['n']} it is {r['liggghts_1_rank_atom_steps_per_s'] / r['ours_atom_steps_per_s']:.1f}x "
+                              f"faster per core than ours" for r in d["runs"] if r.get("liggghts_1_rank_atom_steps_per_s"))
+                  + " (3.3x before the wall change: most of the gap issue 8 found was our walls' `contacts` output). "
+                  "The plain `lmp` input has the old walls without `contacts` and without the near-wall groups, hence "
+                  "ours is faster than it. We stay with the PyPI LAMMPS wheel (servo walls, fix deform/pressure, restart "
+                  "files, the Python interface), and the rest of the factor is the price.", ""]
 if (res / "dem_mpi.json").exists():
     d = json.loads((res / "dem_mpi.json").read_text())
     lines += ["## DEM on MPI ranks (`dem_mpi.py`, servo loop on a prepared packing)", "",
@@ -178,9 +184,14 @@ if (res / "dem_scaling.json").exists():
     lines += ["## DEM cost vs particle count (`dem_scaling.py`, one core, servo loop)", "",
               "| packing | N | atom-steps/s |", "|---|---|---|"]
     lines += [f"| {r['packing']} | {r['n_particles']} | {r['atom_steps_per_s']:.3g} |" for r in d["runs"]]
-    lines += ["", f"Rates differ by {d['max_over_min_rate']:.2f}x over the range: the cost per atom-step grows with N "
-              "(cache: at N = 8e4 the per-atom arrays leave the CPU caches; the 777-sphere sub-cube also has fewer "
-              "contacts per sphere), i.e. slightly faster than linear.", "", "![DEM scaling](results/dem_scaling.png)", ""]
+    spread = max((max(r["runs_atom_steps_per_s"]) / min(r["runs_atom_steps_per_s"]) - 1) for r in d["runs"]
+                 if r.get("runs_atom_steps_per_s")) if any(r.get("runs_atom_steps_per_s") for r in d["runs"]) else None
+    why = (f"the rates differ by {d['max_over_min_rate']:.2f}x over a 100-fold range of N: the cost is linear in N"
+           + (f" (two runs of each, at most {100 * spread:.0f} % apart)" if spread is not None else "")
+           + "; the copies are the slowest per atom-step (our guess, not measured: their per-atom arrays no longer "
+             "fit the CPU caches), although "
+             "their wall share is the smallest (the walls act only on the spheres near them)")
+    lines += ["", why[0].upper() + why[1:] + ".", "", "![DEM scaling](results/dem_scaling.png)", ""]
 if (res / "analysis.json").exists():
     a = json.loads((res / "analysis.json").read_text())
     lines += ["## Analyses at N = 10,000 (`analysis_bench.py`, synthetic dense polydisperse cloud)", "",
