@@ -259,3 +259,26 @@ def test_cost_estimate_follows_the_knobs():
     assert two["analysis_s"] == b["analysis_s"] and b["n_snapshots"] == 63
     half = estimate_cost(load("paper", overrides={"sample.n_particles": 5000}))
     assert half["analysis_s"] == pytest.approx(b["analysis_s"] / 2)
+
+
+def test_adaptive_rate_in_a_triaxial_test(ci_study):
+    """rate_control = "kinetic" in a real test: every record's rate is the law applied to the
+    previous record's rate and kinetic / elastic energy ratio (exactly), it stays within its
+    bounds, it does change, and the time per strain follows the recorded rates."""
+    from mesoscales.config import load
+    from mesoscales.dem.protocol import adapt_rate, triaxial
+    from mesoscales.io import read_packing_text
+
+    pk = read_packing_text(ci_study[0] / "prepared_dense.txt")
+    cfg = load("ci", overrides={"triaxial.strain": 0.02, "triaxial.snapshot_every": 0.02, "triaxial.strain_rate": 2.5,
+                                "triaxial.rate_control": "kinetic", "triaxial.max_strain_rate": 10.0,
+                                "triaxial.kinetic_target": 3e-3})
+    r = triaxial(pk, cfg).records
+    rate, K = r["axial_strain_rate"], r["kinetic_elastic_ratio"]
+    assert rate[0] == 2.5
+    for k in range(1, rate.size):
+        assert rate[k] == adapt_rate(rate[k - 1], K[k - 1], cfg.triaxial)
+    assert rate.min() >= 2.5 and rate.max() <= 10.0 and np.unique(rate).size > 3
+    # a record's rate is the one in force since the previous record: strain over time increments
+    de = np.diff(r["axial_strain"]) / np.diff(r["time"])
+    assert de == pytest.approx(rate[1:], rel=1e-6)

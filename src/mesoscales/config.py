@@ -177,9 +177,10 @@ class TriaxialConfig:
     mass_scaling: float = 1.0
     # adaptive strain rate (issue 8): "constant", or "kinetic": at every log point the axial rate
     # is multiplied by (kinetic_target / K)^(1/4), K the measured kinetic / elastic energy ratio
-    # (K grows as the rate squared in a steady flow, so this closes half the gap), and kept
-    # within [strain_rate, max_strain_rate]: the test runs faster where it is quiet (elastic,
-    # steady flow) and falls back to strain_rate where the packing rearranges (near the peak)
+    # (K grows about as rate^1.4 at N = 2000, so this closes about a third of the gap per log
+    # point), and kept within [strain_rate, max_strain_rate]: the test runs faster where it is
+    # quiet and falls back towards strain_rate where the packing rearranges. Measured: no gain
+    # over a constant rate of the same mean (benchmarks/README.md); off in every preset
     rate_control: str = "constant"
     kinetic_target: float = 1e-3
     max_strain_rate: float = 0.0  # 0: 4 x strain_rate

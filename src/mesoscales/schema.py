@@ -99,7 +99,7 @@ PRODUCTS: dict[str, dict[str, Var]] = {
         "void_ratio": _v("sample record", "1", "box void ratio"),
         "coordination_number": _v("sample record", "1", "mean particle-particle contacts per particle, 2 Nc / N"),
         "mechanical_coordination_number": _v("sample record", "1", "coordination number without rattlers (particles with < 2 contacts)"),
-        "axial_strain_rate": _v("sample record", "s-1", "axial strain rate |d eps_zz / dt| imposed at this record"),
+        "axial_strain_rate": _v("sample record", "s-1", "axial strain rate |d eps_zz / dt| imposed since the previous record"),
         "inertial_number": _v("sample record", "1", "inertial number I = eps_dot d_mean sqrt(rho/p)"),
         "kinetic_elastic_ratio": _v("sample record", "1", "kinetic energy / elastic energy stored in the contacts"),
         "unbalanced_force_ratio": _v("sample record", "1", "mean |net force| / mean contact force"),

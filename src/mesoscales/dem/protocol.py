@@ -575,7 +575,6 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
         rate = ck.get("rate", tc.strain_rate) if ck is not None else tc.strain_rate
         d_mean = 2 * float(eng.radii().mean())
         rho = cfg.sample.density
-        rate_lo, rate_hi = tc.rate_bounds
         while True:
             eps_z = (L0[2] - eng.walls.lengths[2]) / L0[2]
             at_log = next_log < len(log_targets) and eps_z >= log_targets[next_log] - 1e-12
