@@ -38,7 +38,27 @@ def test_sphere_volume_in_box_exact_cases():
     assert v[1] == pytest.approx(0.5, abs=1e-12)  # grid symmetric about the cut
     assert v[3] == pytest.approx(1 - cap, rel=1e-12)  # one face cuts: exact spherical cap
     assert v[5] == pytest.approx(1 - cap, rel=1e-12)  # same from the hi side
-    assert v[4] == pytest.approx(0.25, abs=0.02)  # two faces through the centre: a quarter (grid quadrature)
+    assert v[4] == pytest.approx(0.25, abs=1e-12)  # two faces through the centre: a quarter (symmetric grid)
+    corner = sphere_volume_in_box(np.array([[0.0, -5, -5], [0.0, -5, -4.6]]), np.ones(2), lo, hi) / (4 / 3 * np.pi)
+    assert corner[0] == pytest.approx(0.125, abs=1e-12)  # a corner: an eighth
+    assert corner[1] == pytest.approx(0.25 * (1 - cap), abs=1e-4)  # + a z face at 0.4 r: the grid in x, y (1e-5 off)
+
+
+def test_sphere_volume_in_box_near_edges_against_brute_force():
+    """Spheres cut by two or three faces (near the edges and corners of a box): the column
+    quadrature against a 150^3-point grid of each ball (its own error ~ 0.4 %), within 2 % for any
+    sphere and 0.6 % rms."""
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(-0.1, 0.1, (40, 3)) + rng.integers(0, 2, (40, 3))
+    r = rng.uniform(0.05, 0.15, 40)
+    lo, hi = np.zeros(3), np.ones(3)
+    frac = sphere_volume_in_box(pos, r, lo, hi) / (4 / 3 * np.pi * r**3)
+    g = (np.arange(150) + 0.5) / 75 - 1
+    P = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    P = P[(P**2).sum(1) <= 1]
+    ref = np.array([((pos[k] + r[k] * P >= lo) & (pos[k] + r[k] * P <= hi)).all(1).mean() for k in range(40)])
+    assert np.abs(frac - ref).max() < 0.02
+    assert np.sqrt(np.mean((frac - ref) ** 2)) < 0.006
 
 
 def test_core_void_ratio_of_a_lattice():
