@@ -5,7 +5,8 @@
 
 Runs this file once serially and once under ``mpiexec -n 2`` (the environment's launcher, from the
 ``mpich`` wheel) on ``RESULTS_DIR/prepared_<SAMPLE>.txt``, with the `paper` preset's triaxial
-engine (density scaling 4): 200 warm-up steps, then 80 chunks of its 25 steps with the wall servo, then one logged measure and one snapshot contact table. Writes
+engine (density scaling 4): 200 warm-up steps, then 80 chunks of its 25 steps with the wall
+servo, then one logged measure and one snapshot contact table. Writes
 ``results/dem_mpi.json`` with the ratio 2 ranks / 1 rank measured in the same run.
 """
 import json
@@ -50,7 +51,8 @@ def worker(packing_path: str, out: str) -> None:
     if eng.rank == 0:
         Path(out).write_text(json.dumps({
             "ranks": eng.nprocs, "n_particles": eng.n, "steps": CHUNKS * m, "chunk_steps": m,
-            "atom_steps_per_s": eng.n * CHUNKS * m / loop, "servo_s_per_chunk": t_servo / CHUNKS, "measure_s": t_measure, "snapshot_contacts_s": t_snap,
+            "atom_steps_per_s": eng.n * CHUNKS * m / loop, "servo_s_per_chunk": t_servo / CHUNKS,
+            "measure_s": t_measure, "snapshot_contacts_s": t_snap,
             "n_contacts": int(c.n)}))
     eng.close()
 

@@ -1,9 +1,10 @@
 #!/usr/bin/env python
 """What the walls cost: the `paper` preset's servo loop on a prepared packing (one core), with
 
-- ours: six moving plane regions (``fix wall/gran/region ... contacts``, one fix per face and
-  wall group), moved continuously, the stress servo reading the fixes' contact forces; each fix
-  acts on the spheres of its group near the walls (re-assigned every chunk, ``Engine._define_shells``);
+- ours: six moving plane regions (``fix wall/gran/region``, one fix per face and wall group),
+  moved continuously, the stress servo reading the wall forces from two ``fix store/force``
+  around the fixes; each fix acts on the spheres of its group near the walls (re-assigned every
+  chunk, ``Engine._define_shells``);
 - all spheres: the same walls acting on the whole wall groups (before the near-wall groups; the
   same trajectory bit for bit, tests/test_engine.py);
 - with contacts: the walls as they were before this change, acting on the whole wall groups and
@@ -40,10 +41,8 @@ def _rss_mb() -> float:
 
 
 def run(pk, cfg, variant: str) -> dict:
-    from mesoscales.dem.engine import Engine
+    from mesoscales.dem.engine import Engine, wall_fix_command
     from mesoscales.dem.protocol import make_engine, servo_chunk
-
-    from mesoscales.dem.engine import wall_fix_command
 
     Engine.wall_shells = variant == "ours"
     try:

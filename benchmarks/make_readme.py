@@ -20,8 +20,8 @@ if (res / "paper_speed.json").exists():
     stages = [k for k in ref["stages_s"] if k not in ("dem_total", "total")]
     known = {ref["label"]} | {r["label"] for r in runs}
     # runs stored after this table was made (results/paper_curves/), not compared to the reference
-    later = [json.loads(f.read_text()) for f in sorted((res / "paper_curves").glob("*.json"))
-             if json.loads(f.read_text())["label"] not in known] if (res / "paper_curves").exists() else []
+    stored = [json.loads(f.read_text()) for f in sorted((res / "paper_curves").glob("*.json"))]
+    later = [r for r in stored if r["label"] not in known]
     with_stages = [r for r in runs if r["stages_s"]] + [r for r in later if r["stages_s"]]
     if ref["stages_s"] and with_stages:
         lines += ["| stage | " + " | ".join([ref["label"]] + [r["label"] for r in with_stages]) + " |",
@@ -130,7 +130,8 @@ if (res / "dem_mpi.json").exists():
     d = json.loads((res / "dem_mpi.json").read_text())
     lines += ["## DEM on MPI ranks (`dem_mpi.py`, servo loop on a prepared packing)", "",
               f"cores: {d['cores']}; packing `{d['packing']}`; speed-up of 2 ranks: {d['speedup_2_ranks']:.2f}x", "",
-              "| ranks | N | atom-steps/s | servo per 100-step chunk [s] | logged measure [s] | snapshot contact table [s] |",
+              f"| ranks | N | atom-steps/s | servo per {d['runs'][0].get('chunk_steps', 100)}-step chunk [s] | logged measure [s] "
+              "| snapshot contact table [s] |",
               "|---|---|---|---|---|---|"]
     lines += [f"| {r['ranks']} | {r['n_particles']} | {r['atom_steps_per_s']:.3g} | {r['servo_s_per_chunk']:.4f} | "
               f"{r['measure_s']:.3f} | {r['snapshot_contacts_s']:.3f} |" for r in d["runs"]]

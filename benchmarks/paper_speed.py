@@ -87,8 +87,9 @@ def curves(d: Path) -> dict[str, dict]:
 
 def stage_times(d: Path) -> dict[str, float]:
     """Wall time [s] of each stage, from the last complete run in ``d/run_all.log``."""
-    if _stored(d) is not None:
-        return _stored(d)["stages_s"]
+    st = _stored(d)
+    if st is not None:
+        return st["stages_s"]
     p = d / "run_all.log"
     if not p.exists():
         return {}
@@ -123,8 +124,9 @@ def stage_times(d: Path) -> dict[str, float]:
 
 def prepared(d: Path) -> dict:
     """Box and core void ratio of each prepared sample (preparation.nc), where there is one."""
-    if _stored(d) is not None:
-        return _stored(d)["prepared"]
+    st = _stored(d)
+    if st is not None:
+        return st["prepared"]
     p = d / "preparation.nc"
     if not p.exists():
         return {}

@@ -329,11 +329,14 @@ class Engine:
         its largest radius at the end of the chunk plus the margin ``max(r_min, 4 (v_max +
         wall_speed) steps dt)`` (v_max: the fastest sphere now, bounded by sqrt(3) times its
         largest velocity component)."""
-        per = self.n_types // self.n_wall
-        grow = math.exp(max(self.growth_rate, 0.0) * steps * self.dt)
         v = np.abs(np.r_[self._global_vector("vhi", 3), self._global_vector("vlo", 3)]).max()
         margin = max(self.edges[0] * self.scale, 4.0 * (math.sqrt(3.0) * v + wall_speed) * steps * self.dt)
-        return self.edges[per::per] * self.scale * grow + margin
+        return self._largest_radii(steps) + margin
+
+    def _largest_radii(self, steps: int) -> np.ndarray:
+        """Largest radius of each wall group at the end of a chunk of ``steps`` steps [m]."""
+        per = self.n_types // self.n_wall
+        return self.edges[per::per] * self.scale * math.exp(max(self.growth_rate, 0.0) * steps * self.dt)
 
     def _global_vector(self, compute: str, n: int) -> np.ndarray:
         return np.array(self.lmp.numpy.extract_compute(compute, self.K.STYLE_GLOBAL, self.K.TYPE_VECTOR)[:n])
@@ -344,8 +347,7 @@ class Engine:
         [m]. Where the width reaches 0.45 of the box, the group is its whole wall group."""
         L = self.lmp
         w = self.shell_widths(steps, float(np.abs(vel).max()))
-        per = self.n_types // self.n_wall
-        r_hi = self.edges[per::per] * self.scale * math.exp(max(self.growth_rate, 0.0) * steps * self.dt)
+        r_hi = self._largest_radii(steps)
         self._shell_on = w < 0.45 * float(lengths.min())
         cmds = []
         for g in range(1, self.n_wall + 1):
