@@ -127,7 +127,7 @@ def main(ns, packing=None):
                                          stiffness_ratio=cfg.material.stiffness_ratio, friction=eng.friction,
                                          restitution=cfg.material.restitution)
             lines += [f"neighbor {0.2 * eng.radii().min():.6g} bin", "neigh_modify delay 0 every 1 check yes",
-                      "fix integrate all nve/sphere", f"fix cundall all damping/cundall {cfg.material.cundall_damping} {cfg.material.cundall_damping}"]
+                      "fix integrate all nve/sphere"]
             per = eng.n_types // eng.n_wall
             kw = eng.wall_stiffness()
             for g in range(eng.n_wall):
@@ -138,6 +138,8 @@ def main(ns, packing=None):
                 lines.append(wall_region_command(f, walls[f], f"D{name}"))
                 lines += [wall_fix_command(f"W{name}{g}", f"wg{g + 1}", kw[g], cfg.material.restitution, f"R{name}")
                           for g in range(eng.n_wall)]
+            # damping last: it sees the whole force, walls included (as ours)
+            lines.append(f"fix cundall all damping/cundall {cfg.material.cundall_damping} {cfg.material.cundall_damping}")
             lines += [f"timestep {eng.dt:.10g}", "thermo 0", "run 100", f"run {steps}"]
             (tmp / "in.bench").write_text("\n".join(lines) + "\n")
             ligg = liggghts_input(eng, cfg, tmp, walls, steps)

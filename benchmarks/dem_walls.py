@@ -60,6 +60,7 @@ def run(pk, cfg, variant: str) -> dict:
                 eng.lmp.command(wall_fix_command(fid, f"wg{g}", kw[g - 1], cfg.material.restitution, f"R{fid[1:4]}")
                                 + " contacts")
             eng.lmp.command("fix wfb all store/force")
+            eng._define_damping()
             eng._needs_setup = True
         eng.run(200)
         if variant == "recreated":

@@ -109,6 +109,46 @@ def test_love_weber_equals_wall_stress(ci_study):
         assert np.abs(sigma - sigma.T).max() < 0.05 * np.abs(np.diag(sigma)).max()
 
 
+def _wall_and_contact_stress(snap):
+    """(wall stress, Love-Weber stress over all contacts, walls included), diagonals [Pa]."""
+    from mesoscales.snapshots import contacts_of
+
+    c = contacts_of(snap)
+    pos = snap["position"].values
+    wp = snap["wall_position"].values.reshape(3, 2)
+    L = wp[:, 1] - wp[:, 0]
+    lever = np.where((c.j >= 0)[:, None], c.branch, c.point - pos[c.i])
+    sigma = np.diag(-np.einsum("ci,cj->ij", c.force, lever) / np.prod(L))
+    F = snap["wall_force"].values
+    area = np.array([L[1] * L[2], L[0] * L[2], L[0] * L[1]])
+    return 0.5 * (F[0::2] + F[1::2]) / area, sigma
+
+
+def test_wall_stress_is_the_contact_stress_under_shear(ci_study):
+    """While the walls move (every snapshot from 2 % strain), the deviatoric wall stress is the
+    contacts' (Love-Weber) one: no body force stands between the walls and the contacts. Cundall's
+    local damping (-g |f| sign(v) per component) is the only body force; it is small where it sees
+    each sphere's whole force, which is its unbalanced force. Where it saw the pair forces alone (as
+    when its fix came before the wall fixes), a sphere pressed on a moving wall was damped by g = 0.2
+    times its wall load against the wall's motion: q at the walls was twice the contacts' q. The
+    tolerances are what 300 spheres, never quite at rest, allow: within 3 % on average over the
+    test, within 8 % at each snapshot (measured: 1 % and 5 %)."""
+    from mesoscales.dem.study import open_snapshots
+    from mesoscales.snapshots import select
+
+    snaps = open_snapshots(ci_study[0])
+    for s in ("loose", "medium", "dense"):
+        q_wall, q_contacts = [], []
+        for eps in snaps["strain"].values[snaps["strain"].values >= 0.02]:
+            wall, sigma = _wall_and_contact_stress(select(snaps, sample=s, strain=float(eps)))
+            q_wall.append(wall[2] - 0.5 * (wall[0] + wall[1]))
+            q_contacts.append(sigma[2] - 0.5 * (sigma[0] + sigma[1]))
+        q_wall, q_contacts = np.array(q_wall), np.array(q_contacts)
+        assert len(q_wall) >= 5
+        assert q_contacts.mean() == pytest.approx(q_wall.mean(), rel=0.03)
+        assert np.all(np.abs(q_contacts / q_wall - 1) < 0.08)
+
+
 def test_snapshot_contacts_consistent(ci_study):
     """Extraction check: contact points lie between the centres, normal forces are repulsive
     (limit_damping), and the contact list has every snapshot's rows."""

@@ -144,7 +144,7 @@ def test_near_wall_groups_change_nothing(lammps_available, growth):
     shell, full = _cloud_engine(Engine, growth), _cloud_engine(AllSpheres, growth)
     try:
         for eng in (shell, full):
-            _compress(eng, 40, 50)
+            _compress(eng, 80, 50)
         assert shell.wall_shells and shell._shell_on.all()
         assert _group_count(shell, "ws2") < _group_count(shell, "wg2")
         assert np.array_equal(shell.per_atom("x"), full.per_atom("x"))
@@ -205,6 +205,7 @@ def test_store_force_readout_equals_the_wall_fixes_contacts(lammps_available):
             g = int(fid[4:])
             eng.lmp.command(wall_fix_command(fid, f"ws{g}", kw[g - 1], eng.mat.restitution, f"R{fid[1:4]}") + " contacts")
         eng.lmp.command("fix wfb all store/force")
+        eng._define_damping()  # last, as in the engine
         eng._needs_setup = True
         eng.run(1)
         ids, per_face = eng.wall_contacts_raw()

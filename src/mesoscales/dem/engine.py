@@ -221,8 +221,7 @@ class Engine:
         ])
         self.growth_rate = 0.0
         self._grow_fix = False  # fix adapt exists only while radii grow (it costs ~30 % at N = 1000)
-        if self.mat.cundall_damping > 0:
-            L.command(f"fix cundall all damping/cundall {self.mat.cundall_damping:g} {self.mat.cundall_damping:g}")
+        self._damping_fix = False
         self.n_wall = self.mat.wall_types
         per = self.n_types // self.n_wall
         for g in range(self.n_wall):  # (a restart file holds the groups; re-defining them adds nothing)
@@ -405,7 +404,24 @@ class Engine:
         L.command("fix wfb all store/force")
         self._wall_store = True
         self._wall_scale = self.scale
+        self._define_damping()
         self._needs_setup = True
+
+    def _define_damping(self) -> None:
+        """(Re-)define Cundall's local damping as the last force fix, so that it sees each sphere's
+        whole force, walls included (post_force runs the fixes in the order they were defined).
+        Each force component f is damped by -g |f| sign(v): on the force a sphere feels from the
+        pair forces alone, a sphere pressed on a moving wall would be damped by g times its wall
+        load (20 % at g = 0.2) against the wall's motion, which adds that much to the axial wall
+        stress and takes it off the lateral one (tests/test_engine.py); on the whole force it is
+        damped by g times its unbalanced force, as in Cundall's scheme and YADE's."""
+        if self.mat.cundall_damping <= 0:
+            return
+        if self._damping_fix:
+            self.lmp.command("unfix cundall")
+        g = self.mat.cundall_damping
+        self.lmp.command(f"fix cundall all damping/cundall {g:g} {g:g}")
+        self._damping_fix = True
 
     # ------------------------------------------------------------------ controls
     def set_friction(self, mu: float) -> None:
@@ -799,6 +815,7 @@ class PeriodicEngine(Engine):
         self._wall_fixes = []
         self._wall_k = np.zeros(self.n_wall)
         self._wall_scale = self.scale
+        self._define_damping()
 
     def _sync_box(self) -> None:
         lo, hi, *_ = self.lmp.extract_box()
