@@ -65,6 +65,21 @@ def test_dense_stronger_and_more_dilative_than_loose(macro):
     assert ev_d - ev_l > 0.2 * abs(ev_l)
 
 
+def test_volumetric_strain_is_the_volume_change(macro):
+    """volumetric_strain is (V - V0)/V0 of the box: with the solid volume constant during the test,
+    1 + eps_v = (1 + e) / (1 + e0) to round-off (the void ratio divides by the summed sphere volumes), and
+    it is the product, not the sum, of the three engineering strains (they differ by ~1e-2 at 20 %
+    axial strain; a sum would fail this by 100x the tolerance)."""
+    for s in macro["sample"].values:
+        m = macro.sel(sample=s).dropna("record")
+        e, ev = m["void_ratio"].values, m["volumetric_strain"].values
+        assert ev == pytest.approx((1 + e) / (1 + e[0]) - 1, abs=1e-9)
+        prod = (1 + m["strain_xx"]) * (1 + m["strain_yy"]) * (1 + m["strain_zz"]) - 1
+        assert ev == pytest.approx(prod.values, abs=1e-12)
+        total = (m["strain_xx"] + m["strain_yy"] + m["strain_zz"]).values
+        assert np.abs(total - ev)[-1] > 1e-3  # the end of the test: the sum is off
+
+
 def test_quasi_static(macro):
     assert np.nanmax(macro["inertial_number"].values) < 5e-3
     assert np.nanmedian(macro["kinetic_elastic_ratio"].values) < 0.05
@@ -187,6 +202,47 @@ def test_triaxial_of_an_external_packing(ci_study, tmp_path):
         assert m["axial_strain"].values.ravel()[-1] == pytest.approx(0.02, abs=1e-3)
     with xr.open_dataset(out / "snapshots_external.nc") as s:
         assert s.sizes["strain"] == 2
+
+
+def test_products_of_another_dem_model_are_not_reused(ci_study, tmp_path):
+    """The DEM products carry their DEM model (``dem_model``); a finished test of the same config
+    made by another model (the products of mesoscales 0.1.0 have none: model 1) is not taken as
+    done: the step stops with an error that names the file and the change, before any LAMMPS run."""
+    import shutil
+
+    from mesoscales.dem.engine import DEM_MODEL, DEMError
+    from mesoscales.dem.study import run_preparation, run_triaxial
+    from mesoscales.io import read_packing_text
+
+    out, cfg = ci_study
+    for f in ("preparation.nc", *(f"prepared_{n}.txt" for n in cfg.preparation.names), "macro_dense.nc",
+              "snapshots_dense.nc"):
+        shutil.copy(out / f, tmp_path / f)
+    with xr.open_dataset(tmp_path / "macro_dense.nc") as m:
+        assert m.attrs["dem_model"] == str(DEM_MODEL)
+        old = m.load()
+    del old.attrs["dem_model"]
+    old.to_netcdf(tmp_path / "macro_dense.nc")
+    assert run_preparation(cfg, tmp_path)  # the same model: skipped
+    with pytest.raises(DEMError, match=r"macro_dense.nc was made by DEM model 1 \(Cundall damping saw the pair"):
+        run_triaxial(read_packing_text(tmp_path / "prepared_dense.txt"), cfg, tmp_path, "dense")
+
+
+@pytest.mark.parametrize("attrs, reused", [({}, False), ({"boundary": "walls"}, False), ({"dem_model": "2"}, True),
+                                           ({"boundary": "periodic"}, True), ({"dem_model": "3"}, True)])
+def test_which_dem_models_are_reused(tmp_path, attrs, reused):
+    """Model 2 changed the walled trajectories only: a periodic product of model 1 stays valid (a
+    later model with no entry in DEM_MODEL_AFFECTS changed nothing either)."""
+    from mesoscales.dem.engine import DEMError
+    from mesoscales.dem.study import _check_model
+
+    p = tmp_path / "macro.nc"
+    xr.Dataset(attrs=attrs).to_netcdf(p)
+    if reused:
+        _check_model(p)
+    else:
+        with pytest.raises(DEMError, match="DEM model 1"):
+            _check_model(p)
 
 
 def test_cli_bad_input_one_line(tmp_path):

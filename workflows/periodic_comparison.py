@@ -4,6 +4,9 @@
     python workflows/periodic_comparison.py --walled DIR --periodic DIR [DIR ...] --out docs/periodic
                                             [--times times.json]
 
+``--periodic`` also takes an earlier ``comparison.json``: its stored periodic summaries are compared
+with a new walled study (as docs/periodic was after the DEM model 2 fix).
+
 Every directory is a finished study (``run_all.py``: DEM, analyses). For each sample present in
 the walled study and in a periodic one, the report compares the chained fraction, the chained
 autocorrelation lengths L'_i, the pore and constriction radius PDFs, D-bar(r) and q, at the start
@@ -93,6 +96,12 @@ def load_study(d: Path) -> dict:
     return out
 
 
+def _q_late(row: dict) -> float:
+    """Mean q over 10-20 % axial strain (the critical state) [Pa]."""
+    e, q = np.asarray(row["eps_q"]), np.asarray(row["q"])
+    return float(q[(e >= 0.1) & (e <= 0.2)].mean())
+
+
 def _rel(a: float, b: float) -> float:
     return float(a / b - 1) if np.isfinite(a) and np.isfinite(b) and b != 0 else float("nan")
 
@@ -131,7 +140,7 @@ def compare(walled: dict, periodic: list[dict]) -> dict:
                 "D_bar_rel_rms": dbar, "D_bar_max": p["D_bar_max"], "walled_D_bar_max": w["D_bar_max"],
                 "km_rel_rms": km, "km_rel_rms_end": km_end, "km_0": float(p["km"][0]), "walled_km_0": float(w["km"][0]),
                 "km_02": float(np.interp(0.2, r, p["km"])), "walled_km_02": float(np.interp(0.2, r, w["km"])),
-                "q_peak": p["q_peak"], "walled_q_peak": w["q_peak"],
+                "q_peak": p["q_peak"], "walled_q_peak": w["q_peak"], "q_cs": _q_late(p), "walled_q_cs": _q_late(w),
                 "err_chained_fraction_0": _rel(p["chained_fraction"][0], w["chained_fraction"][0]),
                 "err_L_prime_0": _rel(Lp0, Lw0), "err_L_prime_z_end": _rel(Lpz, Lwz),
                 "triaxial_s": p["triaxial_s"],
@@ -244,12 +253,17 @@ def report(walled: dict, periodic: list[dict], out: Path, times: dict) -> Path:
         lines.append(f"| {n} | {100 * worst('err_chained_fraction_0'):.0f} % | {100 * worst('err_L_prime_0'):.0f} % | "
                      f"{100 * worst('err_L_prime_z_end'):.0f} % | {100 * worst('km_rel_rms'):.0f} / {100 * worst('km_rel_rms_end'):.0f} % | "
                      f"{worst('pdf_l1_pore'):.3f} / {worst('pdf_l1_constriction'):.3f} |")
-    lines += ["", "The deviatoric stress differs by a factor of about 2 (q peak above) for a reason that is not the "
-              "sample size: in the walled samples Cundall local damping acts on the "
-              "particles' absolute velocities, which follow the walls' mean deformation, and inflates q (walled, "
-              "N = 2000: q = 77 / 180 / 333 kPa for damping 0 / 0.2 / 0.4, benchmarks/README.md); the periodic cell "
-              "imposes the mean deformation by remapping the positions, so the damping acts on fluctuations only "
-              "(N = 1000, medium: q = 75 / 87 / 92 kPa).", "",
+    qd = [r["q_peak"] / r["walled_q_peak"] - 1 for r in cmp["rows"]]
+    qc = [r["q_cs"] / r["walled_q_cs"] - 1 for r in cmp["rows"]]
+    lines += ["", f"q, periodic / walled - 1, over every row: {100 * min(qc):+.0f} to {100 * max(qc):+.0f} % in the mean "
+              f"over 10-20 % strain (the critical state), {100 * min(qd):+.0f} to {100 * max(qd):+.0f} % in the peak (the "
+              "raw maximum, which carries each sample's fluctuations). The two boundary models measure "
+              "the stress independently (pair virial of the cell; wall forces over the wall areas). Until DEM model 2 "
+              "(mesoscales 0.2.0) the walled q was about twice the periodic one, because Cundall damping, acting on "
+              "the pair forces alone, damped the spheres on a moving wall by 0.2 x their wall load (README, Damping; "
+              "the periodic cell has no walls and was not affected). What remains is not explained here; candidates: the "
+              "walled box's wall layers (its stress is the whole box's, its analyses the core's), the walled preset's "
+              "density scaling (4) against none in the periodic one.", "",
               "## Run times (this 2-core machine)", "",
               "Periodic studies: one process (the other core busy with another job for most of the time); the walled "
               "study: the DEM on 2 MPI ranks (serial about 1.86x longer). Analyses: summed over worker processes.", "",
@@ -260,8 +274,9 @@ def report(walled: dict, periodic: list[dict], out: Path, times: dict) -> Path:
         t = times.get(st["dir"], {})
         tot = float(t.get("total", float("nan")))
         prep = st["prep_s"] if np.isfinite(st["prep_s"]) else float(t.get("preparation", float("nan")))
+        ana = float(t.get("analyses", st["analysis_s"]))  # (the timings file of an MPI run lacks the networks)
         lines.append(f"| {st['boundary']} | {st['n']} | {prep / 60:.1f} | {np.nanmean(tri) / 60:.1f} | "
-                     f"{st['analysis_s'] / 60:.1f} | {tot / 60:.1f} |")
+                     f"{ana / 60:.1f} | {tot / 60:.1f} |")
     lines += ["", "![comparison](periodic_vs_walled.png)", ""]
     p = out / "report.md"
     from mesoscales.io import atomic_write_text
@@ -274,7 +289,8 @@ def report(walled: dict, periodic: list[dict], out: Path, times: dict) -> Path:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--walled", required=True, help="finished walled study")
-    ap.add_argument("--periodic", nargs="+", required=True, help="finished periodic studies")
+    ap.add_argument("--periodic", nargs="+", required=True,
+                    help="finished periodic studies, or an earlier comparison.json (its periodic summaries)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--times", help="JSON {directory: total wall seconds}")
     args = ap.parse_args(argv)
@@ -284,7 +300,13 @@ def main(argv=None) -> int:
     if walled["boundary"] != "walls":
         print(f"periodic_comparison: error: {args.walled} is a {walled['boundary']} study, not a walled one", file=sys.stderr)
         return 2
-    periodic = sorted((load_study(Path(d)) for d in args.periodic), key=lambda st: st["n"])
+    periodic = []
+    for d in args.periodic:
+        if d.endswith(".json"):  # the stored summaries of an earlier comparison (its comparison.json)
+            periodic += json.loads(Path(d).read_text())["periodic"]
+        else:
+            periodic.append(load_study(Path(d)))
+    periodic.sort(key=lambda st: st["n"])
     bad = [st["dir"] for st in periodic if st["boundary"] != "periodic"]
     if bad:
         print(f"periodic_comparison: error: not periodic studies: {', '.join(bad)}", file=sys.stderr)

@@ -3,7 +3,7 @@
 Analyses are plain functions on arrays with thin xarray wrappers; only :mod:`mesoscales.dem`
 imports LAMMPS.
 """
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 from .results import open_network, open_study  # noqa: E402  (also registers the ds.meso accessor)
 

@@ -35,6 +35,20 @@ _log = logging.getLogger(__name__)
 _BCAST_WIDTH = 8  # columns of the per-atom broadcast channel (a flag and 7 values)
 
 
+#: Version of the DEM model (what a trajectory depends on beyond the config), stored with every DEM
+#: product as ``dem_model``; a product of another model is not reused (``dem.study``).
+#: 1: mesoscales 0.1.0, Cundall damping before the wall fixes (it saw the pair forces only).
+#: 2: Cundall damping the last force fix (it sees the whole force, walls included).
+DEM_MODEL = 2
+DEM_MODEL_CHANGES = {
+    1: "Cundall damping saw the pair forces only, which inflated the walled stresses (README, Damping)",
+    2: "Cundall damping on each sphere's whole force, walls included",
+}
+#: The boundaries (``Config.boundary``) whose trajectories model k changed from model k - 1 (a
+#: periodic cell has no walls, so model 2 changed nothing there).
+DEM_MODEL_AFFECTS = {2: frozenset({"walls"})}
+
+
 class DEMError(RuntimeError):
     """The DEM failed (lost particles, servo instability, unreachable target)."""
 

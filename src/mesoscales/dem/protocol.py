@@ -22,7 +22,7 @@ from ..generate import cloud, core_void_ratio, radii_uniform, uniformity_coeffic
 from ..io import Packing
 from ..snapshots import Contacts, snapshot_dataset
 from .contact import normal_stiffness
-from .engine import DEMError, Engine, PeriodicEngine, WallState
+from .engine import DEM_MODEL, DEMError, Engine, PeriodicEngine, WallState
 
 log = logging.getLogger("mesoscales.dem")
 
@@ -456,6 +456,7 @@ def _identity(packing: Packing, cfg: Config, friction: float | None, edges: np.n
     for a in (packing.positions, packing.radii, packing.box):
         h.update(np.ascontiguousarray(a, float).tobytes())
     h.update(cfg.to_json().encode())
+    h.update(f"dem_model {DEM_MODEL}".encode())  # a checkpoint of another DEM model is not resumed
     h.update(repr((friction, None if edges is None else np.asarray(edges, float).tolist())).encode())
     return h.hexdigest()
 
@@ -588,7 +589,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                 vals = {
                     "axial_strain": eps_z, "time": eng.time - t0, "stress_xx": s[0], "stress_yy": s[1], "stress_zz": s[2],
                     "mean_stress": p, "deviatoric_stress": q, "strain_xx": eps[0], "strain_yy": eps[1], "strain_zz": eps[2],
-                    "volumetric_strain": float(eps.sum()), "void_ratio": m.void_ratio, "coordination_number": m.z,
+                    "volumetric_strain": float(np.prod(1 + eps) - 1), "void_ratio": m.void_ratio, "coordination_number": m.z,
                     "mechanical_coordination_number": m.zm, "axial_strain_rate": rate,
                     "inertial_number": rate * d_mean * math.sqrt(rho / max(p, 1e-300)),
                     "kinetic_elastic_ratio": m.ke_ratio, "unbalanced_force_ratio": m.unbalanced,

@@ -26,12 +26,13 @@ from ..io import Packing, provenance, read_packing_text, write_dataset, write_pa
 from ..snapshots import concat_strains
 from . import _lammps
 from .protocol import clear_checkpoint, prepare, triaxial
+from .engine import DEM_MODEL, DEM_MODEL_AFFECTS, DEM_MODEL_CHANGES, DEMError
 
 log = logging.getLogger("mesoscales.dem")
 
 
 def _attrs(cfg: Config, **extra) -> dict[str, str]:
-    return provenance(cfg, lammps_version=_lammps.version(), **extra)
+    return provenance(cfg, lammps_version=_lammps.version(), dem_model=str(DEM_MODEL), **extra)
 
 
 def _config_matches(path: Path, cfg: Config) -> bool:
@@ -43,9 +44,26 @@ def _config_matches(path: Path, cfg: Config) -> bool:
     try:
         with xr.open_dataset(path) as ds:
             old = json.loads(ds.attrs.get("config", "{}"))
-        return from_dict(old, name=str(old.pop("name", cfg.name))).to_json() == cfg.to_json()
+        same = from_dict(old, name=str(old.pop("name", cfg.name))).to_json() == cfg.to_json()
     except Exception:
         return False
+    if same:
+        _check_model(path)
+    return same
+
+
+def _check_model(path: Path) -> None:
+    """Refuse to reuse a DEM product of another DEM model (:data:`~.engine.DEM_MODEL`) where the
+    models differ for its boundary: its trajectories differ, and analyses made from it would be
+    mixed with new ones."""
+    with xr.open_dataset(path) as ds:
+        model = int(ds.attrs.get("dem_model", 1))
+        boundary = ds.attrs.get("boundary", "walls")
+    if any(boundary in DEM_MODEL_AFFECTS.get(k, ()) for k in range(min(model, DEM_MODEL) + 1, max(model, DEM_MODEL) + 1)):
+        raise DEMError(
+            f"{path} was made by DEM model {model} ({DEM_MODEL_CHANGES.get(model, 'unknown')}); this package runs "
+            f"model {DEM_MODEL} ({DEM_MODEL_CHANGES[DEM_MODEL]}): write to a new output directory, or recompute "
+            f"(--force; the analyses of the old results must then be deleted too)")
 
 
 def run_preparation(cfg: Config, out: str | Path, *, progress: Callable[[str], None] | None = None,
