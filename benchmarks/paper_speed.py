@@ -203,6 +203,7 @@ def main() -> None:
     ap.add_argument("--label-reference", default="reference")
     ap.add_argument("--run", action="append", default=[], metavar="LABEL=DIR", help="a run to compare (repeatable)")
     ap.add_argument("--note", action="append", default=[], metavar="LABEL::TEXT", help="how a run was made (repeatable)")
+    ap.add_argument("--reading", default="", help="what the numbers say (stored with them; benchmarks/README.md shows it)")
     args = ap.parse_args()
     notes = dict(n.split("::", 1) for n in args.note)
     ref_dir = Path(args.reference)
@@ -215,7 +216,7 @@ def main() -> None:
                                                    "lateral_stress_error_rms": {s: v["lateral_stress_error_rms"] for s, v in ref.items()}},
            "error_measure": "max and rms over the whole curve of |q - q_ref| / max q_ref after a moving average of "
                             + " / ".join(f"{100 * w:g} %" for w in WINDOWS) + " strain",
-           "runs": []}
+           "runs": [], "reading": args.reading}
     runs = []
     for spec in args.run:
         label, d = spec.rsplit("=", 1)
