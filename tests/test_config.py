@@ -62,6 +62,7 @@ def test_results_of_an_older_config_still_match(tmp_path):
 
     import xarray as xr
 
+    from mesoscales.dem.engine import DEM_MODEL
     from mesoscales.dem.study import _config_matches
 
     cfg = load("ci")
@@ -69,8 +70,8 @@ def test_results_of_an_older_config_still_match(tmp_path):
     del old["triaxial"]["mass_scaling"]
     del old["boundary"]
     p = tmp_path / "macro.nc"
-    xr.Dataset(attrs={"config": json.dumps(old)}).to_netcdf(p)
+    xr.Dataset(attrs={"config": json.dumps(old), "dem_model": str(DEM_MODEL)}).to_netcdf(p)
     assert _config_matches(p, cfg)
     old["triaxial"]["strain_rate"] = 1.0
-    xr.Dataset(attrs={"config": json.dumps(old)}).to_netcdf(p)
+    xr.Dataset(attrs={"config": json.dumps(old), "dem_model": str(DEM_MODEL)}).to_netcdf(p)
     assert not _config_matches(p, cfg)
