@@ -244,7 +244,7 @@ def main() -> None:
         with xr.open_dataset(ref_dir / "preparation.nc") as prep:
             order = [str(x) for x in prep["sample"].values]
     samples = sorted(ref, key=lambda s: order.index(s) if s in order else len(order))
-    fig, axes = plotting.plt.subplots(1, len(samples), figsize=(4.2 * len(samples), 3.8), squeeze=False)
+    fig, axes = plotting.plt.subplots(1, len(samples), figsize=(max(4.2 * len(samples), 7.5), 3.8), squeeze=False)
     k = int(round(WINDOWS[0] / 0.001))
     for ax, s in zip(axes[0], samples):
         q = ref[s]["q"]
