@@ -230,16 +230,19 @@ def test_products_of_another_dem_model_are_not_reused(ci_study, tmp_path):
 
 @pytest.mark.parametrize("attrs, reused", [({}, False), ({"boundary": "walls"}, False), ({"dem_model": "2"}, True),
                                            ({"boundary": "periodic"}, True), ({"dem_model": "3"}, True)])
-def test_which_dem_models_are_reused(tmp_path, attrs, reused):
-    """Model 2 changed the walled trajectories only: a periodic product of model 1 stays valid (a
-    later model with no entry in DEM_MODEL_AFFECTS changed nothing either)."""
+def test_which_dem_models_are_reused(tmp_path, caplog, attrs, reused):
+    """Model 2 changed the walled trajectories only: a periodic product of model 1 stays valid,
+    with a warning about its volumetric strain (a later model with no entry in DEM_MODEL_AFFECTS
+    changed nothing either)."""
     from mesoscales.dem.engine import DEMError
     from mesoscales.dem.study import _check_model
 
     p = tmp_path / "macro.nc"
     xr.Dataset(attrs=attrs).to_netcdf(p)
     if reused:
-        _check_model(p)
+        with caplog.at_level("WARNING", logger="mesoscales.dem"):
+            _check_model(p)
+        assert ("volumetric_strain is the sum" in caplog.text) == ("dem_model" not in attrs)
     else:
         with pytest.raises(DEMError, match="DEM model 1"):
             _check_model(p)

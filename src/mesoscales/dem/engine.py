@@ -38,7 +38,8 @@ _BCAST_WIDTH = 8  # columns of the per-atom broadcast channel (a flag and 7 valu
 #: Version of the DEM model (what a trajectory depends on beyond the config), stored with every DEM
 #: product as ``dem_model``; a product of another model is not reused (``dem.study``).
 #: 1: mesoscales 0.1.0, Cundall damping before the wall fixes (it saw the pair forces only).
-#: 2: Cundall damping the last force fix (it sees the whole force, walls included).
+#: 2: Cundall damping the last force fix (it sees the whole force, walls included); with it (0.2.0)
+#: ``volumetric_strain`` became the box's (V - V0)/V0 (it was the sum of the engineering strains).
 DEM_MODEL = 2
 DEM_MODEL_CHANGES = {
     1: "Cundall damping saw the pair forces only, which inflated the walled stresses (README, Damping)",
@@ -427,7 +428,7 @@ class Engine:
         Each force component f is damped by -g |f| sign(v): on the force a sphere feels from the
         pair forces alone, a sphere pressed on a moving wall would be damped by g times its wall
         load (20 % at g = 0.2) against the wall's motion, which adds that much to the axial wall
-        stress and takes it off the lateral one (tests/test_engine.py); on the whole force it is
+        stress and takes it off the lateral one (tests/test_dem_study.py); on the whole force it is
         damped by g times its unbalanced force, as in Cundall's scheme and YADE's."""
         if self.mat.cundall_damping <= 0:
             return

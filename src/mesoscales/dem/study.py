@@ -64,6 +64,10 @@ def _check_model(path: Path) -> None:
             f"{path} was made by DEM model {model} ({DEM_MODEL_CHANGES.get(model, 'unknown')}); this package runs "
             f"model {DEM_MODEL} ({DEM_MODEL_CHANGES[DEM_MODEL]}): write to a new output directory, or recompute "
             f"(--force; the analyses of the old results must then be deleted too)")
+    if model < 2:
+        log.warning("%s (DEM model %d) is reused: its trajectories are this model's, but its volumetric_strain is the "
+                    "sum of the engineering strains, not (V - V0)/V0 = (1 + strain_xx)(1 + strain_yy)(1 + strain_zz) - 1",
+                    path, model)
 
 
 def run_preparation(cfg: Config, out: str | Path, *, progress: Callable[[str], None] | None = None,
