@@ -145,7 +145,7 @@ def test_wall_stress_is_the_contact_stress_under_shear(ci_study):
     local damping (-g |f| sign(v) per component) is the only body force; it is small where it sees
     each sphere's whole force, which is its unbalanced force. Where it saw the pair forces alone (as
     when its fix came before the wall fixes), a sphere pressed on a moving wall was damped by g = 0.2
-    times its wall load against the wall's motion: q at the walls was twice the contacts' q. The
+    times its wall load against the wall's motion: q at the walls was 1.4x the contacts' q. The
     tolerances are what 300 spheres, never quite at rest, allow: within 3 % on average over the
     test, within 8 % at each snapshot (measured: 1 % and 5 %)."""
     from mesoscales.dem.study import open_snapshots

@@ -11,8 +11,9 @@ Every directory is a finished study (``run_all.py``: DEM, analyses). For each sa
 the walled study and in a periodic one, the report compares the chained fraction, the chained
 autocorrelation lengths L'_i, the pore and constriction radius PDFs, D-bar(r) and q, at the start
 and at the end of the test, and gives the run times (DEM wall times from the products; total
-and preparation wall times from ``--times``, a JSON ``{directory: {"total": s, "preparation": s}}``,
-where given: products written before the preparation recorded its wall time lack it). Writes
+and preparation wall times from ``--times``, a JSON ``{directory: {"total": s, "preparation": s,
+"analyses": s}}``, where given: products written before the preparation recorded its wall time
+lack it, and the analysis timings of an MPI run lack the networks). Writes
 ``report.md``, ``comparison.json`` and ``periodic_vs_walled.png`` to ``--out``.
 """
 from __future__ import annotations
