@@ -83,7 +83,7 @@ if (res / "paper_speed.json").exists():
             lines += [f"Under DEM model 1 (`results/model1/`: its damping inflated the walled q about 2x) the same "
                       f"comparison against an unscaled reference of all three samples ({o['reference']['stages_s']['total'] / 60:.0f} min) "
                       f"gave max errors of " + " / ".join(f"{k} {100 * v['max_error_1pct']:.1f} %" for k, v in fast[0]["samples"].items())
-                      + f" for the paper preset, and {100 * f['max_error_1pct']:.1f} % for a rerun of the reference "
+                      + f" for the paper preset of then (2.5 /s), and {100 * f['max_error_1pct']:.1f} % for a rerun of the reference "
                       f"itself on one core (medium): the same picture.", ""]
 for name, title in (("dem.json", "DEM throughput (`dem_bench.py`)"),
                     ("dem_packed.json", "DEM throughput on a dense packing (`dem_bench.py --packing`)")):
