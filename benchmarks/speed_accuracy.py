@@ -2,6 +2,7 @@
 """Speed-accuracy charts: for each method with a cost knob, the error against run time on the same data.
 
     python benchmarks/speed_accuracy.py dem [--n 300]          # DEM knobs on one prepared sample
+                                                               # (results/ holds --n 2000: ~15 min)
     python benchmarks/speed_accuracy.py analysis RESULTS_DIR   # analysis knobs on one snapshot
     python benchmarks/speed_accuracy.py size DIR [DIR ...]     # particle count (summaries of studies)
 
@@ -99,7 +100,6 @@ def dem(n: int):
     plot_dem(res)
 
 
-
 def plot_dem(res: dict) -> None:
     """The DEM knobs chart from a ``speed_accuracy_dem.json`` result (``dem --replot`` redraws it)."""
     from matplotlib.ticker import FixedLocator, NullFormatter, ScalarFormatter
@@ -132,6 +132,7 @@ def plot_dem(res: dict) -> None:
     fig.suptitle(f"DEM knobs: N = {n}, dense, {100 * res['strain']:g} % strain; preset rate {res['preset_rate']:g} /s")
     fig.tight_layout(rect=(0, 0.17, 1, 1))
     fig.savefig(OUT / "speed_accuracy_dem.png", dpi=100)
+
 
 def analysis(results: str, sample: str = "dense", strain: float = 0.0):
     from mesoscales import plotting
