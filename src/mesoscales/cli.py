@@ -48,7 +48,10 @@ def cmd_triaxial(args):
     name = args.name or Path(args.packing).stem.replace("prepared_", "")
     snap, macro = run_triaxial(packing, cfg, args.out, name, force=args.force,
                                progress=lambda e: print(f"{name}: |eps_zz| = {e:.4f}", flush=True))
-    print(f"wrote {snap} and {macro}")
+    from .dem._lammps import is_root
+
+    if is_root():  # under mpiexec
+        print(f"wrote {snap} and {macro}")
 
 
 def cmd_dem(args):

@@ -146,6 +146,8 @@ def run_triaxial(packing: Packing, cfg: Config, out: str | Path, name: str, *,
     rdir.mkdir(parents=True, exist_ok=True)
     if force:
         clear_checkpoint(str(rdir))
+    if not _lammps.is_root():  # under mpiexec one rank reports the progress, not every rank
+        progress = None
     # a test of the same packing and config killed mid-way resumes from its last checkpoint
     res = triaxial(packing, cfg, progress=progress, restart_dir=str(rdir))
     if _lammps.is_root():  # under MPI rank 0 writes the products (and then clears the checkpoint)
