@@ -15,6 +15,14 @@ error of the servo; every pair of runs is compared the same way. Where a directo
 analyses) is read from it; where both hold analyses (``summary.json``, ``paths.nc``), their key
 microstructure numbers are set side by side.
 
+``--ensemble LABEL=DIR1,DIR2,...`` names realizations of one setting (the same knobs, packings
+differing by round-off or a 1e-9 jitter: ``realizations.py``). They give the noise of one sample:
+every pair's error as above, each member against the mean of the others (leave-one-out), and the
+mean q over three strain windows (1-4 %, 4-10 %, 10-20 %) with its spread. The reference is then
+set against them the same way: its error to the ensemble mean beside the members' leave-one-out
+errors, its window means as z-scores, and the fraction of its curve inside the members' envelope
+(for one more realization of the same setting that fraction is (K - 1) / (K + 1) on average).
+
 Writes benchmarks/results/paper_speed.json and paper_speed.png, and each run's curves to
 results/paper_curves/<label>.json: a later comparison may name that file instead of a results
 directory (``--reference results/paper_curves/unscaled_s_1.json``; no microstructure numbers then).
@@ -33,6 +41,7 @@ import xarray as xr
 OUT = Path(__file__).parent / "results"
 GRID = np.round(np.arange(0, 0.2 + 1e-9, 0.001), 6)
 WINDOWS = (0.01, 0.02)  # moving-average widths [strain]
+MEAN_WINDOWS = ((0.01, 0.04), (0.04, 0.10), (0.10, 0.20))  # strain windows of the mean q
 
 
 def _smooth(x: np.ndarray, w: int) -> np.ndarray:
@@ -147,13 +156,59 @@ def compare(ref: dict, run: dict) -> dict:
                "q_mean_kpa": float(qb[GRID[:n] >= 0.02].mean() / 1e3),
                "lateral_stress_error_rms": run[s]["lateral_stress_error_rms"],
                "dem_wall_time_s": run[s]["dem_wall_time_s"], "dem_steps": run[s]["dem_steps"]}
+        row["window_mean_q_kpa"], row["window_mean_q_kpa_ref"] = _window_means(qb), _window_means(qa)
         for w in WINDOWS:
-            k = int(round(w / 0.001))
-            sa, sb = _smooth(qa, k), _smooth(qb, k)
-            row[f"max_error_{100 * w:g}pct"] = float(np.abs(sb - sa).max() / sa.max())
-            row[f"rms_error_{100 * w:g}pct"] = float(np.sqrt(np.mean((sb - sa) ** 2)) / sa.max())
+            row[f"max_error_{100 * w:g}pct"], row[f"rms_error_{100 * w:g}pct"] = _err(qa, qb, int(round(w / 0.001)))
         rows[s] = row
     return rows
+
+
+def _window_means(q: np.ndarray) -> list[float]:
+    """Mean q [kPa] over each of MEAN_WINDOWS that the curve covers (NaN where it does not)."""
+    g = GRID[:q.size]
+    return [float(q[(g >= a - 1e-9) & (g <= b + 1e-9)].mean() / 1e3) if g[-1] >= b - 1e-9 else float("nan")
+            for a, b in MEAN_WINDOWS]
+
+
+def _err(qa: np.ndarray, qb: np.ndarray, k: int) -> tuple[float, float]:
+    """Max and rms of |smooth(qb) - smooth(qa)| / max smooth(qa)."""
+    sa, sb = _smooth(qa, k), _smooth(qb, k)
+    return float(np.abs(sb - sa).max() / sa.max()), float(np.sqrt(np.mean((sb - sa) ** 2)) / sa.max())
+
+
+def ensemble(ref: dict, members: list[dict]) -> dict:
+    """Per sample every member has: the noise of one realization and where the reference lies in it."""
+    out = {}
+    k = int(round(WINDOWS[0] / 0.001))
+    for s in sorted(set.intersection(*(set(m) for m in members))):
+        n = min(m[s]["q"].size for m in members)
+        qs = np.array([m[s]["q"][:n] for m in members])
+        K = len(qs)
+        sm = np.array([_smooth(q, k) for q in qs])
+        pair = [_err(qs[a], qs[b], k) for a in range(K) for b in range(a + 1, K)]
+        loo = [_err(np.mean(np.delete(qs, a, axis=0), axis=0), qs[a], k) for a in range(K)]
+        wm = np.array([_window_means(q) for q in qs])
+        row = {"members": K, "strain_compared": float(GRID[n - 1]),
+               "pairwise_max_error_1pct": [p[0] for p in pair], "pairwise_rms_error_1pct": [p[1] for p in pair],
+               "leave_one_out_max_error_1pct": [x[0] for x in loo], "leave_one_out_rms_error_1pct": [x[1] for x in loo],
+               "window_mean_q_kpa": wm.tolist(), "window_mean_q_kpa_mean": wm.mean(axis=0).tolist(),
+               "window_mean_q_kpa_std": wm.std(axis=0, ddof=1).tolist() if K > 1 else None,
+               "dem_wall_time_s": [m[s]["dem_wall_time_s"] for m in members]}
+        if s in ref:
+            m = min(n, ref[s]["q"].size)
+            qr = ref[s]["q"][:m]
+            mx, rms = _err(qr, qs[:, :m].mean(axis=0), k)
+            sr = _smooth(qr, k)
+            inside = (sr >= sm[:, :m].min(axis=0)) & (sr <= sm[:, :m].max(axis=0))
+            wr = np.array(_window_means(qr))
+            row["reference"] = {
+                "max_error_1pct_to_mean": mx, "rms_error_1pct_to_mean": rms,
+                "fraction_inside_envelope": float(inside[GRID[:m] >= 0.01].mean()),
+                "fraction_expected": (K - 1) / (K + 1),
+                "window_mean_q_kpa": wr.tolist(),
+                "window_z": ((wr - wm.mean(axis=0)) / wm.std(axis=0, ddof=1)).tolist() if K > 1 else None}
+        out[s] = row
+    return out
 
 
 KM = "restricted_mean_travel_distance_normalized"
@@ -202,6 +257,8 @@ def main() -> None:
     ap.add_argument("--reference", required=True, help="the slower reference study (or triaxial output) directory")
     ap.add_argument("--label-reference", default="reference")
     ap.add_argument("--run", action="append", default=[], metavar="LABEL=DIR", help="a run to compare (repeatable)")
+    ap.add_argument("--ensemble", action="append", default=[], metavar="LABEL=DIR1,DIR2,...",
+                    help="realizations of one setting (repeatable)")
     ap.add_argument("--note", action="append", default=[], metavar="LABEL::TEXT", help="how a run was made (repeatable)")
     ap.add_argument("--reading", default="", help="what the numbers say (stored with them; benchmarks/README.md shows it)")
     args = ap.parse_args()
@@ -231,7 +288,23 @@ def main() -> None:
     everyone = [(args.label_reference, ref)] + runs
     res["pairwise"] = [{"a": la, "b": lb, "samples": compare(ca, cb)}
                        for k, (la, ca) in enumerate(everyone) for lb, cb in everyone[k + 1:]]
+    ens = []
+    for spec in args.ensemble:
+        label, dirs = spec.rsplit("=", 1)
+        ds_ = [Path(x) for x in dirs.split(",") if x]
+        if len(ds_) < 2:
+            ap.error(f"--ensemble {label}: needs at least 2 realizations, got {len(ds_)}")
+        members = [curves(x) for x in ds_]
+        ens.append((label, ds_, members))
+        res.setdefault("ensembles", []).append({
+            "label": label, "dirs": [str(x) for x in ds_], "note": notes.get(label, ""),
+            "knobs": [_knobs(next(iter(m.values()))["config"]) for m in members],
+            "samples": ensemble(ref, members)})
     OUT.mkdir(exist_ok=True)
+    for label, ds_, members in ens:
+        for j, (x, m) in enumerate(zip(ds_, members)):
+            if _stored(x) is None:
+                store(f"{label} {j}", x, m)
     for label, d, c in [(args.label_reference, ref_dir, ref)] + [(la, Path(sp.rsplit("=", 1)[1]), c)
                                                                   for sp, (la, c) in zip(args.run, runs)]:
         if _stored(d) is None:
@@ -249,6 +322,15 @@ def main() -> None:
     for ax, s in zip(axes[0], samples):
         q = ref[s]["q"]
         ax.plot(GRID[:q.size] * 100, _smooth(q, k) / 1e3, "k", lw=2, label=args.label_reference)
+        for j, (label, _, members) in enumerate(ens):
+            have = [m[s]["q"] for m in members if s in m]
+            if len(have) > 1:
+                n = min(q.size for q in have)
+                sm = np.array([_smooth(q[:n], k) for q in have]) / 1e3
+                ax.fill_between(GRID[:n] * 100, sm.min(axis=0), sm.max(axis=0), color=f"C{len(runs) + j}", alpha=0.25,
+                                lw=0, label=f"{label}: envelope of {len(have)}")
+                ax.plot(GRID[:n] * 100, sm.mean(axis=0), color=f"C{len(runs) + j}", lw=1, ls="--",
+                        label=f"{label}: mean")
         for j, (label, c) in enumerate(runs):
             if s in c:
                 ax.plot(GRID[:c[s]["q"].size] * 100, _smooth(c[s]["q"], k) / 1e3, color=f"C{j}", lw=1, label=label)
@@ -262,11 +344,15 @@ def main() -> None:
             if lab not in labels:
                 handles.append(h)
                 labels.append(lab)
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
-    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    rows = -(-len(labels) // 3)
+    fig.set_size_inches(fig.get_size_inches()[0], 3.6 + 0.22 * rows)
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 3), fontsize=8)
+    fig.tight_layout(rect=(0, 0.22 * rows / (3.6 + 0.22 * rows) + 0.02, 1, 1))
     fig.savefig(OUT / "paper_speed.png", dpi=110)
     print(json.dumps({r["label"]: {s: {k2: round(v, 4) if isinstance(v, float) else v for k2, v in row.items()}
                                    for s, row in r["samples"].items()} for r in res["runs"]}, indent=1))
+    for e in res.get("ensembles", []):
+        print(e["label"], json.dumps(e["samples"], indent=1))
 
 
 if __name__ == "__main__":
