@@ -77,7 +77,8 @@ if (res / "paper_speed.json").exists():
         lines += ["", f"The reference ({ref['label']}) set against each setting's realizations: its error to their mean "
                   "(beside the members' leave-one-out errors above), the fraction of its curve from 1 % on inside their "
                   "envelope (for one more realization of the same setting: (K - 1) / (K + 1) on average) and its window "
-                  "means as z-scores in their spread.", "",
+                  "means with the z-score of reference - mean (its own noise taken as that of one realization: "
+                  "sd sqrt(1 + 1/K)).", "",
                   "| setting | sample | reference to the mean: max / rms q error | inside the envelope (expected) | "
                   "reference mean q 1-4 / 4-10 / 10-20 % [kPa] (z) |", "|---|---|---|---|---|"]
         for e in ens:

@@ -20,7 +20,8 @@ differing by round-off or a 1e-9 jitter: ``realizations.py``). They give the noi
 every pair's error as above, each member against the mean of the others (leave-one-out), and the
 mean q over three strain windows (1-4 %, 4-10 %, 10-20 %) with its spread. The reference is then
 set against them the same way: its error to the ensemble mean beside the members' leave-one-out
-errors, its window means as z-scores, and the fraction of its curve inside the members' envelope
+errors, its window means as z-scores (of reference - mean, with the reference's own noise taken
+as that of one realization: sd sqrt(1 + 1/K)), and the fraction of its curve inside the members' envelope
 (for one more realization of the same setting that fraction is (K - 1) / (K + 1) on average).
 
 Writes benchmarks/results/paper_speed.json and paper_speed.png, and each run's curves to
@@ -203,10 +204,15 @@ def ensemble(ref: dict, members: list[dict]) -> dict:
             wr = np.array(_window_means(qr))
             row["reference"] = {
                 "max_error_1pct_to_mean": mx, "rms_error_1pct_to_mean": rms,
+                "members_max_error_1pct": [_err(qr, q[:m], k)[0] for q in qs],
+                "members_rms_error_1pct": [_err(qr, q[:m], k)[1] for q in qs],
                 "fraction_inside_envelope": float(inside[GRID[:m] >= 0.01].mean()),
                 "fraction_expected": (K - 1) / (K + 1),
                 "window_mean_q_kpa": wr.tolist(),
-                "window_z": ((wr - wm.mean(axis=0)) / wm.std(axis=0, ddof=1)).tolist() if K > 1 else None}
+                # z of the difference reference - mean of K, taking the reference's own noise to be
+                # that of one realization: var = sd^2 (1 + 1/K)
+                "window_z": ((wr - wm.mean(axis=0)) / (wm.std(axis=0, ddof=1) * np.sqrt(1 + 1 / K))).tolist()
+                if K > 1 else None}
         out[s] = row
     return out
 
@@ -250,6 +256,49 @@ def _knobs(c: dict) -> dict:
     return {"strain_rate": t.get("strain_rate"), "triaxial.mass_scaling": t.get("mass_scaling", 1.0),
             "preparation.mass_scaling": p.get("mass_scaling", 1.0), "chunk_steps": t.get("chunk_steps"),
             "cundall_damping": c.get("material", {}).get("cundall_damping")}
+
+
+def tradeoff(ax, res: dict, samples: list[str]):
+    """Error against the reference vs DEM wall time of every run and realization, over the noise
+    of one sample (the range of the pairwise max errors within each ensemble) and the 2 % bar."""
+    for j, e in enumerate(res.get("ensembles", [])):
+        for s in samples:
+            v = e["samples"].get(s)
+            if not v:
+                continue
+            c = f"C{len(res['runs']) + j}"
+            pm = v["pairwise_max_error_1pct"]
+            ax.axhspan(100 * min(pm), 100 * max(pm), color=c, alpha=0.15, lw=0,
+                       label=f"{e['label']}: max error between its realizations")
+            if v.get("reference"):
+                t = np.array(v["dem_wall_time_s"]) / 60
+                ax.plot(t, 100 * np.array(v["reference"]["members_max_error_1pct"]), "o", color=c, mfc="none")
+                ax.plot(t, 100 * np.array(v["reference"]["members_rms_error_1pct"]), "x", color=c)
+    for j, r in enumerate(res["runs"]):
+        for s in samples:
+            v = r["samples"].get(s)
+            if v:
+                ax.plot(v["dem_wall_time_s"] / 60, 100 * v["max_error_1pct"], "o", color=f"C{j}")
+                ax.plot(v["dem_wall_time_s"] / 60, 100 * v["rms_error_1pct"], "x", color=f"C{j}")
+    for s in samples:
+        t = res["reference"]["dem_wall_time_s"].get(s)
+        if t and np.isfinite(t):
+            ax.axvline(t / 60, color="k", lw=1.5, label=f"the reference's DEM time ({s})")
+    ax.axhline(2.0, color="k", ls="--", lw=1, label="the 2 % bar of issue 8")
+    ax.plot([], [], "o", color="0.4", label="max error (filled: runs, open: realizations)")
+    ax.plot([], [], "x", color="0.4", label="rms error")
+    ax.set_xscale("log")
+    lims = ax.get_xlim()
+    ax.set_xticks([2, 5, 10, 20, 50, 100, 200])
+    ax.set_xlim(lims[0] * 0.9, lims[1] * 1.1)
+    ax.xaxis.set_major_formatter(plotting.plt.matplotlib.ticker.ScalarFormatter())
+    ax.xaxis.set_minor_formatter(plotting.plt.matplotlib.ticker.NullFormatter())
+    ax.set_xlabel("DEM wall time of the triaxial [min]")
+    ax.set_ylabel("q error against the reference [%]")
+    ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=6, loc="upper right")
+    return ax
 
 
 def main() -> None:
@@ -317,9 +366,12 @@ def main() -> None:
         with xr.open_dataset(ref_dir / "preparation.nc") as prep:
             order = [str(x) for x in prep["sample"].values]
     samples = sorted(ref, key=lambda s: order.index(s) if s in order else len(order))
-    fig, axes = plotting.plt.subplots(1, len(samples), figsize=(max(4.2 * len(samples), 7.5), 3.8), squeeze=False)
+    w = max(4.2 * len(samples), 7.5)
+    fig, axes = plotting.plt.subplots(1, len(samples) + 1, figsize=(w + 5, 3.8), squeeze=False,
+                                      gridspec_kw={"width_ratios": [w / len(samples)] * len(samples) + [5]})
+    tradeoff(axes[0][-1], res, samples)
     k = int(round(WINDOWS[0] / 0.001))
-    for ax, s in zip(axes[0], samples):
+    for ax, s in zip(axes[0][:-1], samples):
         q = ref[s]["q"]
         ax.plot(GRID[:q.size] * 100, _smooth(q, k) / 1e3, "k", lw=2, label=args.label_reference)
         for j, (label, _, members) in enumerate(ens):
@@ -339,7 +391,7 @@ def main() -> None:
         ax.set_ylabel(f"q [kPa] ({100 * WINDOWS[0]:g} % moving average)")
         ax.grid(alpha=0.3)
     handles, labels = axes[0][0].get_legend_handles_labels()
-    for ax in axes[0][1:]:  # every run, also those that have only some of the samples
+    for ax in axes[0][1:-1]:  # every run, also those that have only some of the samples
         for h, lab in zip(*ax.get_legend_handles_labels()):
             if lab not in labels:
                 handles.append(h)

@@ -381,3 +381,59 @@ def test_adaptive_rate_in_a_triaxial_test(ci_study):
     # a record's rate is the one in force since the previous record: strain over time increments
     de = np.diff(r["axial_strain"]) / np.diff(r["time"])
     assert de == pytest.approx(rate[1:], rel=1e-6)
+
+
+def test_rate_schedule_law_and_errors():
+    """rate_control = "schedule": strain_rate x the factor of the last pair reached; its bounds,
+    the shear time (sum of segment / rate: 0.04/0.5 + 0.06/1 + 0.1/2 = 0.19 s at 1 /s to 20 %),
+    the cost estimate from it, and a clear error for every malformed schedule."""
+    from mesoscales.config import ConfigError, TriaxialConfig, load
+    from mesoscales.dem.protocol import adapt_rate
+    from mesoscales.dem.study import estimate_cost
+
+    sch = ((0.0, 0.5), (0.04, 1.0), (0.10, 2.0))
+    tc = TriaxialConfig(strain=0.2, strain_rate=1.0, rate_control="schedule", rate_schedule=sch)
+    tc.validate()
+    assert tc.rate_bounds == (0.5, 2.0)
+    assert [tc.scheduled_rate(e) for e in (0.0, 0.039, 0.04, 0.0999999999999, 0.15)] == [0.5, 0.5, 1.0, 2.0, 2.0]
+    assert adapt_rate(0.5, float("nan"), tc, eps=0.05) == 1.0  # the schedule, whatever K
+    assert tc.shear_time() == pytest.approx(0.19)
+    assert TriaxialConfig(strain=0.2, strain_rate=2.0).shear_time() == pytest.approx(0.1)
+    over = {"triaxial.rate_control": "schedule", "triaxial.rate_schedule": [[0.0, 0.5], [0.04, 1.0], [0.1, 2.0]]}
+    cfg = load("paper", overrides=over)  # nested TOML lists become tuples; the config round-trips
+    assert cfg.triaxial.rate_schedule == sch
+    base = load("paper")
+    assert estimate_cost(cfg)["triaxial_steps"] == pytest.approx(
+        estimate_cost(base)["triaxial_steps"] * 0.19 / (0.2 / 1.0))  # same strain_rate: 0.19 s against 0.2 s
+    bad = [({"triaxial.rate_schedule": [[0.0, 0.5]]}, "rate_control"),  # a schedule that would be ignored
+           ({"triaxial.rate_control": "schedule"}, "needs triaxial.rate_schedule"),
+           ({**over, "triaxial.rate_schedule": [[0.01, 0.5]]}, "must start at 0"),
+           ({**over, "triaxial.rate_schedule": [[0.0, 0.5], [0.0, 1.0]]}, r"rate_schedule\[1\] from_strain"),
+           ({**over, "triaxial.rate_schedule": [[0.0, 0.5], [0.3, 1.0]]}, r"rate_schedule\[1\] from_strain"),
+           ({**over, "triaxial.rate_schedule": [[0.0, 0.0]]}, r"rate_schedule\[0\] factor"),
+           ({**over, "triaxial.rate_schedule": [[0.0, 0.5, 1.0]]}, r"rate_schedule\[0\] = "),
+           ({**over, "triaxial.rate_schedule": [0.5]}, r"rate_schedule\[0\] = ")]
+    for o, msg in bad:
+        with pytest.raises(ConfigError, match=msg):
+            load("paper", overrides=o)
+
+
+def test_rate_schedule_in_a_triaxial_test(ci_study):
+    """A scheduled rate in a real test: every record's rate is the schedule's at the previous
+    record's strain (the switch is made at the log points), both rates occur, and the strain over
+    time between records follows them."""
+    from mesoscales.config import load
+    from mesoscales.dem.protocol import triaxial
+    from mesoscales.io import read_packing_text
+
+    pk = read_packing_text(ci_study[0] / "prepared_dense.txt")
+    cfg = load("ci", overrides={"triaxial.strain": 0.02, "triaxial.snapshot_every": 0.02, "triaxial.strain_rate": 5.0,
+                                "triaxial.rate_control": "schedule", "triaxial.rate_schedule": [[0.0, 0.5], [0.01, 1.0]]})
+    r = triaxial(pk, cfg).records
+    rate, eps = r["axial_strain_rate"], r["axial_strain"]
+    assert rate[0] == 2.5
+    for k in range(1, rate.size):
+        assert rate[k] == cfg.triaxial.scheduled_rate(eps[k - 1])
+    assert set(np.unique(rate)) == {2.5, 5.0}
+    de = np.diff(eps) / np.diff(r["time"])
+    assert de == pytest.approx(rate[1:], rel=1e-6)

@@ -26,7 +26,7 @@ below e ~ 0.4 (solid fraction ~ 0.72), so a smaller target cannot be reached by 
 
 
 BOUNDARIES = ("walls", "periodic")
-RATE_CONTROLS = ("constant", "kinetic")
+RATE_CONTROLS = ("constant", "kinetic", "schedule")
 TOP_LEVEL = ("name", "boundary")
 
 
@@ -181,16 +181,44 @@ class TriaxialConfig:
     # point), and kept within [strain_rate, max_strain_rate]: the test runs faster where it is
     # quiet and falls back towards strain_rate where the packing rearranges. Measured: no gain
     # over a constant rate of the same mean (benchmarks/README.md); off in every preset
+    # Or "schedule": the rate is strain_rate x the factor of the last [from_strain, factor] pair of
+    # rate_schedule that the axial strain has reached (switched at the log points; the first pair
+    # starts at 0), e.g. [[0.0, 0.5], [0.04, 1.0], [0.10, 2.0]]: slow where the stress builds up,
+    # fast at the critical state. Scaling strain_rate scales the whole schedule.
     rate_control: str = "constant"
     kinetic_target: float = 1e-3
     max_strain_rate: float = 0.0  # 0: 4 x strain_rate
+    rate_schedule: tuple = ()
 
     @property
     def rate_bounds(self) -> tuple[float, float]:
         """(lowest, highest) axial strain rate [1/s]; equal under ``rate_control = "constant"``."""
         if self.rate_control == "constant":
             return self.strain_rate, self.strain_rate
+        if self.rate_control == "schedule":
+            f = [pair[1] for pair in self.rate_schedule]
+            return self.strain_rate * min(f), self.strain_rate * max(f)
         return self.strain_rate, (self.max_strain_rate or 4.0 * self.strain_rate)
+
+    def scheduled_rate(self, eps: float) -> float:
+        """Axial strain rate [1/s] at axial strain ``eps`` under ``rate_control = "schedule"``
+        (``strain_rate`` otherwise)."""
+        if self.rate_control != "schedule":
+            return self.strain_rate
+        factor = self.rate_schedule[0][1]
+        for start, f in self.rate_schedule:
+            if eps >= start - 1e-12:
+                factor = f
+        return self.strain_rate * factor
+
+    def shear_time(self) -> float:
+        """Time [s] to ``strain`` at the nominal rate (the schedule's under "schedule"; the
+        adaptive "kinetic" rate is not known in advance: ``strain_rate`` then)."""
+        if self.rate_control != "schedule":
+            return self.strain / self.strain_rate
+        ends = [pair[0] for pair in self.rate_schedule[1:]] + [self.strain]
+        return sum(max(0.0, min(b, self.strain) - a) / (self.strain_rate * f)
+                   for (a, f), b in zip(self.rate_schedule, ends))
 
     def validate(self) -> None:
         if self.rate_control not in RATE_CONTROLS:
@@ -199,6 +227,7 @@ class TriaxialConfig:
         _check("triaxial.kinetic_target", self.kinetic_target, 0.0, 1.0, lo_open=True)
         if self.max_strain_rate != 0.0:
             _check("triaxial.max_strain_rate", self.max_strain_rate, self.strain_rate, 1e3)
+        self._validate_schedule()
         _check("triaxial.confining", self.confining, 0.0, 1e9, lo_open=True)
         _check("triaxial.strain", self.strain, 0.0, 1.0, lo_open=True, hi_open=True)
         _check("triaxial.strain_rate", self.strain_rate, 0.0, 1e3, lo_open=True)
@@ -211,6 +240,26 @@ class TriaxialConfig:
         _check("triaxial.max_wall_rate", self.max_wall_rate, 0.0, 1e4, lo_open=True)
         _check("triaxial.periodic_gain", self.periodic_gain, 0.0, 1e5, lo_open=True)
         _check("triaxial.mass_scaling", self.mass_scaling, 1.0, 10.0)
+
+    def _validate_schedule(self) -> None:
+        sch = self.rate_schedule
+        if self.rate_control != "schedule":
+            if sch:
+                raise ConfigError(f"triaxial.rate_schedule is set but triaxial.rate_control = {self.rate_control!r}; "
+                                  "set rate_control = \"schedule\" or rate_schedule = []")
+            return
+        form = "a list of [from_strain, factor] pairs, the first at strain 0, e.g. [[0.0, 0.5], [0.04, 1.0]]"
+        if not sch:
+            raise ConfigError(f"triaxial.rate_control = \"schedule\" needs triaxial.rate_schedule: {form}")
+        for k, pair in enumerate(sch):
+            if (not isinstance(pair, (list, tuple)) or len(pair) != 2
+                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pair)):
+                raise ConfigError(f"triaxial.rate_schedule[{k}] = {pair!r}: must be {form}")
+            _check(f"triaxial.rate_schedule[{k}] factor", pair[1], 0.01, 100.0)
+            if k == 0 and pair[0] != 0:
+                raise ConfigError(f"triaxial.rate_schedule[0] starts at strain {pair[0]!r}: the first pair must start at 0")
+            if k > 0:
+                _check(f"triaxial.rate_schedule[{k}] from_strain", pair[0], sch[k - 1][0], self.strain, lo_open=True, hi_open=True)
 
 
 @dataclass(frozen=True)
@@ -261,7 +310,7 @@ def _coerce(cls: type, section: str, key: str, value: Any) -> Any:
     if isinstance(default, tuple):
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{section}.{key} must be a list")
-        return tuple(value)
+        return tuple(tuple(v) if isinstance(v, list) else v for v in value)  # nested lists too (rate_schedule)
     if isinstance(default, bool):
         if not isinstance(value, bool):
             raise ConfigError(f"{section}.{key} = {value!r} must be true or false")

@@ -218,14 +218,17 @@ def _servo(cfg: Config, axes: tuple[int, ...]):
     return cls(axes, np.full(3, tc.confining), gain=gain, max_rate=tc.max_wall_rate, integral_chunks=tc.servo_integral_chunks)
 
 
-def adapt_rate(rate: float, kinetic_ratio: float, tc) -> float:
-    """The axial strain rate [1/s] after a log point with measured kinetic / elastic energy ratio
-    ``kinetic_ratio`` (``triaxial.rate_control``): unchanged under "constant"; under "kinetic"
+def adapt_rate(rate: float, kinetic_ratio: float, tc, *, eps: float = 0.0) -> float:
+    """The axial strain rate [1/s] after a log point at axial strain ``eps`` with measured kinetic /
+    elastic energy ratio ``kinetic_ratio`` (``triaxial.rate_control``): unchanged under "constant";
+    under "schedule" the schedule's rate at ``eps``; under "kinetic"
     multiplied by (kinetic_target / ratio)^(1/4) and kept within ``tc.rate_bounds``. A ratio that
     is not finite and positive (no elastic energy, no motion) keeps the rate."""
     lo, hi = tc.rate_bounds
     if tc.rate_control == "constant":
         return rate
+    if tc.rate_control == "schedule":
+        return tc.scheduled_rate(eps)
     if not (math.isfinite(kinetic_ratio) and kinetic_ratio > 0):
         return float(min(max(rate, lo), hi))
     return float(min(max(rate * (tc.kinetic_target / kinetic_ratio) ** 0.25, lo), hi))
@@ -573,7 +576,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
             next_snap, next_log = ck["next_snap"], ck["next_log"]
             servo.v_int = np.array(ck["v_int"])
             wall_before = ck["wall_time"]
-        rate = ck.get("rate", tc.strain_rate) if ck is not None else tc.strain_rate
+        rate = ck.get("rate", tc.strain_rate) if ck is not None else tc.scheduled_rate(0.0)
         d_mean = 2 * float(eng.radii().mean())
         rho = cfg.sample.density
         while True:
@@ -599,7 +602,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                     recs[key].append(float(v))
                 while next_log < len(log_targets) and eps_z >= log_targets[next_log] - 1e-12:
                     next_log += 1
-                rate = adapt_rate(rate, m.ke_ratio, tc)
+                rate = adapt_rate(rate, m.ke_ratio, tc, eps=eps_z)
                 if at_snap:
                     F, _ = eng.wall_forces()
                     pk = eng.packing()
