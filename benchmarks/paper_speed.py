@@ -64,6 +64,9 @@ def store(label: str, d: Path, c: dict[str, dict]) -> Path:
     slug = re.sub(r"[^A-Za-z0-9]+", "_", label).strip("_").lower()
     path = OUT / "paper_curves" / f"{slug}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists() and json.loads(path.read_text()).get("label") != label:
+        raise SystemExit(f"{path} holds the run {json.loads(path.read_text()).get('label')!r}, not {label!r}: "
+                         "give the run another label")
     data = {"label": label, "dir": str(d), "stages_s": stage_times(d), "prepared": prepared(d),
             "samples": {s: {**v, "q": np.round(v["q"], 1).tolist()} for s, v in c.items()}}
     path.write_text(json.dumps(data))
@@ -259,8 +262,10 @@ def _knobs(c: dict) -> dict:
 
 
 def tradeoff(ax, res: dict, samples: list[str]):
-    """Error against the reference vs DEM wall time of every run and realization, over the noise
+    """Error against the reference vs DEM wall time of every run and realization, beside the noise
     of one sample (the range of the pairwise max errors within each ensemble) and the 2 % bar."""
+    import matplotlib.ticker as mticker
+
     for j, e in enumerate(res.get("ensembles", [])):
         for s in samples:
             v = e["samples"].get(s)
@@ -268,8 +273,8 @@ def tradeoff(ax, res: dict, samples: list[str]):
                 continue
             c = f"C{len(res['runs']) + j}"
             pm = v["pairwise_max_error_1pct"]
-            ax.axhspan(100 * min(pm), 100 * max(pm), color=c, alpha=0.15, lw=0,
-                       label=f"{e['label']}: max error between its realizations")
+            ax.vlines(np.median(v["dem_wall_time_s"]) / 60 * 0.9, 100 * min(pm), 100 * max(pm), color=c, lw=7,
+                      alpha=0.35, label=f"{e['label']}: max error between its realizations (range)")
             if v.get("reference"):
                 t = np.array(v["dem_wall_time_s"]) / 60
                 ax.plot(t, 100 * np.array(v["reference"]["members_max_error_1pct"]), "o", color=c, mfc="none")
@@ -291,8 +296,8 @@ def tradeoff(ax, res: dict, samples: list[str]):
     lims = ax.get_xlim()
     ax.set_xticks([2, 5, 10, 20, 50, 100, 200])
     ax.set_xlim(lims[0] * 0.9, lims[1] * 1.1)
-    ax.xaxis.set_major_formatter(plotting.plt.matplotlib.ticker.ScalarFormatter())
-    ax.xaxis.set_minor_formatter(plotting.plt.matplotlib.ticker.NullFormatter())
+    ax.xaxis.set_major_formatter(mticker.ScalarFormatter())
+    ax.xaxis.set_minor_formatter(mticker.NullFormatter())
     ax.set_xlabel("DEM wall time of the triaxial [min]")
     ax.set_ylabel("q error against the reference [%]")
     ax.set_ylim(bottom=0)
@@ -353,7 +358,7 @@ def main() -> None:
     for label, ds_, members in ens:
         for j, (x, m) in enumerate(zip(ds_, members)):
             if _stored(x) is None:
-                store(f"{label} {j}", x, m)
+                store(f"{label} realization {j}", x, m)
     for label, d, c in [(args.label_reference, ref_dir, ref)] + [(la, Path(sp.rsplit("=", 1)[1]), c)
                                                                   for sp, (la, c) in zip(args.run, runs)]:
         if _stored(d) is None:
