@@ -227,7 +227,6 @@ class TriaxialConfig:
         _check("triaxial.kinetic_target", self.kinetic_target, 0.0, 1.0, lo_open=True)
         if self.max_strain_rate != 0.0:
             _check("triaxial.max_strain_rate", self.max_strain_rate, self.strain_rate, 1e3)
-        self._validate_schedule()
         _check("triaxial.confining", self.confining, 0.0, 1e9, lo_open=True)
         _check("triaxial.strain", self.strain, 0.0, 1.0, lo_open=True, hi_open=True)
         _check("triaxial.strain_rate", self.strain_rate, 0.0, 1e3, lo_open=True)
@@ -240,6 +239,7 @@ class TriaxialConfig:
         _check("triaxial.max_wall_rate", self.max_wall_rate, 0.0, 1e4, lo_open=True)
         _check("triaxial.periodic_gain", self.periodic_gain, 0.0, 1e5, lo_open=True)
         _check("triaxial.mass_scaling", self.mass_scaling, 1.0, 10.0)
+        self._validate_schedule()  # after triaxial.strain, which bounds it
 
     def _validate_schedule(self) -> None:
         sch = self.rate_schedule
