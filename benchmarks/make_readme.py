@@ -79,8 +79,8 @@ if (res / "paper_speed.json").exists():
                   "envelope (for one more realization of the same setting: (K - 1) / (K + 1) on average) and its window "
                   "means with the z-score of reference - mean (its own noise taken as that of one realization: "
                   "sd sqrt(1 + 1/K)).", "",
-                  "| setting | sample | reference to the mean: max / rms q error | inside the envelope (expected) | "
-                  "reference mean q 1-4 / 4-10 / 10-20 % [kPa] (z) |", "|---|---|---|---|---|"]
+                  "| setting | sample | reference to the mean: max / rms q error | each member to the reference: max q error | "
+                  "inside the envelope (expected) | reference mean q 1-4 / 4-10 / 10-20 % [kPa] (z) |", "|---|---|---|---|---|---|"]
         for e in ens:
             for s_, v in e["samples"].items():
                 r_ = v.get("reference")
@@ -88,6 +88,7 @@ if (res / "paper_speed.json").exists():
                     continue
                 wz = " / ".join(f"{m:.1f} ({z:+.1f})" for m, z in zip(r_["window_mean_q_kpa"], r_["window_z"]))
                 lines.append(f"| {e['label']} | {s_} | {100 * r_['max_error_1pct_to_mean']:.1f} % / {100 * r_['rms_error_1pct_to_mean']:.1f} % | "
+                             f"{_rng(r_['members_max_error_1pct'])} | "
                              f"{100 * r_['fraction_inside_envelope']:.0f} % ({100 * r_['fraction_expected']:.0f} %) | {wz} |")
         for e in ens:
             if e["note"]:
