@@ -300,7 +300,7 @@ def tradeoff(ax, res: dict, samples: list[str]):
     ax.xaxis.set_minor_formatter(mticker.NullFormatter())
     ax.set_xlabel("DEM wall time of the triaxial [min]")
     ax.set_ylabel("q error against the reference [%]")
-    ax.set_ylim(bottom=0)
+    ax.set_ylim(0, ax.get_ylim()[1] * 1.8)  # room above the points for the legend
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=6, loc="upper right")
     return ax
