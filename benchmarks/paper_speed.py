@@ -64,9 +64,9 @@ def store(label: str, d: Path, c: dict[str, dict]) -> Path:
     slug = re.sub(r"[^A-Za-z0-9]+", "_", label).strip("_").lower()
     path = OUT / "paper_curves" / f"{slug}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    if path.exists() and json.loads(path.read_text()).get("label") != label:
-        raise SystemExit(f"{path} holds the run {json.loads(path.read_text()).get('label')!r}, not {label!r}: "
-                         "give the run another label")
+    held = json.loads(path.read_text()).get("label") if path.exists() else label
+    if held != label:
+        raise SystemExit(f"{path} holds the run {held!r}, not {label!r}: give the run another label")
     data = {"label": label, "dir": str(d), "stages_s": stage_times(d), "prepared": prepared(d),
             "samples": {s: {**v, "q": np.round(v["q"], 1).tolist()} for s, v in c.items()}}
     path.write_text(json.dumps(data))
@@ -205,10 +205,10 @@ def ensemble(ref: dict, members: list[dict]) -> dict:
             sr = _smooth(qr, k)
             inside = (sr >= sm[:, :m].min(axis=0)) & (sr <= sm[:, :m].max(axis=0))
             wr = np.array(_window_means(qr))
+            to_ref = [_err(qr, q[:m], k) for q in qs]
             row["reference"] = {
                 "max_error_1pct_to_mean": mx, "rms_error_1pct_to_mean": rms,
-                "members_max_error_1pct": [_err(qr, q[:m], k)[0] for q in qs],
-                "members_rms_error_1pct": [_err(qr, q[:m], k)[1] for q in qs],
+                "members_max_error_1pct": [x[0] for x in to_ref], "members_rms_error_1pct": [x[1] for x in to_ref],
                 "fraction_inside_envelope": float(inside[GRID[:m] >= 0.01].mean()),
                 "fraction_expected": (K - 1) / (K + 1),
                 "window_mean_q_kpa": wr.tolist(),
