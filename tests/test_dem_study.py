@@ -296,6 +296,30 @@ def test_triaxial_resumes_from_its_checkpoint(ci_study, tmp_path, caplog):
     assert len(ref.snapshots) == 4
 
 
+def test_a_foreign_or_incomplete_checkpoint_is_not_resumed_and_says_so(tmp_path, caplog):
+    """A checkpoint of another identity (packing, config or DEM model: e.g. one written before the
+    config gained a field) or one whose restart file is gone is not resumed, and the log says why
+    (a silent fresh start had cost a killed 1 h reference run its first 20 minutes unnoticed)."""
+    import json
+    import logging
+
+    from mesoscales.dem.protocol import CHECKPOINT, _load_checkpoint
+
+    (tmp_path / "strain_0.0100.restart").write_text("x")
+    ck = {"identity": "abc", "restart": str(tmp_path / "strain_0.0100.restart"), "snapshot_files": []}
+    (tmp_path / CHECKPOINT).write_text(json.dumps(ck))
+    with caplog.at_level(logging.WARNING, logger="mesoscales"):
+        assert _load_checkpoint(str(tmp_path), "abc")["identity"] == "abc"
+        assert not caplog.records
+        assert _load_checkpoint(str(tmp_path), "def") is None
+        assert "identity differs" in caplog.text
+        caplog.clear()
+        (tmp_path / "strain_0.0100.restart").unlink()
+        assert _load_checkpoint(str(tmp_path), "abc") is None
+        assert "lacks" in caplog.text and "strain_0.0100.restart" in caplog.text
+    assert _load_checkpoint(None, "abc") is None  # no restart dir: nothing to resume, no warning
+
+
 def test_density_scaled_triaxial_keeps_the_servo(ci_study):
     """triaxial.mass_scaling = 4: the time step is 4x longer, the servo chunk 4x fewer steps (the
     same physical update interval, servo_chunk), so the test needs about 4x fewer steps, and the

@@ -482,9 +482,15 @@ def _load_checkpoint(restart_dir: str | None, ident: str) -> dict | None:
     except (OSError, ValueError):
         return None
     if ck.get("identity") != ident:
+        log.warning("triaxial: the checkpoint %s is of another packing, config or DEM model than this "
+                    "test (its identity differs): not resumed, the test starts afresh", p)
         return None
     files = [ck["restart"]] + [os.path.join(restart_dir, f) for f in ck["snapshot_files"]]
-    return ck if all(os.path.exists(f) for f in files) else None
+    missing = [f for f in files if not os.path.exists(f)]
+    if missing:
+        log.warning("triaxial: the checkpoint %s lacks %s: not resumed, the test starts afresh", p, missing[0])
+        return None
+    return ck
 
 
 def _engine_from_checkpoint(ck: dict, cfg: Config) -> Engine:
