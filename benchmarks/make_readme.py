@@ -77,8 +77,8 @@ if (res / "paper_speed.json").exists():
         lines += ["", f"The reference ({ref['label']}) set against each setting's realizations: its error to their mean "
                   "(beside the members' leave-one-out errors above), the fraction of its curve from 1 % on inside their "
                   "envelope (for one more realization of the same setting: (K - 1) / (K + 1) on average) and its window "
-                  "means with the z-score of reference - mean (its own noise taken as that of one realization: "
-                  "sd sqrt(1 + 1/K)).", "",
+                  "means with the z-score of reference - mean (its own noise taken as that of a mean of K_ref "
+                  f"realizations with the setting's sd: sd sqrt(1/K_ref + 1/K); K_ref = {ref.get('realizations', 1)}).", "",
                   "| setting | sample | reference to the mean: max / rms q error | each member to the reference: max q error | "
                   "inside the envelope (expected) | reference mean q 1-4 / 4-10 / 10-20 % [kPa] (z) |", "|---|---|---|---|---|---|"]
         for e in ens:
@@ -89,10 +89,17 @@ if (res / "paper_speed.json").exists():
                 wz = " / ".join(f"{m:.1f} ({z:+.1f})" for m, z in zip(r_["window_mean_q_kpa"], r_["window_z"]))
                 lines.append(f"| {e['label']} | {s_} | {100 * r_['max_error_1pct_to_mean']:.1f} % / {100 * r_['rms_error_1pct_to_mean']:.1f} % | "
                              f"{_rng(r_['members_max_error_1pct'])} | "
-                             f"{100 * r_['fraction_inside_envelope']:.0f} % ({100 * r_['fraction_expected']:.0f} %) | {wz} |")
+                             f"{100 * r_['fraction_inside_envelope']:.0f} % "
+                             + ("(-)" if r_["fraction_expected"] is None else f"({100 * r_['fraction_expected']:.0f} %)")
+                             + f" | {wz} |")
         for e in ens:
             if e["note"]:
                 lines.append(f"- {e['label']}: {e['note']}")
+        for s_, v in (ref.get("noise") or {}).items():
+            lines.append(f"- The reference's own {v['members']} realizations ({s_}): max / rms q error between them "
+                         f"{_rng(v['pairwise_max_error_1pct'])} / {_rng(v['pairwise_rms_error_1pct'])} (min / median / max "
+                         f"over the pairs); window means 1-4 / 4-10 / 10-20 % of each: "
+                         + "; ".join(" / ".join(f"{m:.1f}" for m in w) for w in v["window_mean_q_kpa"]) + " kPa.")
     if d.get("reading"):
         lines += ["", "How to read it. " + d["reading"]]
     for r in runs:

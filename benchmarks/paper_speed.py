@@ -7,6 +7,10 @@ preset made with different cost knobs against a slower reference run:
     python benchmarks/paper_speed.py --reference results/paper_slow --run fast=results/paper_fast \
         [--run noise=DIR ...] [--label-reference "..."] [--note "LABEL::how it was made" ...]
 
+``--reference DIR1,DIR2,...`` names realizations of the reference (``realizations.py``): the
+reference is then their mean q, its own noise is theirs (every pair's error, their window means),
+and the z-scores below count it as that of a mean of K_ref realizations.
+
 For every sample both have: q(|eps_zz|) on a 0.1 % grid, smoothed by a moving average (1 % and
 2 % of strain), the max and rms of the difference over the whole curve relative to the
 reference's max q (the measure of issue 8: 2 %), the mean q over 2-20 %, and the lateral stress
@@ -21,8 +25,9 @@ every pair's error as above, each member against the mean of the others (leave-o
 mean q over three strain windows (1-4 %, 4-10 %, 10-20 %) with its spread. The reference is then
 set against them the same way: its error to the ensemble mean beside the members' leave-one-out
 errors, its window means as z-scores (of reference - mean, with the reference's own noise taken
-as that of one realization: sd sqrt(1 + 1/K)), and the fraction of its curve inside the members' envelope
-(for one more realization of the same setting that fraction is (K - 1) / (K + 1) on average).
+as that of a mean of K_ref realizations of the setting's sd: sd sqrt(1/K_ref + 1/K)), and the
+fraction of its curve inside the members' envelope (for one more realization of the same setting
+that fraction is (K - 1) / (K + 1) on average; not given for a reference of K_ref > 1).
 
 Writes benchmarks/results/paper_speed.json and paper_speed.png, and each run's curves to
 results/paper_curves/<label>.json: a later comparison may name that file instead of a results
@@ -148,6 +153,21 @@ def prepared(d: Path) -> dict:
                 for s in ds["sample"].values}
 
 
+def mean_curves(members: list[dict]) -> dict[str, dict]:
+    """Realizations of the reference as one curve per sample that all have: the mean q over the
+    strain all cover, the mean lateral stress error and DEM wall time, the first one's config."""
+    if len(members) == 1:
+        return members[0]
+    out = {}
+    for s in sorted(set.intersection(*(set(m) for m in members))):
+        n = min(m[s]["q"].size for m in members)
+        out[s] = {"strain_max": float(GRID[n - 1]), "q": np.mean([m[s]["q"][:n] for m in members], axis=0),
+                  "lateral_stress_error_rms": float(np.mean([m[s]["lateral_stress_error_rms"] for m in members])),
+                  "dem_wall_time_s": float(np.mean([m[s]["dem_wall_time_s"] for m in members])),
+                  "dem_steps": members[0][s]["dem_steps"], "config": members[0][s]["config"]}
+    return out
+
+
 def compare(ref: dict, run: dict) -> dict:
     rows = {}
     for s, r in ref.items():
@@ -180,8 +200,9 @@ def _err(qa: np.ndarray, qb: np.ndarray, k: int) -> tuple[float, float]:
     return float(np.abs(sb - sa).max() / sa.max()), float(np.sqrt(np.mean((sb - sa) ** 2)) / sa.max())
 
 
-def ensemble(ref: dict, members: list[dict]) -> dict:
-    """Per sample every member has: the noise of one realization and where the reference lies in it."""
+def ensemble(ref: dict, members: list[dict], *, k_ref: int = 1) -> dict:
+    """Per sample every member has: the noise of one realization and where the reference (the mean
+    of ``k_ref`` realizations) lies in it."""
     out = {}
     k = int(round(WINDOWS[0] / 0.001))
     for s in sorted(set.intersection(*(set(m) for m in members))):
@@ -210,11 +231,11 @@ def ensemble(ref: dict, members: list[dict]) -> dict:
                 "max_error_1pct_to_mean": mx, "rms_error_1pct_to_mean": rms,
                 "members_max_error_1pct": [x[0] for x in to_ref], "members_rms_error_1pct": [x[1] for x in to_ref],
                 "fraction_inside_envelope": float(inside[GRID[:m] >= 0.01].mean()),
-                "fraction_expected": (K - 1) / (K + 1),
+                "fraction_expected": (K - 1) / (K + 1) if k_ref == 1 else None,
                 "window_mean_q_kpa": wr.tolist(),
                 # z of the difference reference - mean of K, taking the reference's own noise to be
-                # that of one realization: var = sd^2 (1 + 1/K)
-                "window_z": ((wr - wm.mean(axis=0)) / (wm.std(axis=0, ddof=1) * np.sqrt(1 + 1 / K))).tolist()
+                # that of a mean of k_ref realizations with this setting's sd: var = sd^2 (1/k_ref + 1/K)
+                "window_z": ((wr - wm.mean(axis=0)) / (wm.std(axis=0, ddof=1) * np.sqrt(1 / k_ref + 1 / K))).tolist()
                 if K > 1 else None}
         out[s] = row
     return out
@@ -308,7 +329,8 @@ def tradeoff(ax, res: dict, samples: list[str]):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--reference", required=True, help="the slower reference study (or triaxial output) directory")
+    ap.add_argument("--reference", required=True,
+                    help="the slower reference study (or triaxial output) directory, or DIR1,DIR2,... of its realizations")
     ap.add_argument("--label-reference", default="reference")
     ap.add_argument("--run", action="append", default=[], metavar="LABEL=DIR", help="a run to compare (repeatable)")
     ap.add_argument("--ensemble", action="append", default=[], metavar="LABEL=DIR1,DIR2,...",
@@ -317,17 +339,21 @@ def main() -> None:
     ap.add_argument("--reading", default="", help="what the numbers say (stored with them; benchmarks/README.md shows it)")
     args = ap.parse_args()
     notes = dict(n.split("::", 1) for n in args.note)
-    ref_dir = Path(args.reference)
-    ref = curves(ref_dir)
+    ref_dirs = [Path(x) for x in args.reference.split(",") if x]
+    ref_members = [curves(x) for x in ref_dirs]
+    ref, ref_dir, k_ref = mean_curves(ref_members), ref_dirs[0], len(ref_dirs)
     res = {"cores": os.cpu_count(), "reference": {"label": args.label_reference, "dir": str(ref_dir),
                                                    "stages_s": stage_times(ref_dir), "prepared": prepared(ref_dir),
                                                    "knobs": _knobs(next(iter(ref.values()))["config"]),
                                                    "note": notes.get(args.label_reference, ""),
                                                    "dem_wall_time_s": {s: v["dem_wall_time_s"] for s, v in ref.items()},
-                                                   "lateral_stress_error_rms": {s: v["lateral_stress_error_rms"] for s, v in ref.items()}},
+                                                   "lateral_stress_error_rms": {s: v["lateral_stress_error_rms"] for s, v in ref.items()},
+                                                   "realizations": len(ref_dirs), "dirs": [str(x) for x in ref_dirs]},
            "error_measure": "max and rms over the whole curve of |q - q_ref| / max q_ref after a moving average of "
                             + " / ".join(f"{100 * w:g} %" for w in WINDOWS) + " strain",
            "runs": [], "reading": args.reading}
+    if k_ref > 1:  # the reference's own noise, from its realizations
+        res["reference"]["noise"] = ensemble({}, ref_members)
     runs = []
     for spec in args.run:
         label, d = spec.rsplit("=", 1)
@@ -353,14 +379,15 @@ def main() -> None:
         res.setdefault("ensembles", []).append({
             "label": label, "dirs": [str(x) for x in ds_], "note": notes.get(label, ""),
             "knobs": [_knobs(next(iter(m.values()))["config"]) for m in members],
-            "samples": ensemble(ref, members)})
+            "samples": ensemble(ref, members, k_ref=k_ref)})
     OUT.mkdir(exist_ok=True)
     for label, ds_, members in ens:
         for j, (x, m) in enumerate(zip(ds_, members)):
             if _stored(x) is None:
                 store(f"{label} realization {j}", x, m)
-    for label, d, c in [(args.label_reference, ref_dir, ref)] + [(la, Path(sp.rsplit("=", 1)[1]), c)
-                                                                  for sp, (la, c) in zip(args.run, runs)]:
+    refs = ([(args.label_reference, ref_dir, ref)] if k_ref == 1 else
+            [(f"{args.label_reference} realization {j}", x, m) for j, (x, m) in enumerate(zip(ref_dirs, ref_members))])
+    for label, d, c in refs + [(la, Path(sp.rsplit("=", 1)[1]), c) for sp, (la, c) in zip(args.run, runs)]:
         if _stored(d) is None:
             store(label, d, c)
     (OUT / "paper_speed.json").write_text(json.dumps(res, indent=1))
@@ -378,7 +405,13 @@ def main() -> None:
     k = int(round(WINDOWS[0] / 0.001))
     for ax, s in zip(axes[0][:-1], samples):
         q = ref[s]["q"]
-        ax.plot(GRID[:q.size] * 100, _smooth(q, k) / 1e3, "k", lw=2, label=args.label_reference)
+        ax.plot(GRID[:q.size] * 100, _smooth(q, k) / 1e3, "k", lw=2,
+                label=args.label_reference + (f": mean of {k_ref}" if k_ref > 1 else ""))
+        if k_ref > 1:
+            for j, m in enumerate(ref_members):
+                if s in m:
+                    ax.plot(GRID[:m[s]["q"].size] * 100, _smooth(m[s]["q"], k) / 1e3, "k", lw=0.6, ls=":",
+                            label=f"{args.label_reference}: its {k_ref} realizations" if j == 0 else None)
         for j, (label, _, members) in enumerate(ens):
             have = [m[s]["q"] for m in members if s in m]
             if len(have) > 1:
