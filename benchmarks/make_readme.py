@@ -100,6 +100,24 @@ if (res / "paper_speed.json").exists():
                          f"{_rng(v['pairwise_max_error_1pct'])} / {_rng(v['pairwise_rms_error_1pct'])} (min / median / max "
                          f"over the pairs); window means 1-4 / 4-10 / 10-20 % of each: "
                          + "; ".join(" / ".join(f"{m:.1f}" for m in w) for w in v["window_mean_q_kpa"]) + " kPa.")
+    for s_, law in (d.get("rate_law") or {}).items():
+        fits = [g for g in law["groups"] if "fit" in g]
+        if not fits:
+            continue
+        rr = law["reference"]
+        lines += ["", f"Window-mean q against the strain rate ({s_}; constant-rate ensembles, a straight line per window "
+                  "through them, weighted by their standard errors; the reference is not in the fit, so that it tests "
+                  "the line):", "",
+                  "| Cundall damping | rates [1/s] | window | slope [kPa s] | quasi-static q (rate 0) [kPa] | "
+                  f"predicted at the reference's {rr['rate']:g} /s [kPa] | the reference [kPa] |", "|---|---|---|---|---|---|---|"]
+        for g in fits:
+            rates = " / ".join(f"{q['rate']:g}" for q in g["points"])
+            for j, f in enumerate(g["fit"]):
+                a, b = ((0.01, 0.04), (0.04, 0.10), (0.10, 0.20))[j]  # paper_speed.MEAN_WINDOWS
+                refv = (f"{rr['mean'][j]:.1f} +- {rr['se'][j]:.1f}" if "mean" in rr and g["cundall_damping"] == rr["cundall_damping"]
+                        else "")
+                lines.append(f"| {g['cundall_damping']:g} | {rates} | {100 * a:g}-{100 * b:g} % | {f['slope_kpa_s']:.2f} | "
+                             f"{f['quasi_static_kpa']:.1f} | {f['at_reference_rate_kpa']:.1f} | {refv} |")
     if d.get("reading"):
         lines += ["", "How to read it. " + d["reading"]]
     for r in runs:

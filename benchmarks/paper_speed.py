@@ -279,7 +279,79 @@ def _knobs(c: dict) -> dict:
     t, p = c.get("triaxial", {}), c.get("preparation", {})
     return {"strain_rate": t.get("strain_rate"), "triaxial.mass_scaling": t.get("mass_scaling", 1.0),
             "preparation.mass_scaling": p.get("mass_scaling", 1.0), "chunk_steps": t.get("chunk_steps"),
-            "cundall_damping": c.get("material", {}).get("cundall_damping")}
+            "cundall_damping": c.get("material", {}).get("cundall_damping"),
+            "rate_control": t.get("rate_control", "constant")}
+
+
+def rate_law(res: dict, sample: str) -> dict:
+    """Window-mean q against the strain rate: one point per ensemble of one constant rate (mean,
+    standard error sd / sqrt(K)) and the reference (its realizations' mean and spread), grouped by
+    Cundall damping; per group with two or more rates, a straight line per window through the
+    ensembles (least squares, weights 1 / se^2), its quasi-static intercept and what it predicts
+    at the reference's rate. The reference is not in the fit, so that it tests the line."""
+    pts: dict[float, list] = {}
+    for e in res.get("ensembles", []):
+        v = e["samples"].get(sample)
+        kn = e["knobs"]
+        rates = {k["strain_rate"] for k in kn}
+        if not v or len(rates) != 1 or any(k["rate_control"] != "constant" for k in kn) or v["members"] < 2:
+            continue
+        g = kn[0]["cundall_damping"]
+        se = np.array(v["window_mean_q_kpa_std"]) / np.sqrt(v["members"])
+        pts.setdefault(g, []).append({"label": e["label"], "rate": rates.pop(), "mean": v["window_mean_q_kpa_mean"],
+                                      "se": se.tolist(), "members": v["members"]})
+    ref = res["reference"]
+    r_rate = ref["knobs"]["strain_rate"]
+    noise = (ref.get("noise") or {}).get(sample)
+    out = {"reference": {"rate": r_rate, "cundall_damping": ref["knobs"]["cundall_damping"]}, "groups": []}
+    if noise:
+        w = np.array(noise["window_mean_q_kpa"])
+        out["reference"].update(mean=w.mean(axis=0).tolist(), se=(w.std(axis=0, ddof=1) / np.sqrt(len(w))).tolist())
+    for g, p in sorted(pts.items()):
+        grp = {"cundall_damping": g, "points": sorted(p, key=lambda x: x["rate"])}
+        if len({x["rate"] for x in p}) >= 2:
+            x = np.array([q["rate"] for q in p])
+            fit = []
+            for j in range(len(MEAN_WINDOWS)):
+                y = np.array([q["mean"][j] for q in p])
+                wt = 1 / np.maximum(np.array([q["se"][j] for q in p]), 1e-9) ** 2
+                slope, q0 = np.polyfit(x, y, 1, w=np.sqrt(wt))
+                fit.append({"slope_kpa_s": float(slope), "quasi_static_kpa": float(q0),
+                            "at_reference_rate_kpa": float(q0 + slope * r_rate)})
+            grp["fit"] = fit
+        out["groups"].append(grp)
+    return out
+
+
+def rate_panel(ax, law: dict):
+    """Window-mean q vs strain rate: the ensembles (filled: the reference's damping, open: other
+    damping), their straight lines to rate 0, and the reference (black) with its spread."""
+    ref = law["reference"]
+    for j, (a, b) in enumerate(MEAN_WINDOWS):
+        c = f"C{j}"
+        for grp in law["groups"]:
+            same = grp["cundall_damping"] == ref["cundall_damping"]
+            x = [q["rate"] for q in grp["points"]]
+            ax.errorbar(x, [q["mean"][j] for q in grp["points"]], yerr=[q["se"][j] for q in grp["points"]],
+                        fmt="o" if same else "s", color=c, mfc=c if same else "none", capsize=2, lw=1)
+            if "fit" in grp:
+                f = grp["fit"][j]
+                xx = np.array([0.0, max(x)])
+                ax.plot(xx, f["quasi_static_kpa"] + f["slope_kpa_s"] * xx, color=c, lw=0.8, ls="-" if same else ":")
+        if "mean" in ref:
+            ax.errorbar([ref["rate"]], [ref["mean"][j]], yerr=[ref["se"][j]], fmt="D", color="k", mfc=c, capsize=2)
+        ax.plot([], [], color=c, lw=4, label=f"mean q over {100 * a:g}-{100 * b:g} %")
+    ax.plot([], [], "o", color="0.3", label=f"ensembles, Cundall damping {ref['cundall_damping']:g} (+- sd / sqrt K)")
+    ax.plot([], [], "s", color="0.3", mfc="none", label="ensembles, other Cundall damping (dotted lines)")
+    ax.plot([], [], "D", color="k", mfc="w", label="the reference (+- its spread / sqrt 2)")
+    ax.set_xlim(left=0)
+    ax.set_xlabel("axial strain rate [1/s]")
+    ax.set_ylabel("window-mean q [kPa]")
+    ax.grid(alpha=0.3)
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + 0.45 * (hi - lo))  # room above the points for the legend
+    ax.legend(fontsize=6, loc="upper left")
+    return ax
 
 
 def tradeoff(ax, res: dict, samples: list[str]):
@@ -390,6 +462,7 @@ def main() -> None:
     for label, d, c in refs + [(la, Path(sp.rsplit("=", 1)[1]), c) for sp, (la, c) in zip(args.run, runs)]:
         if _stored(d) is None:
             store(label, d, c)
+    res["rate_law"] = {s: rate_law(res, s) for s in ref}
     (OUT / "paper_speed.json").write_text(json.dumps(res, indent=1))
     from mesoscales import plotting
 
@@ -399,9 +472,14 @@ def main() -> None:
             order = [str(x) for x in prep["sample"].values]
     samples = sorted(ref, key=lambda s: order.index(s) if s in order else len(order))
     w = max(4.2 * len(samples), 7.5)
-    fig, axes = plotting.plt.subplots(1, len(samples) + 1, figsize=(w + 5, 3.8), squeeze=False,
-                                      gridspec_kw={"width_ratios": [w / len(samples)] * len(samples) + [5]})
-    tradeoff(axes[0][-1], res, samples)
+    laws = [s for s in samples if any("fit" in g for g in res["rate_law"][s]["groups"])]
+    extra = [5] + [4.5] * len(laws)
+    fig, axes = plotting.plt.subplots(1, len(samples) + len(extra), figsize=(w + sum(extra), 3.8), squeeze=False,
+                                      gridspec_kw={"width_ratios": [w / len(samples)] * len(samples) + extra})
+    tradeoff(axes[0][len(samples)], res, samples)
+    for ax, s in zip(axes[0][len(samples) + 1:], laws):
+        rate_panel(ax, res["rate_law"][s])
+        ax.set_title(f"{s}: q vs strain rate")
     k = int(round(WINDOWS[0] / 0.001))
     for ax, s in zip(axes[0][:-1], samples):
         q = ref[s]["q"]
@@ -429,7 +507,7 @@ def main() -> None:
         ax.set_ylabel(f"q [kPa] ({100 * WINDOWS[0]:g} % moving average)")
         ax.grid(alpha=0.3)
     handles, labels = axes[0][0].get_legend_handles_labels()
-    for ax in axes[0][1:-1]:  # every run, also those that have only some of the samples
+    for ax in axes[0][1:len(samples)]:  # every run, also those that have only some of the samples
         for h, lab in zip(*ax.get_legend_handles_labels()):
             if lab not in labels:
                 handles.append(h)
