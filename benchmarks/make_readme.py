@@ -108,15 +108,15 @@ if (res / "paper_speed.json").exists():
         lines += ["", f"Window-mean q against the strain rate ({s_}; constant-rate ensembles, a straight line per window "
                   "through them, weighted by their standard errors; the reference is not in the fit, so that it tests "
                   "the line):", "",
-                  "| Cundall damping | rates [1/s] | window | slope [kPa s] | quasi-static q (rate 0) [kPa] | "
-                  f"predicted at the reference's {rr['rate']:g} /s [kPa] | the reference [kPa] |", "|---|---|---|---|---|---|---|"]
+                  "| Cundall damping | density scaling | rates [1/s] | window | slope [kPa s] | quasi-static q (rate 0) [kPa] | "
+                  f"predicted at the reference's {rr['rate']:g} /s [kPa] | the reference [kPa] |", "|---|---|---|---|---|---|---|---|"]
         for g in fits:
             rates = " / ".join(f"{q['rate']:g}" for q in g["points"])
             for j, f in enumerate(g["fit"]):
                 a, b = ((0.01, 0.04), (0.04, 0.10), (0.10, 0.20))[j]  # paper_speed.MEAN_WINDOWS
                 refv = (f"{rr['mean'][j]:.1f} +- {rr['se'][j]:.1f}" if "mean" in rr and g["cundall_damping"] == rr["cundall_damping"]
                         else "")
-                lines.append(f"| {g['cundall_damping']:g} | {rates} | {100 * a:g}-{100 * b:g} % | {f['slope_kpa_s']:.2f} | "
+                lines.append(f"| {g['cundall_damping']:g} | {g['mass_scaling']:g} | {rates} | {100 * a:g}-{100 * b:g} % | {f['slope_kpa_s']:.2f} | "
                              f"{f['quasi_static_kpa']:.1f} | {f['at_reference_rate_kpa']:.1f} | {refv} |")
     if d.get("reading"):
         lines += ["", "How to read it. " + d["reading"]]

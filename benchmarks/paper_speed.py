@@ -286,17 +286,17 @@ def _knobs(c: dict) -> dict:
 def rate_law(res: dict, sample: str) -> dict:
     """Window-mean q against the strain rate: one point per ensemble of one constant rate (mean,
     standard error sd / sqrt(K)) and the reference (its realizations' mean and spread), grouped by
-    Cundall damping; per group with two or more rates, a straight line per window through the
+    Cundall damping and triaxial density scaling; per group with two or more rates, a straight line per window through the
     ensembles (least squares, weights 1 / se^2), its quasi-static intercept and what it predicts
     at the reference's rate. The reference is not in the fit, so that it tests the line."""
-    pts: dict[float, list] = {}
+    pts: dict[tuple[float, float], list] = {}
     for e in res.get("ensembles", []):
         v = e["samples"].get(sample)
         kn = e["knobs"]
         rates = {k["strain_rate"] for k in kn}
         if not v or len(rates) != 1 or any(k["rate_control"] != "constant" for k in kn) or v["members"] < 2:
             continue
-        g = kn[0]["cundall_damping"]
+        g = (kn[0]["cundall_damping"], kn[0]["triaxial.mass_scaling"])
         se = np.array(v["window_mean_q_kpa_std"]) / np.sqrt(v["members"])
         pts.setdefault(g, []).append({"label": e["label"], "rate": rates.pop(), "mean": v["window_mean_q_kpa_mean"],
                                       "se": se.tolist(), "members": v["members"]})
@@ -307,8 +307,8 @@ def rate_law(res: dict, sample: str) -> dict:
     if noise:
         w = np.array(noise["window_mean_q_kpa"])
         out["reference"].update(mean=w.mean(axis=0).tolist(), se=(w.std(axis=0, ddof=1) / np.sqrt(len(w))).tolist())
-    for g, p in sorted(pts.items()):
-        grp = {"cundall_damping": g, "points": sorted(p, key=lambda x: x["rate"])}
+    for (g, ms), p in sorted(pts.items()):
+        grp = {"cundall_damping": g, "mass_scaling": ms, "points": sorted(p, key=lambda x: x["rate"])}
         if len({x["rate"] for x in p}) >= 2:
             x = np.array([q["rate"] for q in p])
             fit = []
@@ -324,16 +324,18 @@ def rate_law(res: dict, sample: str) -> dict:
 
 
 def rate_panel(ax, law: dict):
-    """Window-mean q vs strain rate: the ensembles (filled: the reference's damping, open: other
-    damping), their straight lines to rate 0, and the reference (black) with its spread."""
+    """Window-mean q vs strain rate: the ensembles (a marker per damping and density scaling;
+    filled: the reference's damping), their straight lines to rate 0 (dotted: another damping), and
+    the reference (black) with its spread."""
     ref = law["reference"]
+    marks = "os^vP"
     for j, (a, b) in enumerate(MEAN_WINDOWS):
         c = f"C{j}"
-        for grp in law["groups"]:
+        for k, grp in enumerate(law["groups"]):
             same = grp["cundall_damping"] == ref["cundall_damping"]
             x = [q["rate"] for q in grp["points"]]
             ax.errorbar(x, [q["mean"][j] for q in grp["points"]], yerr=[q["se"][j] for q in grp["points"]],
-                        fmt="o" if same else "s", color=c, mfc=c if same else "none", capsize=2, lw=1)
+                        fmt=marks[k % len(marks)], color=c, mfc=c if same else "none", capsize=2, lw=1)
             if "fit" in grp:
                 f = grp["fit"][j]
                 xx = np.array([0.0, max(x)])
@@ -341,8 +343,10 @@ def rate_panel(ax, law: dict):
         if "mean" in ref:
             ax.errorbar([ref["rate"]], [ref["mean"][j]], yerr=[ref["se"][j]], fmt="D", color="k", mfc=c, capsize=2)
         ax.plot([], [], color=c, lw=4, label=f"mean q over {100 * a:g}-{100 * b:g} %")
-    ax.plot([], [], "o", color="0.3", label=f"ensembles, Cundall damping {ref['cundall_damping']:g} (+- sd / sqrt K)")
-    ax.plot([], [], "s", color="0.3", mfc="none", label="ensembles, other Cundall damping (dotted lines)")
+    for k, grp in enumerate(law["groups"]):
+        same = grp["cundall_damping"] == ref["cundall_damping"]
+        ax.plot([], [], marks[k % len(marks)], color="0.3", mfc="0.3" if same else "none",
+                label=f"ensembles, Cundall {grp['cundall_damping']:g}, density scaling {grp['mass_scaling']:g} (+- sd / sqrt K)")
     ax.plot([], [], "D", color="k", mfc="w", label="the reference (+- its spread / sqrt 2)")
     ax.set_xlim(left=0)
     ax.set_xlabel("axial strain rate [1/s]")
@@ -393,7 +397,7 @@ def tradeoff(ax, res: dict, samples: list[str]):
     ax.xaxis.set_minor_formatter(mticker.NullFormatter())
     ax.set_xlabel("DEM wall time of the triaxial [min]")
     ax.set_ylabel("q error against the reference [%]")
-    ax.set_ylim(0, ax.get_ylim()[1] * 1.8)  # room above the points for the legend
+    ax.set_ylim(0, ax.get_ylim()[1] * 2.3)  # room above the points for the legend
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=6, loc="upper right")
     return ax
