@@ -285,10 +285,10 @@ def _knobs(c: dict) -> dict:
 
 def rate_law(res: dict, sample: str) -> dict:
     """Window-mean q against the strain rate: one point per ensemble of one constant rate (mean,
-    standard error sd / sqrt(K)) and the reference (its realizations' mean and spread), grouped by
-    Cundall damping and triaxial density scaling; per group with two or more rates, a straight line per window through the
-    ensembles (least squares, weights 1 / se^2), its quasi-static intercept and what it predicts
-    at the reference's rate. The reference is not in the fit, so that it tests the line."""
+    standard error sd / sqrt(K)) and the reference (its realizations' mean and standard error),
+    grouped by Cundall damping and triaxial density scaling; per group with two or more rates, a
+    straight line per window through the ensembles (least squares, weights 1 / se^2), its
+    quasi-static intercept and what it predicts at the reference's rate. The reference is not in the fit, so that it tests the line."""
     pts: dict[tuple[float, float], list] = {}
     for e in res.get("ensembles", []):
         v = e["samples"].get(sample)
@@ -306,7 +306,8 @@ def rate_law(res: dict, sample: str) -> dict:
     out = {"reference": {"rate": r_rate, "cundall_damping": ref["knobs"]["cundall_damping"]}, "groups": []}
     if noise:
         w = np.array(noise["window_mean_q_kpa"])
-        out["reference"].update(mean=w.mean(axis=0).tolist(), se=(w.std(axis=0, ddof=1) / np.sqrt(len(w))).tolist())
+        out["reference"].update(mean=w.mean(axis=0).tolist(), se=(w.std(axis=0, ddof=1) / np.sqrt(len(w))).tolist(),
+                                members=len(w))
     for (g, ms), p in sorted(pts.items()):
         grp = {"cundall_damping": g, "mass_scaling": ms, "points": sorted(p, key=lambda x: x["rate"])}
         if len({x["rate"] for x in p}) >= 2:
@@ -347,7 +348,8 @@ def rate_panel(ax, law: dict):
         same = grp["cundall_damping"] == ref["cundall_damping"]
         ax.plot([], [], marks[k % len(marks)], color="0.3", mfc="0.3" if same else "none",
                 label=f"ensembles, Cundall {grp['cundall_damping']:g}, density scaling {grp['mass_scaling']:g} (+- sd / sqrt K)")
-    ax.plot([], [], "D", color="k", mfc="w", label="the reference (+- its spread / sqrt 2)")
+    if "mean" in ref:
+        ax.plot([], [], "D", color="k", mfc="w", label=f"the reference (+- sd / sqrt {ref['members']} of its realizations)")
     ax.set_xlim(left=0)
     ax.set_xlabel("axial strain rate [1/s]")
     ax.set_ylabel("window-mean q [kPa]")

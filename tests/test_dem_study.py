@@ -299,7 +299,7 @@ def test_triaxial_resumes_from_its_checkpoint(ci_study, tmp_path, caplog):
 def test_a_foreign_or_incomplete_checkpoint_is_not_resumed_and_says_so(tmp_path, caplog):
     """A checkpoint of another identity (packing, config or DEM model: e.g. one written before the
     config gained a field) or one whose restart file is gone is not resumed, and the log says why
-    (a silent fresh start had cost a killed 1 h reference run its first 20 minutes unnoticed)."""
+    (a killed 1 h reference run once started afresh without a word)."""
     import json
     import logging
 
