@@ -360,6 +360,14 @@ def rate_panel(ax, law: dict):
     return ax
 
 
+def _color(i: int):
+    """The i-th colour of the runs and ensembles: C0-C9, then those of Dark2, so that more than ten
+    of them stay apart."""
+    import matplotlib
+
+    return f"C{i}" if i < 10 else matplotlib.colormaps["Dark2"]((i - 10) % 8)
+
+
 def tradeoff(ax, res: dict, samples: list[str]):
     """Error against the reference vs DEM wall time of every run and realization, beside the noise
     of one sample (the range of the pairwise max errors within each ensemble) and the 2 % bar."""
@@ -370,7 +378,7 @@ def tradeoff(ax, res: dict, samples: list[str]):
             v = e["samples"].get(s)
             if not v:
                 continue
-            c = f"C{len(res['runs']) + j}"
+            c = _color(len(res["runs"]) + j)
             pm = v["pairwise_max_error_1pct"]
             ax.vlines(np.median(v["dem_wall_time_s"]) / 60 * 0.9, 100 * min(pm), 100 * max(pm), color=c, lw=7,
                       alpha=0.35, label=f"{e['label']}: max error between its realizations (range)")
@@ -501,9 +509,9 @@ def main() -> None:
             if len(have) > 1:
                 n = min(q.size for q in have)
                 sm = np.array([_smooth(q[:n], k) for q in have]) / 1e3
-                ax.fill_between(GRID[:n] * 100, sm.min(axis=0), sm.max(axis=0), color=f"C{len(runs) + j}", alpha=0.25,
+                ax.fill_between(GRID[:n] * 100, sm.min(axis=0), sm.max(axis=0), color=_color(len(runs) + j), alpha=0.25,
                                 lw=0, label=f"{label}: envelope of {len(have)}")
-                ax.plot(GRID[:n] * 100, sm.mean(axis=0), color=f"C{len(runs) + j}", lw=1, ls="--",
+                ax.plot(GRID[:n] * 100, sm.mean(axis=0), color=_color(len(runs) + j), lw=1, ls="--",
                         label=f"{label}: mean")
         for j, (label, c) in enumerate(runs):
             if s in c:
