@@ -5,6 +5,7 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
+from paper_speed import MEAN_WINDOWS
 
 here = Path(__file__).parent
 PAPER_RATE = tomllib.loads((here.parent / "inputs" / "paper.toml").read_text())["triaxial"]["strain_rate"]
@@ -113,7 +114,7 @@ if (res / "paper_speed.json").exists():
         for g in fits:
             rates = " / ".join(f"{q['rate']:g}" for q in g["points"])
             for j, f in enumerate(g["fit"]):
-                a, b = ((0.01, 0.04), (0.04, 0.10), (0.10, 0.20))[j]  # paper_speed.MEAN_WINDOWS
+                a, b = MEAN_WINDOWS[j]
                 refv = (f"{rr['mean'][j]:.1f} +- {rr['se'][j]:.1f}" if "mean" in rr and g["cundall_damping"] == rr["cundall_damping"]
                         else "")
                 lines.append(f"| {g['cundall_damping']:g} | {g['mass_scaling']:g} | {rates} | {100 * a:g}-{100 * b:g} % | {f['slope_kpa_s']:.2f} | "

@@ -305,9 +305,9 @@ def rate_law(res: dict, sample: str) -> dict:
     noise = (ref.get("noise") or {}).get(sample)
     out = {"reference": {"rate": r_rate, "cundall_damping": ref["knobs"]["cundall_damping"]}, "groups": []}
     if noise:
-        w = np.array(noise["window_mean_q_kpa"])
-        out["reference"].update(mean=w.mean(axis=0).tolist(), se=(w.std(axis=0, ddof=1) / np.sqrt(len(w))).tolist(),
-                                members=len(w))
+        K = noise["members"]
+        out["reference"].update(mean=noise["window_mean_q_kpa_mean"],
+                                se=(np.array(noise["window_mean_q_kpa_std"]) / np.sqrt(K)).tolist(), members=K)
     for (g, ms), p in sorted(pts.items()):
         grp = {"cundall_damping": g, "mass_scaling": ms, "points": sorted(p, key=lambda x: x["rate"])}
         if len({x["rate"] for x in p}) >= 2:
@@ -315,8 +315,7 @@ def rate_law(res: dict, sample: str) -> dict:
             fit = []
             for j in range(len(MEAN_WINDOWS)):
                 y = np.array([q["mean"][j] for q in p])
-                wt = 1 / np.maximum(np.array([q["se"][j] for q in p]), 1e-9) ** 2
-                slope, q0 = np.polyfit(x, y, 1, w=np.sqrt(wt))
+                slope, q0 = np.polyfit(x, y, 1, w=1 / np.maximum(np.array([q["se"][j] for q in p]), 1e-9))
                 fit.append({"slope_kpa_s": float(slope), "quasi_static_kpa": float(q0),
                             "at_reference_rate_kpa": float(q0 + slope * r_rate)})
             grp["fit"] = fit
