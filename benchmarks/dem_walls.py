@@ -3,8 +3,10 @@
 
 - ours: six moving plane regions (``fix wall/gran/region``, one fix per face and wall group),
   moved continuously, the stress servo reading the wall forces from two ``fix store/force``
-  around the fixes; each fix acts on the spheres of its group near the walls (re-assigned every
-  chunk, ``Engine._define_shells``);
+  around the fixes; each fix acts on the spheres of its group near its own face (re-assigned
+  every chunk, ``Engine._define_shells``);
+- whole shells: the same, each fix acting on the spheres of its group near any wall (before the
+  face groups; the same trajectory bit for bit);
 - all spheres: the same walls acting on the whole wall groups (before the near-wall groups; the
   same trajectory bit for bit, tests/test_engine.py);
 - with contacts: the walls as they were before this change, acting on the whole wall groups and
@@ -44,12 +46,13 @@ def run(pk, cfg, variant: str) -> dict:
     from mesoscales.dem.engine import Engine, wall_fix_command
     from mesoscales.dem.protocol import make_engine, servo_chunk
 
-    Engine.wall_shells = variant == "ours"
+    Engine.wall_shells = variant in ("ours", "whole shells")
+    Engine.use_face_groups = variant == "ours"
     try:
         eng = make_engine(pk, cfg, stage="triaxial")
         eng.wall_shells = Engine.wall_shells
     finally:
-        Engine.wall_shells = True
+        Engine.wall_shells = Engine.use_face_groups = True
     m = servo_chunk(cfg)
     try:
         if variant == "with contacts":
@@ -99,7 +102,7 @@ def run(pk, cfg, variant: str) -> dict:
 def main() -> None:
     path, cfg, pk = prepared_from_argv()
     rows = []
-    for v in ("ours", "all spheres", "with contacts", "recreated") * 2:
+    for v in ("ours", "whole shells", "all spheres", "with contacts", "recreated") * 2:
         rows.append(run(pk, cfg, v))
         print(rows[-1], flush=True)
     ours = np.mean([r["atom_steps_per_s"] for r in rows if r["variant"] == "ours"])

@@ -116,11 +116,11 @@ def _compress(eng, chunks: int, steps: int) -> None:
         eng.run(steps)
 
 
-def _cloud_engine(cls, growth=0.0):
+def _cloud_engine(cls, growth=0.0, wall_types=2):
     from mesoscales.generate import cloud, radii_uniform
 
     pk = cloud(radii_uniform(300, 2e-4, 2e-3, seed=3), seed=4, solid_fraction=0.3)
-    eng = cls(pk, MaterialConfig(n_types=8, wall_types=2, cundall_damping=0.2), 3000.0)
+    eng = cls(pk, MaterialConfig(n_types=8, wall_types=wall_types, cundall_damping=0.2), 3000.0)
     eng.set_growth_rate(growth)
     return eng
 
@@ -130,23 +130,33 @@ def _group_count(eng, group: str) -> int:
     return int(round(eng.lmp.extract_variable("mesocount")))
 
 
-@pytest.mark.parametrize("growth", [0.0, 30.0])
-def test_near_wall_groups_change_nothing(lammps_available, growth):
+@pytest.mark.parametrize("growth, wall_types", [(0.0, 2), (30.0, 2), (0.0, 4)])
+def test_near_wall_groups_change_nothing(lammps_available, growth, wall_types):
     """The wall fixes act only on the spheres near a wall (re-assigned every chunk): the trajectory is
     bit-for-bit that of walls acting on every sphere (a sphere outside the shell has no wall contact,
     so no force changes and the summation order is the same), through a violent compression of a
-    300-sphere cloud, with and without radius growth; and the shells did leave spheres out."""
+    300-sphere cloud, with and without radius growth; and the shells did leave spheres out. With two
+    wall groups each face's fixes act on that face's part of the shell (the six parts cover the
+    shell); four wall groups would need more than LAMMPS' 32 groups, so their fixes act on whole
+    shells, with the same trajectory."""
     from mesoscales.dem.engine import Engine
 
     class AllSpheres(Engine):
         wall_shells = False
 
-    shell, full = _cloud_engine(Engine, growth), _cloud_engine(AllSpheres, growth)
+    shell, full = _cloud_engine(Engine, growth, wall_types), _cloud_engine(AllSpheres, growth, wall_types)
     try:
         for eng in (shell, full):
             _compress(eng, 80, 50)
         assert shell.wall_shells and shell._shell_on.all()
-        assert _group_count(shell, "ws2") < _group_count(shell, "wg2")
+        g = f"{wall_types}"
+        assert _group_count(shell, "ws" + g) < _group_count(shell, "wg" + g)
+        assert shell.face_groups == (wall_types == 2)
+        if shell.face_groups:
+            faces = [f"f{name}{g}" for name in ("xlo", "xhi", "ylo", "yhi", "zlo", "zhi")]
+            shell.lmp.command(f"group mesounion union {' '.join(faces)}")
+            assert _group_count(shell, "mesounion") == _group_count(shell, "ws" + g)
+            assert max(_group_count(shell, f) for f in faces) < _group_count(shell, "ws" + g)
         assert np.array_equal(shell.per_atom("x"), full.per_atom("x"))
         assert np.array_equal(shell.wall_forces()[0], full.wall_forces()[0])
         assert (shell.wall_forces()[0] > 0).sum() >= 4  # the walls are loaded
@@ -182,7 +192,7 @@ def test_a_sphere_outside_the_shells_reaching_a_wall(engine_factory, monkeypatch
         eng.run(steps)
     assert eng.per_atom("x")[1, 0] - eng.walls.lo[0] == pytest.approx(r_hi + end, rel=1e-9)
     assert not eng.wall_shells and "act on whole wall groups" in caplog.text
-    assert _group_count(eng, "ws1") == 2
+    assert _group_count(eng, "ws1") == 2 and _group_count(eng, "fxlo1") == 2
     eng.run(2 * steps)  # it now hits the wall and comes back
     assert eng.per_atom("v")[1, 0] > 0
 

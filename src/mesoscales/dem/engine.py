@@ -101,6 +101,7 @@ class Engine:
     periodic = False
     mass_floor = 0.0
     wall_shells = True  # wall fixes on the near-wall groups (``_define_shells``)
+    use_face_groups = True  # ... on each face's part of them, where LAMMPS has groups enough
 
     def __init__(self, packing: Packing, material: MaterialConfig, density: float, *, timestep_factor: float = 0.3,
                  edges: np.ndarray | None = None, friction: float | None = None, mass_floor: float = 0.0):
@@ -238,6 +239,8 @@ class Engine:
         self._grow_fix = False  # fix adapt exists only while radii grow (it costs ~30 % at N = 1000)
         self._damping_fix = False
         self.n_wall = self.mat.wall_types
+        # all, mesotmp, and per wall group wg, ws and six face groups: LAMMPS holds 32 groups
+        self.face_groups = self.wall_shells and self.use_face_groups and 2 + 8 * self.n_wall <= 32
         per = self.n_types // self.n_wall
         for g in range(self.n_wall):  # (a restart file holds the groups; re-defining them adds nothing)
             L.command(f"group wg{g + 1} type {g * per + 1}:{(g + 1) * per}")
@@ -319,7 +322,14 @@ class Engine:
         The width is the group's largest radius plus a margin: the smallest radius, or four times
         the distance the fastest sphere and wall can close in during the chunk, whichever is
         larger. After each chunk, two blocks check the spheres outside the shell
-        (:meth:`_check_shells`)."""
+        (:meth:`_check_shells`).
+
+        Each face's fixes act on that face's part of the shell (``f<face><g>``: the spheres of
+        ``ws<g>`` within the width of that face), not on the whole shell: a wall fix's cost is its
+        group's size, and a sphere is near one face, seldom two (at N = 10,000 the 12 wall fixes
+        cost 0.77 ms per step on whole shells and 0.53 ms on face groups, against 1.05 ms for the
+        pair forces; LAMMPS timer, one core). LAMMPS holds 32 groups, so the face groups are used
+        for up to three wall groups (``face_groups``)."""
         L = self.lmp
         L.command("group mesotmp empty")
         for g in range(1, self.n_wall + 1):
@@ -332,6 +342,13 @@ class Engine:
                     bounds.append(f"v_{kind}{name}{g}")
                 L.command(f"region R{kind}{g} block {' '.join(bounds)} side out units box")
             L.command(f"group ws{g} union wg{g}")
+            if self.face_groups:
+                for f, name in enumerate(WALL_NAMES):  # the half-space within the shell width of face f
+                    a, side = divmod(f, 2)
+                    bounds = ["INF"] * 6
+                    bounds[2 * a + (1 - side)] = f"v_sh{name}{g}"
+                    L.command(f"region Rf{name}{g} block {' '.join(bounds)} units box")
+                    L.command(f"group f{name}{g} union wg{g}")
         for kind in ("ck", "tc"):  # spheres of group g within the check width of a wall, outside the shell
             L.command(f"variable {kind}miss equal " + "+".join(f"count(wg{g},R{kind}{g})-count(ws{g},R{kind}{g})"
                                                                for g in range(1, self.n_wall + 1)))
@@ -373,6 +390,10 @@ class Engine:
             L.set_internal_variable(f"tcw{g}", float(r_hi[g - 1]) if on else 0.0)
             cmds += (["group mesotmp clear", f"group mesotmp region Rsh{g}", f"group ws{g} intersect mesotmp wg{g}"]
                      if on else [f"group ws{g} union wg{g}"])
+            for name in WALL_NAMES if self.face_groups else ():
+                cmds += ([f"group f{name}{g} clear", "group mesotmp clear", f"group mesotmp region Rf{name}{g}",
+                          f"group f{name}{g} intersect mesotmp ws{g}"]
+                         if on else [f"group f{name}{g} union wg{g}"])
         L.commands_list(cmds)
 
     def _check_shells(self) -> None:
@@ -394,7 +415,9 @@ class Engine:
                 "the wall fixes act on whole wall groups from now on", near)
             self.wall_shells = False
             self._shell_on[:] = False
-            self.lmp.commands_list([f"group ws{g} union wg{g}" for g in range(1, self.n_wall + 1)])
+            faces = WALL_NAMES if self.face_groups else ()
+            self.lmp.commands_list([f"group {grp}{g} union wg{g}" for g in range(1, self.n_wall + 1)
+                                    for grp in ("ws", *(f"f{name}" for name in faces))])
 
     def _place_walls(self) -> None:
         """(Re-)create the wall fixes: one per face and wall group (stiffness 2 E r_g), between two
@@ -413,7 +436,7 @@ class Engine:
         for f, name in enumerate(WALL_NAMES):
             for g in range(1, self.n_wall + 1):
                 fid = f"W{name}{g}"
-                group = f"ws{g}" if self.wall_shells else f"wg{g}"
+                group = (f"f{name}{g}" if self.face_groups else f"ws{g}") if self.wall_shells else f"wg{g}"
                 L.command(wall_fix_command(fid, group, kw[g - 1], self.mat.restitution, f"R{name}"))
                 self._wall_fixes.append((fid, f))
         L.command("fix wfb all store/force")
