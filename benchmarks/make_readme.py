@@ -107,10 +107,12 @@ if (res / "paper_speed.json").exists():
             continue
         rr = law["reference"]
         lines += ["", f"Window-mean q against the strain rate ({s_}; constant-rate ensembles, a straight line per window "
-                  "through them, weighted by their standard errors; the reference is not in the fit, so that it tests "
+                  "through them, weighted by their member counts (each mean's standard error: the sd of one realization "
+                  "pooled over the ensembles, over sqrt K); the reference is not in the fit, so that it tests "
                   "the line):", "",
                   "| Cundall damping | density scaling | rates [1/s] | window | slope [kPa s] | quasi-static q (rate 0) [kPa] | "
-                  f"predicted at the reference's {rr['rate']:g} /s [kPa] | the reference [kPa] |", "|---|---|---|---|---|---|---|---|"]
+                  f"predicted at the reference's {rr['rate']:g} /s [kPa] | the reference [kPa] | pooled sd of one "
+                  "realization [kPa] |", "|---|---|---|---|---|---|---|---|---|"]
         for g in fits:
             rates = " / ".join(f"{q['rate']:g}" for q in g["points"])
             for j, f in enumerate(g["fit"]):
@@ -118,7 +120,8 @@ if (res / "paper_speed.json").exists():
                 refv = (f"{rr['mean'][j]:.1f} +- {rr['se'][j]:.1f}" if "mean" in rr and g["cundall_damping"] == rr["cundall_damping"]
                         else "")
                 lines.append(f"| {g['cundall_damping']:g} | {g['mass_scaling']:g} | {rates} | {100 * a:g}-{100 * b:g} % | {f['slope_kpa_s']:.2f} | "
-                             f"{f['quasi_static_kpa']:.1f} | {f['at_reference_rate_kpa']:.1f} | {refv} |")
+                             f"{f['quasi_static_kpa']:.1f} | {f['at_reference_rate_kpa']:.1f} | {refv} | "
+                             + (f"{f['pooled_sd_kpa']:.1f} |" if "pooled_sd_kpa" in f else " |"))
     if d.get("reading"):
         lines += ["", "How to read it. " + d["reading"]]
     for r in runs:
@@ -202,7 +205,9 @@ if (res / "dem_walls.json").exists():
     rows = {}
     for r in d["runs"]:
         rows.setdefault(r["variant"], []).append(r)
-    names = {"ours": "six moving region walls, 2 wall groups, near-wall groups, forces from `fix store/force` (ours)",
+    names = {"ours": "six moving region walls, 2 wall groups, near-wall groups split by face, forces from "
+                     "`fix store/force` (ours)",
+             "whole shells": "the same walls, each fix on its group's whole near-wall shell (before the face groups)",
              "all spheres": "the same walls acting on whole wall groups",
              "with contacts": "the same walls on whole wall groups, with the `contacts` output (before)",
              "recreated": "plain `fix wall/gran ... xplane lo hi` re-created per chunk (3 axes x 2 groups)"}

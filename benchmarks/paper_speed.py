@@ -287,8 +287,11 @@ def rate_law(res: dict, sample: str) -> dict:
     """Window-mean q against the strain rate: one point per ensemble of one constant rate (mean,
     standard error sd / sqrt(K)) and the reference (its realizations' mean and standard error),
     grouped by Cundall damping and triaxial density scaling; per group with two or more rates, a
-    straight line per window through the ensembles (least squares, weights 1 / se^2), its
-    quasi-static intercept and what it predicts at the reference's rate. The reference is not in the fit, so that it tests the line."""
+    straight line per window through the ensembles (least squares, weights 1 / se^2 with se =
+    sd_pooled / sqrt(K): the spread of one realization is the sample's, not the setting's, and the
+    sd of three members is itself uncertain by ~50 %, so it is pooled over the group's ensembles),
+    its quasi-static intercept and what it predicts at the reference's rate. The reference is not in
+    the fit, so that it tests the line."""
     pts: dict[tuple[float, float], list] = {}
     for e in res.get("ensembles", []):
         v = e["samples"].get(sample)
@@ -312,12 +315,15 @@ def rate_law(res: dict, sample: str) -> dict:
         grp = {"cundall_damping": g, "mass_scaling": ms, "points": sorted(p, key=lambda x: x["rate"])}
         if len({x["rate"] for x in p}) >= 2:
             x = np.array([q["rate"] for q in p])
+            k = np.array([q["members"] for q in p])
             fit = []
             for j in range(len(MEAN_WINDOWS)):
                 y = np.array([q["mean"][j] for q in p])
-                slope, q0 = np.polyfit(x, y, 1, w=1 / np.maximum(np.array([q["se"][j] for q in p]), 1e-9))
+                var = np.array([(q["se"][j] * np.sqrt(q["members"])) ** 2 for q in p])
+                sd = float(np.sqrt(np.sum((k - 1) * var) / np.sum(k - 1)))
+                slope, q0 = np.polyfit(x, y, 1, w=np.sqrt(k) / max(sd, 1e-9))
                 fit.append({"slope_kpa_s": float(slope), "quasi_static_kpa": float(q0),
-                            "at_reference_rate_kpa": float(q0 + slope * r_rate)})
+                            "at_reference_rate_kpa": float(q0 + slope * r_rate), "pooled_sd_kpa": sd})
             grp["fit"] = fit
         out["groups"].append(grp)
     return out

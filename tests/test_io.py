@@ -74,10 +74,10 @@ def test_write_dataset_atomic_and_validated(tmp_path):
     assert not list(tmp_path.glob(".*tmp"))
 
 
-def test_write_dataset_compresses_large_numeric_arrays_losslessly(tmp_path):
-    """Large integer and float arrays are written with zlib + shuffle (the per-path tables of a
-    paper-scale snapshot were 43 MB with only the floats compressed), and read back bit for bit;
-    small arrays stay uncompressed."""
+def test_write_dataset_compresses_large_integer_arrays_losslessly(tmp_path):
+    """Large integer arrays are written with zlib + shuffle and floats as they are (compressing the
+    floats too made the per-path tables of a paper-scale snapshot 28 instead of 37 MB, at 5x the
+    write time); both read back bit for bit; small arrays stay uncompressed."""
     rng = np.random.default_rng(0)
     steps = rng.integers(0, 50_000, 2000)
     fric = rng.random(2000)
@@ -86,8 +86,8 @@ def test_write_dataset_compresses_large_numeric_arrays_losslessly(tmp_path):
                     attrs={"product": "preparation", "mesoscales_version": "x", "config": "{}"})
     path = write_dataset(ds, tmp_path / "p.nc")
     with xr.open_dataset(path) as back:
-        for v in ("stage_steps", "stage_friction"):
-            assert back[v].encoding.get("zlib") and back[v].encoding.get("shuffle"), v
+        assert back["stage_steps"].encoding.get("zlib") and back["stage_steps"].encoding.get("shuffle")
+        assert not back["stage_friction"].encoding.get("zlib")
         assert not back["void_ratio"].encoding.get("zlib")
         np.testing.assert_array_equal(back["stage_steps"].values, steps)
         np.testing.assert_array_equal(back["stage_friction"].values, fric)

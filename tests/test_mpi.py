@@ -173,3 +173,63 @@ def test_cli_triaxial_under_two_ranks_writes_its_products(ci_study, tmp_path):
         with xr.open_dataset(out / f) as ds:
             assert ds.attrs["product"]
     assert not list(out.glob("**/.*.tmp*"))
+
+
+def test_run_all_on_two_cores(tmp_path, lammps_available):
+    """``python workflows/run_all.py --cores 2`` (no mpiexec): the preparation on 2 MPI ranks, loose
+    and medium at once on one core each, dense on the 2 ranks, then the analyses in 2 processes.
+    The tests run on one core are the serial tests, value for value (each job is the in-process
+    run_triaxial of the prepared packing, in its own process); every product is written once and
+    complete; a second run finds everything done."""
+    from mesoscales.config import load
+    from mesoscales.dem.study import run_triaxial
+    from mesoscales.io import read_packing_text
+
+    out = tmp_path / "study"
+    sets = {"triaxial.strain": 0.02, "triaxial.snapshot_every": 0.01}
+    cmd = [sys.executable, "workflows/run_all.py", "--preset", "ci", "--out", str(out), "--cores", "2"]
+    for k, v in sets.items():
+        cmd += ["--set", f"{k}={v}"]
+    _run(cmd)
+    log = (out / "run_all.log").read_text()
+    assert "preparation on 2 MPI rank(s)" in log
+    assert "triaxial loose on 1 core, medium on 1 core" in log and "triaxial dense on 2 MPI ranks" in log
+    assert "prepared dense" in log and "triaxial medium:   2.0 % of 2 %" in log  # the jobs' lines are relayed
+    for f in ("preparation.nc", "snapshots_dense.nc", "macro_medium.nc", "paths.nc", "chains.nc"):
+        with xr.open_dataset(out / f) as ds:
+            assert ds.attrs["product"]
+    assert len(list((out / "network").glob("network_*.nc"))) == 9
+    assert (out / "report.md").exists()
+    assert not list(out.glob("**/.*.tmp*"))
+    serial = tmp_path / "serial"
+    cfg = load("ci", overrides=sets)
+    run_triaxial(read_packing_text(out / "prepared_medium.txt"), cfg, serial, "medium")
+    with xr.open_dataset(out / "macro_medium.nc") as a, xr.open_dataset(serial / "macro_medium.nc") as b:
+        for v in a.data_vars:
+            assert np.array_equal(a[v].values, b[v].values, equal_nan=True), v
+    summaries = ("network_stats.nc", "paths.nc")  # re-assembled from the per-snapshot files every run
+    mtimes = {f: f.stat().st_mtime for f in out.glob("*.nc") if f.name not in summaries}
+    _run(cmd)
+    assert {f: f.stat().st_mtime for f in out.glob("*.nc") if f.name not in summaries} == mtimes
+    assert "preparation on" not in (out / "run_all.log").read_text().split("run_all --preset")[-1]  # no job started
+
+
+def test_a_failed_dem_job_is_a_clear_error(ci_study, tmp_path):
+    """A triaxial job that fails (here: its prepared packing is unreadable) ends run_dem_jobs with a
+    DEMError naming the sample and its log, which holds the job's own error; the samples that
+    were done are not redone."""
+    from mesoscales.dem.engine import DEMError
+    from mesoscales.dem.jobs import run_dem_jobs
+
+    src, cfg = ci_study
+    out = tmp_path / "b"
+    out.mkdir()
+    for f in ("preparation.nc", "prepared_loose.txt", "prepared_medium.txt", "prepared_dense.txt",
+              "snapshots_loose.nc", "macro_loose.nc", "snapshots_dense.nc", "macro_dense.nc"):
+        shutil.copy(src / f, out / f)
+    (out / "prepared_medium.txt").write_text("# box 0 1 0 1 0 1\nnot a packing\n")
+    with pytest.raises(DEMError, match=r"triaxial_medium \(exit 1; see .*dem_triaxial_medium.log\)"):
+        run_dem_jobs(cfg, out, cores=2)
+    assert "Error" in (out / "dem_triaxial_medium.log").read_text()
+    assert not (out / "macro_medium.nc").exists()
+    assert not (out / "dem_triaxial_loose.log").exists() and not (out / "dem_prepare.log").exists()  # skipped

@@ -219,3 +219,21 @@ def test_ranks_share_the_snapshot_analyses(analysed, tmp_path):
     assert not [s for s in lines if s.startswith("network loose")]  # read, not computed
     with pytest.raises(ValueError, match="rank = 2"):
         analyse_share(tmp_path, rank=2, n_ranks=2)
+
+
+def test_a_computed_product_is_the_file_it_wrote(analysed, tmp_path):
+    """The per-snapshot network, flow and paths are returned as computed, not read back from
+    their files, and opened lazily when they exist: both ways give identical datasets (values,
+    dimensions, coordinates, attributes), so a serial run and one that reads the files a worker
+    wrote compute the same summaries."""
+    from mesoscales.study import _Plan, _snapshot_products
+
+    out = analysed[0]
+    plan = _Plan(out, None)
+    args = list(plan.job_args(plan.samples[0], float(plan.strains[-1])))
+    args[0] = tmp_path  # a fresh network directory: computed here
+    made = _snapshot_products(*args)
+    read = _snapshot_products(*args)
+    assert all(t > 0 for t in made[3]) and read[3] == [0.0, 0.0, 0.0]
+    for a, b in zip(made[:3], read[:3]):
+        xr.testing.assert_identical(a, b.load())

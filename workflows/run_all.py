@@ -12,7 +12,11 @@ With ``--realizations K`` the study is run K times with seeds S, S+1, ... in
 report shows means +- one standard deviation. ``--jobs N`` runs the samples' triaxial tests and
 the per-snapshot analyses in N processes. Under ``mpiexec -n N python workflows/run_all.py`` the DEM
 runs LAMMPS on the N ranks (every rank runs it; rank 0 writes the files); then the ranks share the
-per-snapshot networks, flows and paths, and rank 0 does the rest of the analyses.
+per-snapshot networks, flows and paths, and rank 0 does the rest of the analyses. ``--cores N``
+(without mpiexec) is the fastest on a small machine: the preparation on N MPI ranks, then the
+triaxial tests N at a time on one core each, the last ones on the N ranks, then the analyses in N
+processes (``mesoscales.dem.jobs``; the tests run on one core differ from those of ``mpiexec -n N``
+by round-off: other realizations of the same tests).
 """
 from __future__ import annotations
 
@@ -35,6 +39,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, help="seed of the particle sizes and positions (default: the preset's)")
     ap.add_argument("--realizations", type=int, default=1, help="independently seeded repeats of the study (default 1)")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes for the DEM samples and the analyses (default 1)")
+    ap.add_argument("--cores", type=int, default=1, help="cores for the DEM jobs and the analyses, without mpiexec: the "
+                    "preparation on that many MPI ranks, the triaxial tests that many at a time on one core each "
+                    "(default 1: everything in this process)")
     ap.add_argument("--dask", metavar="SCHEDULER", help="address of a dask scheduler: the per-snapshot analyses run on "
                     "its workers (which must see --out); needs pip install 'mesoscales[dask]'")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config value")
@@ -56,6 +63,10 @@ def main(argv=None) -> int:
         return fail(f"--realizations {args.realizations} must be in [1, 1000]")
     if args.jobs < 1 or args.jobs > 256:
         return fail(f"--jobs {args.jobs} must be in [1, 256]")
+    if args.cores < 1 or args.cores > 256:
+        return fail(f"--cores {args.cores} must be in [1, 256]")
+    if args.cores > 1 and args.jobs > 1:
+        return fail(f"--cores {args.cores} and --jobs {args.jobs}: give one of them (--cores also sets the analyses' processes)")
     try:
         overrides = dict(parse_override(s) for s in args.set)
         base = load(args.preset, overrides=overrides)
@@ -81,7 +92,7 @@ def main(argv=None) -> int:
     if args.dry_run:
         if rank > 0:
             return 0
-        c = estimate_cost(cfgs[0], ranks=n_ranks)
+        c = estimate_cost(cfgs[0], ranks=max(n_ranks, args.cores))
         n = len(cfgs[0].preparation.names)
         print(f"preset {base.name}: {cfgs[0].sample.n_particles} particles, samples {', '.join(cfgs[0].preparation.names)}, "
               f"{args.realizations} realization(s), seeds {seed0}..{seed0 + args.realizations - 1}, jobs {args.jobs}")
@@ -92,18 +103,28 @@ def main(argv=None) -> int:
             prep = (d / "preparation.nc").exists()
             done = [s for s in cfg.preparation.names if (d / f"snapshots_{s}.nc").exists()]
             ana = (d / "paths.nc").exists()
-            t_dem = (0 if prep else c["preparation_s"]) + c["triaxial_s_per_sample"] * (n - len(done)) / min(args.jobs, n)
-            t_ana = 0 if ana else c["analysis_s"] / args.jobs
+            if args.cores > 1:  # rounds of jobs (mesoscales.dem.jobs.schedule), each as long as its slowest
+                from mesoscales.dem.jobs import schedule
+
+                left = [s for s in cfg.preparation.names if s not in done]
+                t_tri = sum(max(estimate_cost(cfg, ranks=r)["triaxial_s_per_sample"] for _, r in rnd)
+                            for rnd in schedule(left, args.cores))
+            else:
+                t_tri = c["triaxial_s_per_sample"] * (n - len(done)) / min(args.jobs, n)
+            t_dem = (0 if prep else c["preparation_s"]) + t_tri
+            t_ana = 0 if ana else c["analysis_s"] / max(args.jobs, args.cores)
             total += t_dem + t_ana
             print(f"  {d}: preparation {'done' if prep else 'to run'}; triaxial done for {done or 'none'}; "
                   f"analyses {'done' if ana else 'to run'} -> about {_fmt(t_dem)} DEM + {_fmt(t_ana)} analyses")
         print(f"estimated total: {_fmt(total)} (rates measured on a 2-core machine, one core per job"
-              + (f", the DEM on {n_ranks} MPI ranks" if n_ranks > 1 else "") + "; "
+              + (f", the DEM on {n_ranks} MPI ranks" if n_ranks > 1 else "")
+              + (f", the preparation on {args.cores} MPI ranks" if args.cores > 1 else "") + "; "
               "the preparation's step count is a typical measured one)")
         return 0
 
-    if n_ranks > 1 and args.jobs > 1:
-        return fail(f"--jobs {args.jobs}: under mpiexec the DEM runs on the {n_ranks} MPI ranks; leave --jobs at 1")
+    if n_ranks > 1 and (args.jobs > 1 or args.cores > 1):
+        return fail(f"--jobs {args.jobs} / --cores {args.cores}: under mpiexec the DEM runs on the {n_ranks} MPI ranks; "
+                    "leave them at 1 (or run --cores without mpiexec)")
     barrier()
     if rank > 0:  # under mpiexec: every rank runs the DEM (LAMMPS splits the atoms) and its share of
         code = 0  # the per-snapshot analyses; rank 0 does the rest
@@ -154,15 +175,19 @@ def _main_root(args, out, dirs, cfgs, argv, n_ranks) -> int:
 def _run_study(args, out, dirs, cfgs, progress, logfile, client, n_ranks) -> int:
     from mesoscales.dem._lammps import barrier
     from mesoscales.dem.engine import DEMError
+    from mesoscales.dem.jobs import run_dem_jobs
     from mesoscales.dem.study import run_dem
     from mesoscales.study import analyse_share, analyse_study, figures, realization_report, report
 
+    jobs = max(args.jobs, args.cores)
     try:
         for d, cfg in zip(dirs, cfgs):
             d.mkdir(parents=True, exist_ok=True)
             if len(dirs) > 1:
                 progress(f"{d.name}: seed {cfg.sample.seed}")
-            if not args.skip_dem:
+            if not args.skip_dem and args.cores > 1:
+                run_dem_jobs(cfg, d, cores=args.cores, progress=progress)
+            elif not args.skip_dem:
                 run_dem(cfg, d, progress=progress, jobs=args.jobs)
             progress("DEM done; analysing" + (f" on the dask cluster at {args.dask}" if args.dask else "")
                      + (f" (networks shared by the {n_ranks} MPI ranks)" if n_ranks > 1 else ""))
@@ -170,7 +195,7 @@ def _run_study(args, out, dirs, cfgs, progress, logfile, client, n_ranks) -> int
                 barrier()
                 analyse_share(d, rank=0, n_ranks=n_ranks, progress=progress)
                 barrier()
-            analyse_study(d, progress=progress, jobs=args.jobs, client=client)
+            analyse_study(d, progress=progress, jobs=jobs, client=client)
             figures(d)
             rep = report(d)
         if len(dirs) > 1:

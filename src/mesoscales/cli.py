@@ -24,12 +24,15 @@ def _add_config_args(p: argparse.ArgumentParser, default_preset: str = "quick") 
 
 
 def cmd_prepare(args):
+    from .dem._lammps import is_root
     from .dem.study import run_preparation
 
     cfg = _config(args)
-    paths = run_preparation(cfg, args.out, progress=print, force=args.force)
+    root = is_root()  # under mpiexec one rank reports
+    paths = run_preparation(cfg, args.out, progress=print if root else None, force=args.force)
     for name, p in paths.items():
-        print(f"{name}: {p}")
+        if root:
+            print(f"{name}: {p}")
 
 
 def cmd_triaxial(args):

@@ -266,12 +266,13 @@ def write_dataset(ds: xr.Dataset, path: str | os.PathLike[str], *, product: str 
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:
-        # zlib 1 with the byte shuffle on every large numeric array: the per-path tables of a
-        # 10,000-sphere snapshot shrink from 43 to 28 MB (integer tables compress well, floats a
-        # little), for the same write time
+        # zlib 1 with the byte shuffle on every large integer array; floats are stored as they are.
+        # The per-path tables of a 10,000-sphere snapshot: 52 MB raw, 37 MB so (written in 0.18 s),
+        # 28 MB with the floats compressed too, which took 0.93 s: a fifth of a snapshot's
+        # analyses for 25 % of the disk (benchmarks/README.md, analyses)
         encoding = {}
         for name, var in ds.variables.items():
-            if var.dtype.kind in "fiu" and var.size > 1000:
+            if var.dtype.kind in "iu" and var.size > 1000:
                 encoding[name] = {"zlib": True, "complevel": 1, "shuffle": True}
         ds.to_netcdf(tmp, engine="netcdf4", encoding=encoding)
         os.replace(tmp, path)

@@ -36,14 +36,17 @@ def _snap_key(s: str, e: float) -> str:
 
 def _cached(path: Path, make, attrs: dict) -> tuple[xr.Dataset, float]:
     """The product at ``path``; computed by ``make()`` and written (with ``attrs``) if missing.
-    Returns the dataset and the seconds spent computing (0 when read)."""
+    Returns the dataset and the seconds spent computing (0 when read). A product that exists is
+    opened lazily, so that only the variables used are read (the paths tables of a 10,000-sphere
+    snapshot are 43 MB, of which the study's summary reads 61 numbers); a computed one is returned
+    as written, not read back (the same values: tests/test_study.py)."""
     if path.exists():
-        return xr.load_dataset(path), 0.0
+        return xr.open_dataset(path), 0.0
     t = time.perf_counter()
     ds = make()
     ds.attrs.update(attrs)
     write_dataset(ds, path)
-    return xr.load_dataset(path), time.perf_counter() - t
+    return ds, time.perf_counter() - t
 
 
 def _snapshot_products(ndir: Path, key: str, pos: np.ndarray, rad: np.ndarray, box: np.ndarray, params: dict,

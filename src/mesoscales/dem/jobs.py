@@ -1,0 +1,159 @@
+"""The DEM of a study as jobs on several cores, run from a driver outside MPI (issue 8).
+
+Under ``mpiexec -n N`` every DEM step runs on the N ranks, one after the other. A triaxial test
+splits badly over the ranks of a small machine: on 2 cores the paper preset's test runs 1.5x as
+fast on 2 ranks as on one core (the time stepping splits, the per-chunk servo, logging and
+snapshot work does not), so two tests at once, one core each, get through 1.3x as much. Here:
+
+1. the preparation runs on the N ranks (``mpiexec -n N``; one chain of states, which cannot be
+   split), so its states are those of ``mpiexec -n N ... run_all.py``;
+2. the triaxial tests run as jobs: N at a time on one core each while N or more are left, then
+   the rest on N // left ranks each (:func:`schedule`).
+
+Which sample runs on how many ranks follows from the number of samples and N alone, so a
+command gives the same results every time. A test on one core is the serial test; on another
+rank count it differs from that by round-off, which a granular packing amplifies: another
+realization of the same test (benchmarks/README.md). Each job is ``python -m
+mesoscales.dem.jobs prepare|triaxial ...`` in a subprocess, which writes its products (and
+checkpoints) exactly as :func:`~mesoscales.dem.study.run_dem` does, so finished steps are
+skipped and a killed run resumes.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Callable
+
+from ..config import Config, from_dict
+from ..io import atomic_write_text, read_packing_text
+from .engine import DEMError
+
+
+def schedule(names: list[str], cores: int) -> list[list[tuple[str, int]]]:
+    """Rounds of triaxial jobs ``(sample, ranks)`` for ``cores`` cores: ``cores`` samples at a time
+    on one core each while as many are left, then the rest on ``cores // left`` ranks each.
+
+    >>> schedule(["loose", "medium", "dense"], 2)
+    [[('loose', 1), ('medium', 1)], [('dense', 2)]]
+    """
+    if int(cores) != cores or cores < 1:
+        raise ValueError(f"cores = {cores!r} must be an integer >= 1")
+    rounds, left = [], list(names)
+    while len(left) >= cores:
+        rounds.append([(n, 1) for n in left[:cores]])
+        left = left[cores:]
+    if left:
+        rounds.append([(n, cores // len(left)) for n in left])
+    return rounds
+
+
+def _command(ranks: int, *args: str) -> list[str]:
+    py = [sys.executable, "-m", "mesoscales.dem.jobs", *args]
+    if ranks == 1:
+        return py
+    mpiexec = shutil.which("mpiexec", path=os.path.dirname(sys.executable)) or shutil.which("mpiexec")
+    if mpiexec is None:
+        raise DEMError(f"{ranks} MPI ranks need mpiexec next to {sys.executable} (pip install mpich) or on PATH")
+    return [mpiexec, "-n", str(ranks), *py]
+
+
+def _run_round(jobs: list[tuple[str, list[str]]], out: Path, progress: Callable[[str], None] | None) -> None:
+    """Start every ``(label, command)`` at once and wait for all; each one's output goes to
+    ``out/dem_<label>.log`` (and its lines to ``progress``). Raises DEMError if any failed."""
+    lock = threading.Lock()
+    procs, threads = [], []
+    for label, cmd in jobs:
+        log = open(out / f"dem_{label}.log", "a")
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
+
+        def relay(p=p, log=log):
+            for line in p.stdout:
+                log.write(line)
+                log.flush()
+                if progress:
+                    with lock:
+                        progress(line.rstrip())
+            log.close()
+
+        t = threading.Thread(target=relay, daemon=True)
+        t.start()
+        procs.append((label, p))
+        threads.append(t)
+    try:
+        codes = [(label, p.wait()) for label, p in procs]
+    except BaseException:  # the driver is stopped: stop the jobs too (their checkpoints stay)
+        for _, p in procs:
+            p.terminate()
+        raise
+    for t in threads:
+        t.join()
+    bad = [f"{label} (exit {rc}; see {out / f'dem_{label}.log'})" for label, rc in codes if rc != 0]
+    if bad:
+        raise DEMError("DEM job(s) failed: " + ", ".join(bad))
+
+
+def run_dem_jobs(cfg: Config, out: str | Path, *, cores: int, progress: Callable[[str], None] | None = None) -> list[str]:
+    """Preparation and triaxial tests of every sample on ``cores`` cores (the module docstring);
+    the same files as :func:`~mesoscales.dem.study.run_dem`. Call it outside ``mpiexec``.
+    Returns the sample names."""
+    from . import _lammps
+    from .study import _config_matches
+
+    if _lammps.world()[1] > 1:
+        raise DEMError("run_dem_jobs starts its own MPI jobs: run it outside mpiexec")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = list(cfg.preparation.names)
+    cfg_path = out / "dem_config.json"
+    atomic_write_text(cfg_path, cfg.to_json())
+    t0 = time.perf_counter()
+    prep = out / "preparation.nc"
+    if not (prep.exists() and all((out / f"prepared_{n}.txt").exists() for n in names) and _config_matches(prep, cfg)):
+        if progress:
+            progress(f"preparation on {cores} MPI rank(s)")
+        _run_round([("prepare", _command(cores, "prepare", str(cfg_path), str(out)))], out, progress)
+    for rnd in schedule(names, cores):
+        todo = [(n, r) for n, r in rnd if not ((out / f"snapshots_{n}.nc").exists() and (out / f"macro_{n}.nc").exists()
+                                               and _config_matches(out / f"macro_{n}.nc", cfg))]
+        if not todo:
+            continue
+        if progress:
+            progress("triaxial " + ", ".join(f"{n} on {r} {'core' if r == 1 else 'MPI ranks'}" for n, r in todo)
+                     + f" [{time.perf_counter() - t0:.0f} s]")
+        _run_round([(f"triaxial_{n}", _command(r, "triaxial", str(cfg_path), str(out), n)) for n, r in todo], out, progress)
+    return names
+
+
+def _main(argv: list[str]) -> int:
+    """``prepare CONFIG.json OUT`` or ``triaxial CONFIG.json OUT SAMPLE``: one job of :func:`run_dem_jobs`."""
+    from . import _lammps
+    from .study import _eta_printer, _prepared, run_triaxial
+
+    if len(argv) < 3 or argv[0] not in ("prepare", "triaxial") or len(argv) != (3 if argv[0] == "prepare" else 4):
+        print("usage: python -m mesoscales.dem.jobs prepare CONFIG.json OUT | triaxial CONFIG.json OUT SAMPLE",
+              file=sys.stderr)
+        return 2
+    data = json.loads(Path(argv[1]).read_text())
+    cfg = from_dict(data, name=str(data.pop("name", "custom")))
+    out = Path(argv[2])
+    say = (lambda m: print(m, flush=True)) if _lammps.is_root() else None  # one rank reports
+    if argv[0] == "prepare":
+        _prepared(cfg, out, progress=say)
+        return 0
+    name = argv[3]
+    if name not in cfg.preparation.names:
+        print(f"sample {name!r} is not one of {list(cfg.preparation.names)}", file=sys.stderr)
+        return 2
+    run_triaxial(read_packing_text(out / f"prepared_{name}.txt"), cfg, out, name,
+                 progress=_eta_printer(name, cfg.triaxial.strain, say) if say else None)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_main(sys.argv[1:]))
