@@ -28,8 +28,12 @@ if (res / "paper_speed.json").exists():
     lines.append("")
     with_stages = [r for r in [ref] + runs if r["stages_s"]]
     if with_stages:
-        stages = [k for k in with_stages[0]["stages_s"] if k not in ("dem_total", "total")]
+        stages = list(dict.fromkeys(k for r in with_stages for k in r["stages_s"] if k not in ("dem_total", "total")))
         lines += ["| stage | " + " | ".join(r["label"] for r in with_stages) + " |", "|---|" + "---|" * len(with_stages)]
+        wall = "triaxial tests (wall time)"  # runs stored before it was logged: their tests ran one after the other
+        for r in with_stages:
+            if wall not in r["stages_s"] and "total" in r["stages_s"]:
+                r["stages_s"][wall] = sum(v for k, v in r["stages_s"].items() if k.startswith("triaxial "))
         for k in stages + ["total"]:
             cells = [r["stages_s"].get(k) for r in with_stages]
             lines.append(f"| {'**whole study**' if k == 'total' else k} | "

@@ -117,12 +117,23 @@ def stage_times(d: Path) -> dict[str, float]:
         return {}
     t: dict[str, float] = {}
     last, open_tri = 0.0, None  # end of the last preparation; the triaxial test under way (name, start)
+    # run_all --cores: the tests run as jobs, some at once; each one's time is its own last
+    # "triaxial NAME: 20.0 % of 20 %, T s elapsed" line (relayed from the job)
+    jobs = re.search(r"\] triaxial \w+ on \d+ (core|MPI ranks)", text[-1]) is not None
     for line in text[-1].splitlines():
         m = re.search(r"\[\s*([\d.]+) s\] (.*)", line)
         if not m:
             continue
         sec, msg = float(m.group(1)), m.group(2)
         words = msg.split()
+        el = re.match(r"triaxial (\w+):\s+[\d.]+ % of [\d.]+ %,\s+(\d+) s elapsed", msg)
+        if jobs:
+            if el:
+                t[f"triaxial {el.group(1)}"] = float(el.group(2))
+            if msg.startswith("DEM done"):
+                t["triaxial tests (wall time)"] = sec - last
+            if el or (words and words[0] == "triaxial"):
+                continue
         if open_tri and (msg.startswith("DEM done") or (len(words) == 2 and words[0] == "triaxial")):
             t[f"triaxial {open_tri[0]}"] = sec - open_tri[1]
             open_tri = None
@@ -132,6 +143,8 @@ def stage_times(d: Path) -> dict[str, float]:
         elif len(words) == 2 and words[0] == "triaxial":
             open_tri = (words[1], sec)
         elif msg.startswith("DEM done"):
+            if "triaxial tests (wall time)" not in t:
+                t["triaxial tests (wall time)"] = sec - last
             t["dem_total"] = sec
             last = sec
         elif msg.startswith("report:"):

@@ -176,11 +176,11 @@ def test_cli_triaxial_under_two_ranks_writes_its_products(ci_study, tmp_path):
 
 
 def test_run_all_on_two_cores(tmp_path, lammps_available):
-    """``python workflows/run_all.py --cores 2`` (no mpiexec): the preparation on 2 MPI ranks, loose
-    and medium at once on one core each, dense on the 2 ranks, then the analyses in 2 processes.
-    The tests run on one core are the serial tests, value for value (each job is the in-process
-    run_triaxial of the prepared packing, in its own process); every product is written once and
-    complete; a second run finds everything done."""
+    """``python workflows/run_all.py --cores 2`` (no mpiexec): the preparation on 2 MPI ranks, the
+    three tests at once on one core each, then the analyses in 2 processes. A test run on one
+    core is the serial test, value for value (each job
+    is the in-process run_triaxial of the prepared packing, in its own process); every product is
+    written once and complete; a second run finds everything done."""
     from mesoscales.config import load
     from mesoscales.dem.study import run_triaxial
     from mesoscales.io import read_packing_text
@@ -193,7 +193,7 @@ def test_run_all_on_two_cores(tmp_path, lammps_available):
     _run(cmd)
     log = (out / "run_all.log").read_text()
     assert "preparation on 2 MPI rank(s)" in log
-    assert "triaxial loose on 1 core, medium on 1 core" in log and "triaxial dense on 2 MPI ranks" in log
+    assert "triaxial loose on 1 core, medium on 1 core, dense on 1 core" in log
     assert "prepared dense" in log and "triaxial medium:   2.0 % of 2 %" in log  # the jobs' lines are relayed
     for f in ("preparation.nc", "snapshots_dense.nc", "macro_medium.nc", "paths.nc", "chains.nc"):
         with xr.open_dataset(out / f) as ds:
@@ -233,3 +233,16 @@ def test_a_failed_dem_job_is_a_clear_error(ci_study, tmp_path):
     assert "Error" in (out / "dem_triaxial_medium.log").read_text()
     assert not (out / "macro_medium.nc").exists()
     assert not (out / "dem_triaxial_loose.log").exists() and not (out / "dem_prepare.log").exists()  # skipped
+
+
+def test_dem_job_schedule():
+    """With at least as many samples as cores every test gets one core, all at once (3 on 2 cores
+    share them); with fewer, the cores are split between them; a core count below 1 is refused."""
+    from mesoscales.dem.jobs import schedule
+
+    assert schedule(["loose", "medium", "dense"], 2) == [[("loose", 1), ("medium", 1), ("dense", 1)]]
+    assert schedule(["dense"], 2) == [[("dense", 2)]]
+    assert schedule(["a", "b"], 5) == [[("a", 2), ("b", 2)]]
+    assert schedule([], 2) == []
+    with pytest.raises(ValueError, match="cores = 0"):
+        schedule(["a"], 0)

@@ -14,9 +14,9 @@ the per-snapshot analyses in N processes. Under ``mpiexec -n N python workflows/
 runs LAMMPS on the N ranks (every rank runs it; rank 0 writes the files); then the ranks share the
 per-snapshot networks, flows and paths, and rank 0 does the rest of the analyses. ``--cores N``
 (without mpiexec) is the fastest on a small machine: the preparation on N MPI ranks, then the
-triaxial tests N at a time on one core each, the last ones on the N ranks, then the analyses in N
-processes (``mesoscales.dem.jobs``; the tests run on one core differ from those of ``mpiexec -n N``
-by round-off: other realizations of the same tests).
+triaxial tests all at once on one core each, then the analyses in N processes
+(``mesoscales.dem.jobs``; the tests run on one core differ from those of ``mpiexec -n N`` by
+round-off: other realizations of the same tests).
 """
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ def main(argv=None) -> int:
     ap.add_argument("--realizations", type=int, default=1, help="independently seeded repeats of the study (default 1)")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes for the DEM samples and the analyses (default 1)")
     ap.add_argument("--cores", type=int, default=1, help="cores for the DEM jobs and the analyses, without mpiexec: the "
-                    "preparation on that many MPI ranks, the triaxial tests that many at a time on one core each "
+                    "preparation on that many MPI ranks, then the triaxial tests all at once on one core each "
                     "(default 1: everything in this process)")
     ap.add_argument("--dask", metavar="SCHEDULER", help="address of a dask scheduler: the per-snapshot analyses run on "
                     "its workers (which must see --out); needs pip install 'mesoscales[dask]'")

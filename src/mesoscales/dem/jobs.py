@@ -7,8 +7,9 @@ snapshot work does not), so two tests at once, one core each, get through 1.3x a
 
 1. the preparation runs on the N ranks (``mpiexec -n N``; one chain of states, which cannot be
    split), so its states are those of ``mpiexec -n N ... run_all.py``;
-2. the triaxial tests run as jobs: N at a time on one core each while N or more are left, then
-   the rest on N // left ranks each (:func:`schedule`).
+2. the triaxial tests run as jobs, all at once on one core each (N // samples ranks each with
+   fewer samples than cores; :func:`schedule`): 3 tests on 2 cores share them and end together,
+   which beats two on one core each and then the third on both ranks by the third's idle share.
 
 Which sample runs on how many ranks follows from the number of samples and N alone, so a
 command gives the same results every time. A test on one core is the serial test; on another
@@ -36,21 +37,21 @@ from .engine import DEMError
 
 
 def schedule(names: list[str], cores: int) -> list[list[tuple[str, int]]]:
-    """Rounds of triaxial jobs ``(sample, ranks)`` for ``cores`` cores: ``cores`` samples at a time
-    on one core each while as many are left, then the rest on ``cores // left`` ranks each.
+    """Rounds of triaxial jobs ``(sample, ranks)`` for ``cores`` cores. With at least as many
+    samples as cores, one round: every sample on one core, all at once (more jobs than cores
+    share them; the tests of a study take about as long, so they end together, and a core's work
+    on one rank is 1.3x that on two); with fewer, each sample on ``cores // samples`` ranks.
 
     >>> schedule(["loose", "medium", "dense"], 2)
-    [[('loose', 1), ('medium', 1)], [('dense', 2)]]
+    [[('loose', 1), ('medium', 1), ('dense', 1)]]
+    >>> schedule(["dense"], 2)
+    [[('dense', 2)]]
     """
     if int(cores) != cores or cores < 1:
         raise ValueError(f"cores = {cores!r} must be an integer >= 1")
-    rounds, left = [], list(names)
-    while len(left) >= cores:
-        rounds.append([(n, 1) for n in left[:cores]])
-        left = left[cores:]
-    if left:
-        rounds.append([(n, cores // len(left)) for n in left])
-    return rounds
+    if not names:
+        return []
+    return [[(n, 1 if len(names) >= cores else cores // len(names)) for n in names]]
 
 
 def _command(ranks: int, *args: str) -> list[str]:
