@@ -35,7 +35,7 @@ import numpy as np
 from _servo_loop import prepared_from_argv, timed_chunks, wall_servo
 
 OUT = Path(__file__).parent / "results"
-CHUNKS = 80
+CHUNKS = 200
 
 
 def _rss_mb() -> float:

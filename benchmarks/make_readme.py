@@ -230,7 +230,11 @@ if (res / "dem_walls.json").exists():
                   "have no `contacts`: two `fix store/force` around them give each sphere's wall force, split between the "
                   "faces by its components (frictionless axis-aligned planes). Each fix also acts only on the spheres of "
                   "its group within reach of a wall (re-assigned before every chunk and checked after it; the trajectory is "
-                  "bit for bit the same, tests/test_engine.py). The re-created "
+                  "bit for bit the same, tests/test_engine.py), and since 2026-12-17 each face's fixes act only on the "
+                  "part of that shell near their own face (a sphere is near one face, seldom two): "
+                  + (f"{1 / (sum(r['over_ours'] for r in rows['whole shells']) / len(rows['whole shells'])):.2f}x over whole "
+                     "shells here, about 7 % on a whole triaxial test on 2 ranks, the same trajectory. " if "whole shells" in rows else "")
+                  + "The re-created "
                   "plain walls, which have no servo (no forces) and jump between chunks, are now only "
                   f"{sum(r['over_ours'] for r in rows['recreated']) / len(rows['recreated']):.2f}x as fast as ours.", ""]
     else:

@@ -269,7 +269,8 @@ def write_dataset(ds: xr.Dataset, path: str | os.PathLike[str], *, product: str 
         # zlib 1 with the byte shuffle on every large integer array; floats are stored as they are.
         # The per-path tables of a 10,000-sphere snapshot: 52 MB raw, 37 MB so (written in 0.18 s),
         # 28 MB with the floats compressed too, which took 0.93 s: a fifth of a snapshot's
-        # analyses for 25 % of the disk (benchmarks/README.md, analyses)
+        # analyses for a quarter of the disk (measured 2026-12-17; the paper study's network/
+        # directory is 3.2 GB so, 2.4 GB before)
         encoding = {}
         for name, var in ds.variables.items():
             if var.dtype.kind in "iu" and var.size > 1000:

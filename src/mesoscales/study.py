@@ -38,7 +38,7 @@ def _cached(path: Path, make, attrs: dict) -> tuple[xr.Dataset, float]:
     """The product at ``path``; computed by ``make()`` and written (with ``attrs``) if missing.
     Returns the dataset and the seconds spent computing (0 when read). A product that exists is
     opened lazily, so that only the variables used are read (the paths tables of a 10,000-sphere
-    snapshot are 43 MB, of which the study's summary reads 61 numbers); a computed one is returned
+    snapshot are 52 MB, of which the study's summary reads a few per-radius curves); a computed one is returned
     as written, not read back (the same values: tests/test_study.py)."""
     if path.exists():
         return xr.open_dataset(path), 0.0
