@@ -130,8 +130,6 @@ def stage_times(d: Path) -> dict[str, float]:
         if jobs:
             if el:
                 t[f"triaxial {el.group(1)}"] = float(el.group(2))
-            if msg.startswith("DEM done"):
-                t["triaxial tests (wall time)"] = sec - last
             if el or (words and words[0] == "triaxial"):
                 continue
         if open_tri and (msg.startswith("DEM done") or (len(words) == 2 and words[0] == "triaxial")):

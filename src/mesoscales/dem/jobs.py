@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Callable
 
 from ..config import Config, from_dict
-from ..io import atomic_write_text, read_packing_text
+from ..io import atomic_write_text
 from .engine import DEMError
 
 
@@ -134,7 +134,7 @@ def run_dem_jobs(cfg: Config, out: str | Path, *, cores: int, progress: Callable
 def _main(argv: list[str]) -> int:
     """``prepare CONFIG.json OUT`` or ``triaxial CONFIG.json OUT SAMPLE``: one job of :func:`run_dem_jobs`."""
     from . import _lammps
-    from .study import _eta_printer, _prepared, run_triaxial
+    from .study import _prepared, _triaxial_job
 
     if len(argv) < 3 or argv[0] not in ("prepare", "triaxial") or len(argv) != (3 if argv[0] == "prepare" else 4):
         print("usage: python -m mesoscales.dem.jobs prepare CONFIG.json OUT | triaxial CONFIG.json OUT SAMPLE",
@@ -151,8 +151,7 @@ def _main(argv: list[str]) -> int:
     if name not in cfg.preparation.names:
         print(f"sample {name!r} is not one of {list(cfg.preparation.names)}", file=sys.stderr)
         return 2
-    run_triaxial(read_packing_text(out / f"prepared_{name}.txt"), cfg, out, name,
-                 progress=_eta_printer(name, cfg.triaxial.strain, say) if say else None)
+    _triaxial_job(str(out / f"prepared_{name}.txt"), cfg, str(out), name, True)  # (rank 0 reports)
     return 0
 
 
