@@ -228,6 +228,43 @@ def test_products_of_another_dem_model_are_not_reused(ci_study, tmp_path):
         run_triaxial(read_packing_text(tmp_path / "prepared_dense.txt"), cfg, tmp_path, "dense")
 
 
+def test_a_triaxial_knob_changed_reuses_the_preparation(ci_study, tmp_path):
+    """The preparation reads the sample, material and preparation sections and, of the triaxial
+    one, only the time step factor and the servo chunk: a study rerun with another strain rate,
+    confining stress, servo or snapshot setting keeps its prepared samples (the files are not
+    rewritten), and preparing anew with every other triaxial knob changed gives the same packings
+    to the last digit, which is what makes the reuse right. A changed time step factor or
+    preparation knob is another preparation."""
+    import os
+    import shutil
+
+    from mesoscales.config import load
+    from mesoscales.dem.protocol import prepare
+    from mesoscales.dem.study import _config_matches, preparation_inputs, run_preparation
+    from mesoscales.io import read_packing_text
+
+    out, cfg = ci_study
+    names = ("preparation.nc", *(f"prepared_{n}.txt" for n in cfg.preparation.names))
+    for f in names:
+        shutil.copy2(out / f, tmp_path / f)
+    before = {f: os.stat(tmp_path / f).st_mtime_ns for f in names}
+    other = {"triaxial.strain_rate": 2.0, "triaxial.confining": 5e4, "triaxial.strain": 0.1, "triaxial.servo_gain": 0.5,
+             "triaxial.snapshot_every": 0.05, "triaxial.log_every": 0.005, "triaxial.max_wall_rate": 10.0,
+             "triaxial.mass_scaling": 2.0, "triaxial.servo_integral_chunks": 3.0}
+    cfg2 = load("ci", overrides=other)
+    assert run_preparation(cfg2, tmp_path)
+    assert {f: os.stat(tmp_path / f).st_mtime_ns for f in names} == before  # skipped
+    anew = prepare(cfg2)
+    for st in anew.states:
+        pk = read_packing_text(tmp_path / f"prepared_{st.name}.txt")
+        assert np.array_equal(pk.positions, st.packing.positions) and np.array_equal(pk.radii, st.packing.radii)
+    prep = tmp_path / "preparation.nc"
+    for knob in ({"triaxial.timestep_factor": 0.25}, {"triaxial.chunk_steps": 50}, {"preparation.friction_factor": 0.6},
+                 {"sample.seed": 2}, {"material.friction_deg": 30.0}):
+        assert not _config_matches(prep, load("ci", overrides=knob), inputs=preparation_inputs), knob
+    assert not _config_matches(prep, cfg2)  # the triaxial products of cfg2 are not those of cfg
+
+
 @pytest.mark.parametrize("attrs, reused", [({}, False), ({"boundary": "walls"}, False), ({"dem_model": "2"}, True),
                                            ({"boundary": "periodic"}, True), ({"dem_model": "3"}, True)])
 def test_which_dem_models_are_reused(tmp_path, caplog, attrs, reused):

@@ -1,8 +1,12 @@
 """The analysis half of a study: every analysis at every saved snapshot of a results directory,
-written as netCDF products, then the figures and a report. Steps whose output exists are skipped
-(outputs are written atomically, so an existing file is complete)."""
+written as netCDF products, then the figures and a report. Steps whose output exists and was
+made from the same inputs are skipped (outputs are written atomically, so an existing file is
+complete): every product carries an ``input_digest`` attribute, a hash of the snapshot data and
+parameters it was computed from, and a product whose digest differs from that of the current
+inputs (the DEM was rerun with other knobs, or the parameters changed) is recomputed."""
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import time
@@ -34,19 +38,65 @@ def _snap_key(s: str, e: float) -> str:
     return f"{s}_{e:.3f}"
 
 
-def _cached(path: Path, make, attrs: dict) -> tuple[xr.Dataset, float]:
-    """The product at ``path``; computed by ``make()`` and written (with ``attrs``) if missing.
-    Returns the dataset and the seconds spent computing (0 when read). A product that exists is
-    opened lazily, so that only the variables used are read (the paths tables of a 10,000-sphere
-    snapshot are 52 MB, of which the study's summary reads a few per-radius curves); a computed one is returned
-    as written, not read back (the same values: tests/test_study.py)."""
-    if path.exists():
+def _digest(*parts) -> str:
+    """A hash of arrays (dtype, shape and bytes) and JSON-able values, in order: the identity of a
+    product's inputs."""
+    h = hashlib.blake2b(digest_size=16)
+    for p in parts:
+        if isinstance(p, (np.ndarray, xr.DataArray)):
+            a = np.ascontiguousarray(np.asarray(p))
+            h.update(f"{a.dtype.str}{a.shape}".encode())
+            h.update(a.tobytes())
+        else:
+            h.update(json.dumps(p, sort_keys=True, default=str).encode())
+        h.update(b"|")
+    return h.hexdigest()
+
+
+def _stored_digest(path: Path) -> str | None:
+    """The ``input_digest`` attribute of an existing product (None where absent or unreadable)."""
+    import netCDF4
+
+    try:
+        with netCDF4.Dataset(path) as nc:
+            return str(nc.getncattr("input_digest")) if "input_digest" in nc.ncattrs() else None
+    except OSError:
+        return None
+
+
+def _current(path: Path, digest: str) -> bool:
+    """Whether the product at ``path`` exists and was made from the inputs of ``digest``."""
+    if not path.exists():
+        return False
+    if _stored_digest(path) == digest:
+        return True
+    log.info("%s was made from other inputs (or before products carried their digest): recomputed", path)
+    return False
+
+
+def _cached(path: Path, make, attrs: dict, digest: str) -> tuple[xr.Dataset, float]:
+    """The product at ``path``; computed by ``make()`` and written (with ``attrs`` and the
+    ``input_digest`` of its inputs) if missing or made from other inputs. Returns the dataset and
+    the seconds spent computing (0 when read). A current product is opened lazily, so that only
+    the variables used are read (the paths tables of a 10,000-sphere snapshot are 52 MB, of which
+    the study's summary reads a few per-radius curves); a computed one is returned as written, not
+    read back (the same values: tests/test_study.py)."""
+    if _current(path, digest):
         return xr.open_dataset(path), 0.0
     t = time.perf_counter()
     ds = make()
-    ds.attrs.update(attrs)
+    ds.attrs.update(attrs, input_digest=digest)
     write_dataset(ds, path)
     return ds, time.perf_counter() - t
+
+
+def _snapshot_digests(pos: np.ndarray, rad: np.ndarray, box: np.ndarray, params: dict,
+                      radii_grid: np.ndarray) -> tuple[str, str, str]:
+    """Input digests of one snapshot's network, flow and paths: each product's own parameters
+    and the digest of the product it is computed from."""
+    net = _digest("network", pos, rad, box, params["core_network"], params.get("periodic", False))
+    flow = _digest("flow", net, params["axis"], params["dp"], params["conductance"])
+    return net, flow, _digest("paths", flow, params["rule"], radii_grid)
 
 
 def _snapshot_products(ndir: Path, key: str, pos: np.ndarray, rad: np.ndarray, box: np.ndarray, params: dict,
@@ -59,14 +109,15 @@ def _snapshot_products(ndir: Path, key: str, pos: np.ndarray, rad: np.ndarray, b
 
     s, e = key.rsplit("_", 1)
     a = dict(attrs, sample=s, strain=float(e))
+    d_net, d_flow, d_paths = _snapshot_digests(pos, rad, box, params, radii_grid)
     net, t1 = _cached(ndir / f"network_{key}.nc", lambda: build_network(pos, rad, box=box, core=params["core_network"],
                                                                           periodic=params.get("periodic", False)),
-                      dict(a, product="network"))
+                      dict(a, product="network"), d_net)
     fl, t2 = _cached(ndir / f"flow_{key}.nc", lambda: flow_dataset(net, pos, rad, axis=params["axis"], dp=params["dp"],
                                                                    conductance=params["conductance"]),
-                     dict(a, product="flow"))
+                     dict(a, product="flow"), d_flow)
     pa, t3 = _cached(ndir / f"paths_{key}.nc", lambda: paths_dataset(net, fl, rule=params["rule"], radii=radii_grid),
-                     dict(a, product="paths"))
+                     dict(a, product="paths"), d_paths)
     return net, fl, pa, [t1, t2, t3]
 
 
@@ -110,9 +161,23 @@ class _Plan:
                 snap["wall_position"].values.reshape(3, 2), self.params, self.radii_grid, self.attrs)
 
     def todo(self) -> list[tuple[str, float]]:
-        """The (sample, strain) pairs whose network, flow or paths file is missing."""
-        return [(s, float(e)) for s in self.samples for e in self.strains
-                if not all((self.ndir / f"{k}_{_snap_key(s, float(e))}.nc").exists() for k in ("network", "flow", "paths"))]
+        """The (sample, strain) pairs whose network, flow or paths file is missing or was made
+        from other inputs."""
+        left = []
+        for s in self.samples:
+            for e in self.strains:
+                _, key, pos, rad, box, params, grid, _ = self.job_args(s, float(e))
+                digests = _snapshot_digests(pos, rad, box, params, grid)
+                if not all(_current(self.ndir / f"{k}_{key}.nc", d) for k, d in zip(("network", "flow", "paths"), digests)):
+                    left.append((s, float(e)))
+        return left
+
+    def chains_digest(self) -> str:
+        """Input digest of the study's chains: every snapshot variable and coordinate, and the
+        chain angle (the autocorrelation's is this one's and its core fraction)."""
+        sn = self.snaps
+        names = [*sorted(sn.data_vars), *sorted(sn.coords)]
+        return _digest("chains", *[x for v in names for x in (v, sn[v].values)], self.params["angle_deg"])
 
 
 def analyse_share(out: str | Path, *, rank: int, n_ranks: int, params: dict | None = None, progress=None) -> int:
@@ -165,20 +230,22 @@ def analyse_study(out: str | Path, *, params: dict | None = None, progress=print
     paths: dict[str, Path] = {}
 
     p = out / "chains.nc"
-    if not p.exists():
+    d_chains = plan.chains_digest()
+    if not _current(p, d_chains):
         t = time.perf_counter()
         ch = chains_dataset(snaps, angle_deg=params["angle_deg"])
-        ch.attrs.update(attrs, product="chains")
+        ch.attrs.update(attrs, product="chains", input_digest=d_chains)
         write_dataset(ch, p)
         timings["chains"] = time.perf_counter() - t
     chains = xr.load_dataset(p)
     paths["chains"] = p
 
     p = out / "autocorr.nc"
-    if not p.exists():
+    d_ac = _digest("autocorr", d_chains, params["core_autocorr"])
+    if not _current(p, d_ac):
         t = time.perf_counter()
         ac = autocorr_dataset(snaps, chains, core=params["core_autocorr"])
-        ac.attrs.update(attrs, product="autocorr")
+        ac.attrs.update(attrs, product="autocorr", input_digest=d_ac)
         write_dataset(ac, p)
         timings["autocorr"] = time.perf_counter() - t
     paths["autocorr"] = p

@@ -104,7 +104,7 @@ def run_dem_jobs(cfg: Config, out: str | Path, *, cores: int, progress: Callable
     the same files as :func:`~mesoscales.dem.study.run_dem`. Call it outside ``mpiexec``.
     Returns the sample names."""
     from . import _lammps
-    from .study import _config_matches
+    from .study import _config_matches, preparation_inputs
 
     if _lammps.world()[1] > 1:
         raise DEMError("run_dem_jobs starts its own MPI jobs: run it outside mpiexec")
@@ -115,7 +115,8 @@ def run_dem_jobs(cfg: Config, out: str | Path, *, cores: int, progress: Callable
     atomic_write_text(cfg_path, cfg.to_json())
     t0 = time.perf_counter()
     prep = out / "preparation.nc"
-    if not (prep.exists() and all((out / f"prepared_{n}.txt").exists() for n in names) and _config_matches(prep, cfg)):
+    if not (prep.exists() and all((out / f"prepared_{n}.txt").exists() for n in names)
+            and _config_matches(prep, cfg, inputs=preparation_inputs)):
         if progress:
             progress(f"preparation on {cores} MPI rank(s)")
         _run_round([("prepare", _command(cores, "prepare", str(cfg_path), str(out)))], out, progress)

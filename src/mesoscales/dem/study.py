@@ -35,16 +35,31 @@ def _attrs(cfg: Config, **extra) -> dict[str, str]:
     return provenance(cfg, lammps_version=_lammps.version(), dem_model=str(DEM_MODEL), **extra)
 
 
-def _config_matches(path: Path, cfg: Config) -> bool:
-    """Whether the product at ``path`` was made with ``cfg``. Its stored config is read back
-    through :func:`mesoscales.config.from_dict`, so that options added to the package since, at
-    their defaults, do not make finished results look stale."""
+def preparation_inputs(cfg: Config) -> Config:
+    """The part of ``cfg`` that the preparation reads: the sample, material and preparation
+    sections, the boundary, and of the triaxial section only the time step factor and the servo
+    chunk (which the growth servo shares); the other triaxial knobs at their defaults. A
+    preparation made with a config whose inputs are these is reused: changing the strain rate or
+    the confining stress reruns the triaxial tests only."""
+    import dataclasses
+
+    from ..config import TriaxialConfig
+
+    t = cfg.triaxial
+    return dataclasses.replace(cfg, triaxial=TriaxialConfig(timestep_factor=t.timestep_factor, chunk_steps=t.chunk_steps))
+
+
+def _config_matches(path: Path, cfg: Config, *, inputs: Callable[[Config], Config] = lambda c: c) -> bool:
+    """Whether the product at ``path`` was made with ``cfg`` (with the same ``inputs(cfg)``: for
+    the preparation, :func:`preparation_inputs`). Its stored config is read back through
+    :func:`mesoscales.config.from_dict`, so that options added to the package since, at their
+    defaults, do not make finished results look stale."""
     from ..config import from_dict
 
     try:
         with xr.open_dataset(path) as ds:
             old = json.loads(ds.attrs.get("config", "{}"))
-        same = from_dict(old, name=str(old.pop("name", cfg.name))).to_json() == cfg.to_json()
+        same = inputs(from_dict(old, name=str(old.pop("name", cfg.name)))).to_json() == inputs(cfg).to_json()
     except Exception:
         return False
     if same:
@@ -89,7 +104,8 @@ def _prepared(cfg: Config, out: Path, *, progress: Callable[[str], None] | None 
     names = list(cfg.preparation.names)
     paths = {n: out / f"prepared_{n}.txt" for n in names}
     prep_nc = out / "preparation.nc"
-    if not force and prep_nc.exists() and all(p.exists() for p in paths.values()) and _config_matches(prep_nc, cfg):
+    if not force and prep_nc.exists() and all(p.exists() for p in paths.values()) \
+            and _config_matches(prep_nc, cfg, inputs=preparation_inputs):
         log.info("preparation: outputs exist, skipped")
         return {n: (p, read_packing_text(p)) for n, p in paths.items()}
     import time
