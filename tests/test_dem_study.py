@@ -421,6 +421,33 @@ def test_cost_estimate_follows_the_knobs():
     assert half["analysis_s"] == pytest.approx(b["analysis_s"] / 2)
 
 
+def test_cost_estimate_matches_the_timed_paper_study():
+    """The --dry-run estimate of `run_all.py --preset paper --cores 2` (the preparation on 2 ranks,
+    the three tests at once on one core each: jobs.round_seconds, the analyses in 2 processes)
+    against the timed run of that command in benchmarks/results/paper_speed.json, stage by stage:
+    the rates it uses were measured there, so each stage must come within 10 % (the machine's own
+    run-to-run spread is ~5 %); a preset changed without a new timed run fails here."""
+    from pathlib import Path
+
+    from mesoscales.config import load
+    from mesoscales.dem.jobs import round_seconds, schedule
+    from mesoscales.dem.study import estimate_cost
+
+    cfg = load("paper")
+    res = json.loads((Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "paper_speed.json").read_text())
+    timed = [r for r in res["runs"] if "--cores 2" in r["label"] and r["knobs"]["strain_rate"] == cfg.triaxial.strain_rate
+             and r["knobs"]["triaxial.mass_scaling"] == cfg.triaxial.mass_scaling]
+    assert timed, "no timed `--cores 2` run of the paper preset's knobs in paper_speed.json"
+    st = timed[-1]["stages_s"]
+    est = estimate_cost(cfg, ranks=2)
+    prep = sum(v for k, v in st.items() if k.startswith("preparation "))
+    tri = sum(round_seconds([(estimate_cost(cfg, ranks=r)["triaxial_s_per_sample"], r) for _, r in rnd], 2)
+              for rnd in schedule(list(cfg.preparation.names), 2))
+    assert est["preparation_s"] == pytest.approx(prep, rel=0.1)
+    assert tri == pytest.approx(st["triaxial tests (wall time)"], rel=0.1)
+    assert est["analysis_s"] / 2 == pytest.approx(st["analyses"], rel=0.1)
+
+
 def test_adaptive_rate_in_a_triaxial_test(ci_study):
     """rate_control = "kinetic" in a real test: every record's rate is the law applied to the
     previous record's rate and kinetic / elastic energy ratio (exactly), it stays within its

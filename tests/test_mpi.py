@@ -246,3 +246,16 @@ def test_dem_job_schedule():
     assert schedule([], 2) == []
     with pytest.raises(ValueError, match="cores = 0"):
         schedule(["a"], 0)
+
+
+def test_a_round_of_jobs_shares_the_cores():
+    """A round lasts as long as its longest job, or its core-seconds over the cores when the jobs
+    outnumber them: 3 one-core jobs on 2 cores take 1.5x one; 2 on 2 cores, or one on 2 ranks,
+    take one job's time."""
+    from mesoscales.dem.jobs import round_seconds
+
+    assert round_seconds([(600.0, 1)] * 3, 2) == 900.0
+    assert round_seconds([(600.0, 1), (400.0, 1)], 2) == 600.0
+    assert round_seconds([(390.0, 2)], 2) == 390.0
+    assert round_seconds([(100.0, 1)] * 4, 1) == 400.0
+    assert round_seconds([], 2) == 0.0

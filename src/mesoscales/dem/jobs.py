@@ -54,6 +54,20 @@ def schedule(names: list[str], cores: int) -> list[list[tuple[str, int]]]:
     return [[(n, 1 if len(names) >= cores else cores // len(names)) for n in names]]
 
 
+def round_seconds(jobs: list[tuple[float, int]], cores: int) -> float:
+    """Wall time [s] of a round of jobs started at once, each ``(seconds, ranks)`` (its time on
+    those ranks alone): they share the ``cores``, so the round lasts as long as its longest job
+    or as its core-seconds over the cores, whichever is longer (3 one-core tests on 2 cores: 1.5x
+    one test; measured 17.2 min against 11.4 alone, benchmarks/README.md).
+
+    >>> round_seconds([(600.0, 1)] * 3, 2)
+    900.0
+    """
+    if not jobs:
+        return 0.0
+    return max(max(t for t, _ in jobs), sum(t * r for t, r in jobs) / cores)
+
+
 def _command(ranks: int, *args: str) -> list[str]:
     py = [sys.executable, "-m", "mesoscales.dem.jobs", *args]
     if ranks == 1:

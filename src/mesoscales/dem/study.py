@@ -275,12 +275,14 @@ def open_macro(out: str | Path) -> xr.Dataset:
     return xr.concat(parts, dim="sample", join="outer", combine_attrs="drop_conflicts")
 
 
-# measured on this project's 2-core reference machine (2026-12-16, after the wall change:
-# benchmarks/results/dem_mpi.json and the paper run in benchmarks/results/paper_curves/)
-RATE_ATOM_STEPS = 3.5e6        # atom-steps / s of the triaxial servo loop on one core, N = 1e4, paper preset
-# step-equivalents of the three preparations at N = 1e4, unscaled: their steps (~450k) plus the
-# set-ups, measures and short runs of the growth servo (the paper run: 11.3 min on 2 ranks at s = 4)
-PREP_STEPS = 1_450_000
+# measured on this project's 2-core reference machine (2026-12-17: the paper study with
+# run_all.py --cores 2, benchmarks/results/paper_speed.json)
+RATE_ATOM_STEPS = 5.0e6        # atom-steps / s of a triaxial test on one core, N = 1e4, paper preset
+#                                (343k steps in 1028 s, three tests sharing the two cores)
+# step-equivalents of the three preparations at N = 1e4, unscaled: their steps (293k at s = 4)
+# and their convergence measures, a contact table every 250 steps (8.9 min on 2 ranks at s = 4:
+# 1.4x the time of the steps alone)
+PREP_STEPS = 1_640_000
 MPI_EFFICIENCY = 0.77          # speed-up per rank under mpiexec (2 ranks: 1.54x, benchmarks/dem_mpi.py)
 ANALYSIS_S_PER_PARTICLE = 5e-4  # s per particle and snapshot: network + flow + paths + autocorrelation + I/O
 
@@ -303,7 +305,8 @@ def estimate_cost(cfg: Config, *, ranks: int = 1) -> dict[str, float]:
         "triaxial_steps": tri_steps,
         # density scaling: the same physical time in mass_scaling-fold fewer steps
         "preparation_s": PREP_STEPS / cfg.preparation.mass_scaling * s.n_particles / rate,
-        "triaxial_s_per_sample": 1.1 * tri_steps * s.n_particles / rate,  # +10 % consolidation
+        # (the consolidation adds about 1 %: 343k steps in all against 349k estimated for the shear)
+        "triaxial_s_per_sample": tri_steps * s.n_particles / rate,
         "analysis_s": ANALYSIS_S_PER_PARTICLE * s.n_particles * n_snap * n_samples,
         "n_snapshots": n_snap * n_samples,
     }
