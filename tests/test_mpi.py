@@ -108,6 +108,63 @@ def test_two_ranks_match_serial_engine(tmp_path, lammps_available, mode):
     assert np.allclose(m["unbalanced"], s["unbalanced"], rtol=0.1)
 
 
+ROWS_SCRIPT = r'''
+import json, os, sys
+import numpy as np
+from mesoscales.config import load
+from mesoscales.io import Packing
+from mesoscales.dem.engine import Engine
+
+cfg = load("ci")
+m = 6
+g = (np.arange(m) - (m - 1) / 2) * 1.97e-3
+pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+rng = np.random.default_rng(0)
+pos += rng.uniform(-2e-5, 2e-5, pos.shape)
+r = 1e-3 * rng.uniform(0.985, 1.0, len(pos))
+eng = Engine(Packing(pos, r, np.array([[-m / 2 * 1.97e-3 * 0.995, m / 2 * 1.97e-3 * 0.995]] * 3)), cfg.material,
+             cfg.sample.density)
+out = {"equal": [], "rows": []}
+for k in range(3):
+    eng.run(50)
+    a, b = eng._gathered_pair_rows(), eng._dumped_pair_contacts()
+    out["equal"].append(bool(a.shape == b.shape and np.array_equal(a, b)))
+    out["rows"].append(int(a.shape[0]))
+d = eng._rows_dir
+out["shared"] = d is not None
+eng.close()
+out["removed"] = d is None or not os.path.exists(d)
+if eng.rank == 0:
+    with open(sys.argv[1], "w") as fh:
+        json.dump(out, fh)
+'''
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_contact_tables_gathered_in_binary_equal_the_dump(tmp_path, lammps_available, shared):
+    """Under 2 ranks the convergence measures' contact table (each rank's ``compute pair/local``
+    rows saved in binary to a directory both ranks see, joined on rank 0 in rank order) equals
+    the ``write_dump`` table it replaces, row for row and bit for bit, at three instants; the
+    directory is removed when the engine closes. Where the ranks see no common temp directory
+    (here: a TMPDIR of its own for each rank, as on two nodes) the dump is used, with the same
+    rows."""
+    script = tmp_path / "rows.py"
+    script.write_text(ROWS_SCRIPT)
+    py = [sys.executable, str(script), str(tmp_path / "rows.json")]
+    if shared:
+        cmd = [_mpiexec(), "-n", "2", *py]
+    else:
+        for k in (0, 1):
+            (tmp_path / f"tmp{k}").mkdir()
+        cmd = [_mpiexec(), "-n", "1", "-env", "TMPDIR", str(tmp_path / "tmp0"), *py, ":",
+               "-n", "1", "-env", "TMPDIR", str(tmp_path / "tmp1"), *py]
+    _run(cmd)
+    out = json.loads((tmp_path / "rows.json").read_text())
+    assert out["shared"] is shared
+    assert out["equal"] == [True, True, True] and min(out["rows"]) > 100
+    assert out["removed"]
+
+
 def test_run_all_under_two_ranks(tmp_path, lammps_available):
     """``mpiexec -n 2 python workflows/run_all.py``: one loose ci sample to 2 % strain. Rank 0
     writes every product once (valid netCDF, the report), the log names the 2 ranks, and a
