@@ -193,7 +193,24 @@ if (res / "dem_mpi.json").exists():
     lines += [f"| {r['ranks']} | {r['n_particles']} | {r['atom_steps_per_s']:.3g} | {r['servo_s_per_chunk']:.4f} | "
               f"{r['measure_s']:.3f} | {r['snapshot_contacts_s']:.3f} |" for r in d["runs"]]
     lines += ["", "Under MPI the snapshot table is recomputed by a serial process from a restart file (LAMMPS' "
-              "`compute pair/local` misreports pairs straddling two subdomains).", ""]
+              "`compute pair/local` misreports pairs straddling two subdomains). The logged measure (and the "
+              "preparation's convergence checks, one every 250 steps) reads `compute pair/local` as it is: since "
+              "2026-12-17 each rank saves its rows in binary to a temp directory every rank sees and rank 0 joins "
+              f"them (the rows `write_dump` gave, bit for bit: tests/test_mpi.py), {d['runs'][-1]['measure_s']:.3f} s "
+              "here against 0.088 s through `write_dump` and `loadtxt` (this table before the change), and the paper "
+              "preparation's states are the same to the last digit.", ""]
+    pl = d.get("preparation_loop")
+    if pl:
+        lines += [f"The preparation's loop on 2 ranks ({pl['chunks']} chunks of {pl['chunk_steps']} steps, a full "
+                  f"measure every {pl['measure_every']} chunks; two runs of each, alternately):", "",
+                  "| contact rows of the measures | loop time [s] | per full measure [ms] |", "|---|---|---|"]
+        lines += [f"| {k} | {' / '.join(f'{x:.2f}' for x in v)} | "
+                  f"{' / '.join(f'{1e3 * x:.1f}' for x in pl['full_measure_s'][k])} |" for k, v in pl["times_s"].items()]
+        lines += ["", f"The measures take {100 * pl['measure_share_baseline']:.0f} % of the baseline's loop and "
+                  f"{100 * pl['measure_share_ours']:.0f} % of ours; the loop runs {pl['speedup']:.2f}x as fast. "
+                  "The loop times of 2-rank runs on this virtual machine vary by about 10 % between runs (the same "
+                  "loop took 15.4 s and 18.9 s an hour apart), so the per-measure times are the firmer number; "
+                  "the whole paper preparation took 7.8 min with ours against 8.4-8.9 min before (three timed runs).", ""]
 if (res / "dem_neighbor.json").exists():
     d = json.loads((res / "dem_neighbor.json").read_text())
     a = d["atom_steps_per_s"]

@@ -276,14 +276,15 @@ def open_macro(out: str | Path) -> xr.Dataset:
 
 
 # measured on this project's 2-core reference machine (2026-12-17: the paper study with
-# run_all.py --cores 2, benchmarks/results/paper_speed.json)
+# run_all.py --cores 2, the last such run in benchmarks/results/paper_speed.json)
 RATE_ATOM_STEPS = 5.0e6        # atom-steps / s of a triaxial test on one core, N = 1e4, paper preset
 #                                (343k steps in 1028 s, three tests sharing the two cores)
 # step-equivalents of the three preparations at N = 1e4, unscaled: their steps (293k at s = 4)
-# and their convergence measures, a contact table every 250 steps (8.9 min on 2 ranks at s = 4:
-# 1.4x the time of the steps alone)
-PREP_STEPS = 1_640_000
-MPI_EFFICIENCY = 0.77          # speed-up per rank under mpiexec (2 ranks: 1.54x, benchmarks/dem_mpi.py)
+# and their convergence measures, a contact table every 250 steps (7.8 min on 2 ranks at s = 4:
+# 1.2x the time of the steps alone)
+PREP_STEPS = 1_450_000
+MPI_EFFICIENCY = 0.77          # speed-up per rank under mpiexec (2 ranks: 1.5-1.7x, the 2-rank tests of the
+#                                paper study and benchmarks/dem_mpi.py)
 ANALYSIS_S_PER_PARTICLE = 5e-4  # s per particle and snapshot: network + flow + paths + autocorrelation + I/O
 
 
