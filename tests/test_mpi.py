@@ -19,14 +19,14 @@ import xarray as xr
 
 ROOT = Path(__file__).resolve().parents[1]
 
-ENGINE_SCRIPT = r'''
-import json, sys
+# a 216-sphere jittered cubic lattice of touching spheres, half-width h (both scripts below)
+LATTICE = r'''
+import json, os, sys
 import numpy as np
-from mesoscales.config import MaterialConfig
+from mesoscales.config import load
 from mesoscales.io import Packing
 from mesoscales.dem.engine import Engine, PeriodicEngine
 from mesoscales.dem.protocol import CellServo, WallServo, measure
-from mesoscales.config import load
 
 cfg = load("ci")
 m = 6
@@ -36,6 +36,9 @@ rng = np.random.default_rng(0)
 pos += rng.uniform(-2e-5, 2e-5, pos.shape)
 r = 1e-3 * rng.uniform(0.985, 1.0, len(pos))
 h = m / 2 * 1.97e-3
+'''
+
+ENGINE_SCRIPT = LATTICE + r'''
 periodic = len(sys.argv) > 2 and sys.argv[2] == "periodic"
 if periodic:  # a cell a little smaller than the lattice: contacts across every face
     eng = PeriodicEngine(Packing(pos, r, np.array([[-0.99 * h, 0.99 * h]] * 3)), cfg.material, cfg.sample.density)
@@ -108,22 +111,8 @@ def test_two_ranks_match_serial_engine(tmp_path, lammps_available, mode):
     assert np.allclose(m["unbalanced"], s["unbalanced"], rtol=0.1)
 
 
-ROWS_SCRIPT = r'''
-import json, os, sys
-import numpy as np
-from mesoscales.config import load
-from mesoscales.io import Packing
-from mesoscales.dem.engine import Engine
-
-cfg = load("ci")
-m = 6
-g = (np.arange(m) - (m - 1) / 2) * 1.97e-3
-pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
-rng = np.random.default_rng(0)
-pos += rng.uniform(-2e-5, 2e-5, pos.shape)
-r = 1e-3 * rng.uniform(0.985, 1.0, len(pos))
-eng = Engine(Packing(pos, r, np.array([[-m / 2 * 1.97e-3 * 0.995, m / 2 * 1.97e-3 * 0.995]] * 3)), cfg.material,
-             cfg.sample.density)
+ROWS_SCRIPT = LATTICE + r'''
+eng = Engine(Packing(pos, r, np.array([[-0.995 * h, 0.995 * h]] * 3)), cfg.material, cfg.sample.density)
 out = {"equal": [], "rows": []}
 for k in range(3):
     eng.run(50)
