@@ -423,14 +423,14 @@ def test_cost_estimate_follows_the_knobs():
 
 def test_cost_estimate_matches_the_timed_paper_study():
     """The --dry-run estimate of `run_all.py --preset paper --cores 2` (the preparation on 2 ranks,
-    the three tests at once on one core each: jobs.round_seconds, the analyses in 2 processes)
+    the three tests at once on one core each: jobs.triaxial_seconds, the analyses in 2 processes)
     against the timed run of that command in benchmarks/results/paper_speed.json, stage by stage:
     the rates it uses were measured there, so each stage must come within 10 % (the machine's own
     run-to-run spread is ~5 %); a preset changed without a new timed run fails here."""
     from pathlib import Path
 
     from mesoscales.config import load
-    from mesoscales.dem.jobs import round_seconds, schedule
+    from mesoscales.dem.jobs import triaxial_seconds
     from mesoscales.dem.study import estimate_cost
 
     cfg = load("paper")
@@ -441,8 +441,7 @@ def test_cost_estimate_matches_the_timed_paper_study():
     st = timed[-1]["stages_s"]
     est = estimate_cost(cfg, ranks=2)
     prep = sum(v for k, v in st.items() if k.startswith("preparation "))
-    tri = sum(round_seconds([(estimate_cost(cfg, ranks=r)["triaxial_s_per_sample"], r) for _, r in rnd], 2)
-              for rnd in schedule(list(cfg.preparation.names), 2))
+    tri = triaxial_seconds(cfg, list(cfg.preparation.names), 2)
     assert est["preparation_s"] == pytest.approx(prep, rel=0.1)
     assert tri == pytest.approx(st["triaxial tests (wall time)"], rel=0.1)
     assert est["analysis_s"] / 2 == pytest.approx(st["analyses"], rel=0.1)

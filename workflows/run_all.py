@@ -104,11 +104,9 @@ def main(argv=None) -> int:
             done = [s for s in cfg.preparation.names if (d / f"snapshots_{s}.nc").exists()]
             ana = (d / "paths.nc").exists()
             if args.cores > 1:  # rounds of jobs (mesoscales.dem.jobs.schedule) sharing the cores
-                from mesoscales.dem.jobs import round_seconds, schedule
+                from mesoscales.dem.jobs import triaxial_seconds
 
-                left = [s for s in cfg.preparation.names if s not in done]
-                t_tri = sum(round_seconds([(estimate_cost(cfg, ranks=r)["triaxial_s_per_sample"], r) for _, r in rnd],
-                                          args.cores) for rnd in schedule(left, args.cores))
+                t_tri = triaxial_seconds(cfg, [s for s in cfg.preparation.names if s not in done], args.cores)
             else:
                 t_tri = c["triaxial_s_per_sample"] * (n - len(done)) / min(args.jobs, n)
             t_dem = (0 if prep else c["preparation_s"]) + t_tri

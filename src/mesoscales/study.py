@@ -64,13 +64,15 @@ def _stored_digest(path: Path) -> str | None:
         return None
 
 
-def _current(path: Path, digest: str) -> bool:
-    """Whether the product at ``path`` exists and was made from the inputs of ``digest``."""
+def _current(path: Path, digest: str, *, say: bool = True) -> bool:
+    """Whether the product at ``path`` exists and was made from the inputs of ``digest``; a stale
+    one is logged when ``say`` (where it is then recomputed)."""
     if not path.exists():
         return False
     if _stored_digest(path) == digest:
         return True
-    log.info("%s was made from other inputs (or before products carried their digest): recomputed", path)
+    if say:
+        log.info("%s was made from other inputs (or before products carried their digest): recomputed", path)
     return False
 
 
@@ -168,7 +170,8 @@ class _Plan:
             for e in self.strains:
                 _, key, pos, rad, box, params, grid, _ = self.job_args(s, float(e))
                 digests = _snapshot_digests(pos, rad, box, params, grid)
-                if not all(_current(self.ndir / f"{k}_{key}.nc", d) for k, d in zip(("network", "flow", "paths"), digests)):
+                if not all(_current(self.ndir / f"{k}_{key}.nc", d, say=False)
+                           for k, d in zip(("network", "flow", "paths"), digests)):
                     left.append((s, float(e)))
         return left
 

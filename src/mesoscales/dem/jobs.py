@@ -68,6 +68,16 @@ def round_seconds(jobs: list[tuple[float, int]], cores: int) -> float:
     return max(max(t for t, _ in jobs), sum(t * r for t, r in jobs) / cores)
 
 
+def triaxial_seconds(cfg: Config, names: list[str], cores: int) -> float:
+    """Estimated wall time [s] of the triaxial tests of ``names`` run as :func:`schedule` says on
+    ``cores`` cores (:func:`~mesoscales.dem.study.estimate_cost` per job, :func:`round_seconds`
+    per round): what ``run_all.py --cores N --dry-run`` reports."""
+    from .study import estimate_cost
+
+    return sum(round_seconds([(estimate_cost(cfg, ranks=r)["triaxial_s_per_sample"], r) for _, r in rnd], cores)
+               for rnd in schedule(names, cores))
+
+
 def _command(ranks: int, *args: str) -> list[str]:
     py = [sys.executable, "-m", "mesoscales.dem.jobs", *args]
     if ranks == 1:
