@@ -239,6 +239,60 @@ def test_a_computed_product_is_the_file_it_wrote(analysed, tmp_path):
         xr.testing.assert_identical(a, b.load())
 
 
+def _copy_study(src: Path, out: Path) -> Path:
+    """A copy of a finished study's products (not its figures, report or restart files)."""
+    import shutil
+
+    out.mkdir()
+    for f in [*src.glob("*.nc"), *src.glob("prepared_*.txt")]:
+        shutil.copy2(f, out / f.name)
+    shutil.copytree(src / "network", out / "network")
+    return out
+
+
+def _moved_snapshot(out: Path, k: int = 3) -> float:
+    """Move five spheres of the medium sample's ``k``-th snapshot by 1e-6 of their position (as a
+    DEM rerun with other knobs in the same directory would); returns that snapshot's strain."""
+    from mesoscales.io import write_dataset
+
+    snap = xr.load_dataset(out / "snapshots_medium.nc")
+    pos = snap["position"].values.copy()
+    pos[0, k, :5] *= 1.0 + 1e-6  # five spheres moved by a micrometre in a millimetre
+    snap["position"] = (snap["position"].dims, pos, snap["position"].attrs)
+    write_dataset(snap, out / "snapshots_medium.nc")
+    return float(snap["strain"].values[k])
+
+
+def test_dry_run_reads_the_digests(analysed, tmp_path):
+    """run_all --dry-run says what a run would do, by the same checks: nothing for a finished
+    study; after one snapshot changed, the chains, the autocorrelation and that snapshot's
+    networks (1 of 33); after a triaxial knob changed, the three tests and every analysis, not the
+    preparation. It writes nothing."""
+    from mesoscales.study import analyses_left
+
+    out = _copy_study(analysed[0], tmp_path / "study")
+    files = lambda: {p: p.stat().st_mtime_ns for p in out.rglob("*")}
+
+    def dry(*extra: str) -> str:
+        r = subprocess.run([sys.executable, str(Path(__file__).resolve().parents[1] / "workflows" / "run_all.py"),
+                            "--preset", "ci", "--out", str(out), "--dry-run", *extra], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr[-2000:]
+        return r.stdout
+
+    assert analyses_left(out) == {"chains": 0, "autocorr": 0, "snapshots": 0, "of_snapshots": 33}
+    before = files()
+    text = dry()
+    assert "preparation done; triaxial done for ['loose', 'medium', 'dense']; analyses done -> about 0.0 min DEM + 0.0 min" in text
+    _moved_snapshot(out)
+    assert analyses_left(out) == {"chains": 1, "autocorr": 1, "snapshots": 1, "of_snapshots": 33}
+    assert "analyses to run: chains, autocorr, networks of 1/33 snapshots" in dry()
+    assert "analyses to run: chains, autocorr, networks of 1/33 snapshots" in dry("--skip-dem")
+    text = dry("--set", "triaxial.strain_rate=2.0")
+    assert "preparation done; triaxial done for none; analyses to run ->" in text
+    after = files()
+    assert set(after) == set(before) and {p for p in before if after[p] != before[p]} == {out / "snapshots_medium.nc"}
+
+
 def test_products_of_changed_inputs_are_recomputed(analysed, tmp_path):
     """A product is reused only when it was made from the current inputs: after one snapshot's
     positions change (as when the DEM is rerun with other knobs in the same directory), that
@@ -246,28 +300,16 @@ def test_products_of_changed_inputs_are_recomputed(analysed, tmp_path):
     recomputed (and now match a fresh computation), every other snapshot's files are left as
     they were; a flow parameter changed recomputes flows and paths, not networks; a product
     without a digest (written before products carried one) is recomputed."""
-    import shutil
-
     from mesoscales.io import write_dataset
     from mesoscales.study import _Plan, _snap_key, _snapshot_products, analyse_study
 
     src = analysed[0]
-    out = tmp_path / "study"
-    out.mkdir()
-    for f in [*src.glob("snapshots_*.nc"), *src.glob("macro_*.nc"), src / "preparation.nc", src / "chains.nc",
-              src / "autocorr.nc"]:
-        shutil.copy2(f, out / f.name)
-    shutil.copytree(src / "network", out / "network")
+    out = _copy_study(src, tmp_path / "study")
     mtimes = lambda: {p.name: p.stat().st_mtime_ns for p in [*out.glob("*.nc"), *(out / "network").glob("*.nc")]}
     assert not _Plan(out, None).todo()  # a copy of a finished study: nothing to do
     before = mtimes()
 
-    snap = xr.load_dataset(out / "snapshots_medium.nc")
-    e = float(snap["strain"].values[3])
-    pos = snap["position"].values.copy()
-    pos[0, 3, :5] *= 1.0 + 1e-6  # five spheres moved by a micrometre in a millimetre
-    snap["position"] = (snap["position"].dims, pos, snap["position"].attrs)
-    write_dataset(snap, out / "snapshots_medium.nc")
+    e = _moved_snapshot(out)
     key = _snap_key("medium", e)
     assert _Plan(out, None).todo() == [("medium", e)]
     analyse_study(out, progress=None)

@@ -92,6 +92,9 @@ def main(argv=None) -> int:
     if args.dry_run:
         if rank > 0:
             return 0
+        from mesoscales.dem.study import dem_done
+        from mesoscales.study import analyses_left
+
         c = estimate_cost(cfgs[0], ranks=max(n_ranks, args.cores))
         n = len(cfgs[0].preparation.names)
         print(f"preset {base.name}: {cfgs[0].sample.n_particles} particles, samples {', '.join(cfgs[0].preparation.names)}, "
@@ -100,20 +103,28 @@ def main(argv=None) -> int:
               f"{c['n_snapshots']} snapshots per realization")
         total = 0.0
         for d, cfg in zip(dirs, cfgs):
-            prep = (d / "preparation.nc").exists()
-            done = [s for s in cfg.preparation.names if (d / f"snapshots_{s}.nc").exists()]
-            ana = (d / "paths.nc").exists()
-            if args.cores > 1:  # rounds of jobs (mesoscales.dem.jobs.schedule) sharing the cores
+            try:
+                prep, done = dem_done(cfg, d)
+            except DEMError as exc:
+                return fail(str(exc))
+            if args.skip_dem:  # the analyses of the snapshots there, whatever their config
+                prep, done = True, [s for s in cfg.preparation.names if (d / f"snapshots_{s}.nc").exists()]
+            # a DEM still to run makes new snapshots, and every analysis of them
+            ana_left = analyses_left(d) if done and (len(done) == n or args.skip_dem) else None
+            if args.skip_dem:
+                t_tri = 0.0
+            elif args.cores > 1:  # rounds of jobs (mesoscales.dem.jobs.schedule) sharing the cores
                 from mesoscales.dem.jobs import triaxial_seconds
 
                 t_tri = triaxial_seconds(cfg, [s for s in cfg.preparation.names if s not in done], args.cores)
             else:
                 t_tri = c["triaxial_s_per_sample"] * (n - len(done)) / min(args.jobs, n)
             t_dem = (0 if prep else c["preparation_s"]) + t_tri
-            t_ana = 0 if ana else c["analysis_s"] / max(args.jobs, args.cores)
+            share = 1.0 if ana_left is None else ana_left["snapshots"] / max(ana_left["of_snapshots"], 1)
+            t_ana = c["analysis_s"] / max(args.jobs, args.cores) * share
             total += t_dem + t_ana
             print(f"  {d}: preparation {'done' if prep else 'to run'}; triaxial done for {done or 'none'}; "
-                  f"analyses {'done' if ana else 'to run'} -> about {_fmt(t_dem)} DEM + {_fmt(t_ana)} analyses")
+                  f"analyses {_analyses_words(ana_left)} -> about {_fmt(t_dem)} DEM + {_fmt(t_ana)} analyses")
         print(f"estimated total: {_fmt(total)} (rates measured on a 2-core machine, one core per job"
               + (f", the DEM on {n_ranks} MPI ranks" if n_ranks > 1 else "")
               + (f", the preparation on {args.cores} MPI ranks" if args.cores > 1 else "") + "; "
@@ -142,6 +153,17 @@ def main(argv=None) -> int:
     code = _main_root(args, out, dirs, cfgs, argv, n_ranks)  # an exception ends every rank (mpiexec)
     barrier()
     return code
+
+
+def _analyses_words(left: dict[str, int] | None) -> str:
+    if left is None:
+        return "to run"
+    if not any(left[k] for k in ("chains", "autocorr", "snapshots")):
+        return "done"
+    parts = [k for k in ("chains", "autocorr") if left[k]]
+    if left["snapshots"]:
+        parts.append(f"networks of {left['snapshots']}/{left['of_snapshots']} snapshots")
+    return "to run: " + ", ".join(parts)
 
 
 def _main_root(args, out, dirs, cfgs, argv, n_ranks) -> int:

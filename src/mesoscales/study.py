@@ -136,7 +136,7 @@ class _Plan:
     """What the analyses of a results directory read and share: the snapshots, the parameters,
     the provenance attributes, the radius grid of the paths and the per-snapshot job arguments."""
 
-    def __init__(self, out: Path, params: dict | None):
+    def __init__(self, out: Path, params: dict | None, *, create: bool = True):
         from .dem.study import open_snapshots
         from .snapshots import select
 
@@ -151,7 +151,8 @@ class _Plan:
         self.samples = [str(s) for s in snaps["sample"].values]
         self.strains = snaps["strain"].values
         self.ndir = out / "network"
-        self.ndir.mkdir(exist_ok=True)
+        if create:
+            self.ndir.mkdir(exist_ok=True)
         self.rm0 = float(select(snaps, sample=self.samples[0], strain=float(self.strains[0]))["radius"].values.mean())
         self.radii_grid = np.round(np.arange(0, 0.605, 0.01), 10) * self.rm0  # one grid for the whole study
 
@@ -181,6 +182,22 @@ class _Plan:
         sn = self.snaps
         names = [*sorted(sn.data_vars), *sorted(sn.coords)]
         return _digest("chains", *[x for v in names for x in (v, sn[v].values)], self.params["angle_deg"])
+
+    def autocorr_digest(self, chains_digest: str) -> str:
+        """Input digest of the study's autocorrelation: its chains' and its core fraction."""
+        return _digest("autocorr", chains_digest, self.params["core_autocorr"])
+
+
+def analyses_left(out: str | Path, *, params: dict | None = None) -> dict[str, int]:
+    """What :func:`analyse_study` would compute in a results directory: whether the chains and the
+    autocorrelation are missing or were made from other inputs (1 or 0), and how many of the
+    snapshots' network, flow and paths products are (``snapshots`` of ``of_snapshots``). Reads
+    only; the snapshots of every sample must exist."""
+    plan = _Plan(Path(out), params, create=False)
+    d_chains = plan.chains_digest()
+    return {"chains": int(not _current(plan.out / "chains.nc", d_chains, say=False)),
+            "autocorr": int(not _current(plan.out / "autocorr.nc", plan.autocorr_digest(d_chains), say=False)),
+            "snapshots": len(plan.todo()), "of_snapshots": len(plan.samples) * len(plan.strains)}
 
 
 def analyse_share(out: str | Path, *, rank: int, n_ranks: int, params: dict | None = None, progress=None) -> int:
@@ -244,7 +261,7 @@ def analyse_study(out: str | Path, *, params: dict | None = None, progress=print
     paths["chains"] = p
 
     p = out / "autocorr.nc"
-    d_ac = _digest("autocorr", d_chains, params["core_autocorr"])
+    d_ac = plan.autocorr_digest(d_chains)
     if not _current(p, d_ac):
         t = time.perf_counter()
         ac = autocorr_dataset(snaps, chains, core=params["core_autocorr"])

@@ -95,6 +95,27 @@ def run_preparation(cfg: Config, out: str | Path, *, progress: Callable[[str], N
     return {n: p for n, (p, _) in _prepared(cfg, Path(out), progress=progress, force=force).items()}
 
 
+def _preparation_current(cfg: Config, out: Path) -> bool:
+    """Whether ``out`` holds a preparation of ``cfg``'s inputs (:func:`preparation_inputs`)."""
+    prep_nc = out / "preparation.nc"
+    return prep_nc.exists() and all((out / f"prepared_{n}.txt").exists() for n in cfg.preparation.names) \
+        and _config_matches(prep_nc, cfg, inputs=preparation_inputs)
+
+
+def _triaxial_current(cfg: Config, out: Path, name: str) -> bool:
+    """Whether ``out`` holds the triaxial test of sample ``name`` made with ``cfg``."""
+    macro_p = out / f"macro_{name}.nc"
+    return (out / f"snapshots_{name}.nc").exists() and macro_p.exists() and _config_matches(macro_p, cfg)
+
+
+def dem_done(cfg: Config, out: str | Path) -> tuple[bool, list[str]]:
+    """What :func:`run_dem` would skip in ``out``: whether the preparation is done with ``cfg``'s
+    inputs, and the samples whose triaxial test is (products of another config do not count:
+    they are recomputed). Reads only; raises :class:`DEMError` for products of another DEM model."""
+    out = Path(out)
+    return _preparation_current(cfg, out), [n for n in cfg.preparation.names if _triaxial_current(cfg, out, n)]
+
+
 def _prepared(cfg: Config, out: Path, *, progress: Callable[[str], None] | None = None,
               force: bool = False) -> dict[str, tuple[Path, Packing]]:
     """:func:`run_preparation` with the packings: read from the files when the step is skipped,
@@ -104,8 +125,7 @@ def _prepared(cfg: Config, out: Path, *, progress: Callable[[str], None] | None 
     names = list(cfg.preparation.names)
     paths = {n: out / f"prepared_{n}.txt" for n in names}
     prep_nc = out / "preparation.nc"
-    if not force and prep_nc.exists() and all(p.exists() for p in paths.values()) \
-            and _config_matches(prep_nc, cfg, inputs=preparation_inputs):
+    if not force and _preparation_current(cfg, out):
         log.info("preparation: outputs exist, skipped")
         return {n: (p, read_packing_text(p)) for n, p in paths.items()}
     import time
@@ -155,7 +175,7 @@ def run_triaxial(packing: Packing, cfg: Config, out: str | Path, name: str, *,
     out = Path(out)
     _lammps.version()  # see _prepared
     snap_p, macro_p = out / f"snapshots_{name}.nc", out / f"macro_{name}.nc"
-    if not force and snap_p.exists() and macro_p.exists() and _config_matches(macro_p, cfg):
+    if not force and _triaxial_current(cfg, out, name):
         log.info("triaxial %s: outputs exist, skipped", name)
         return snap_p, macro_p
     rdir = out / "restart" / name
