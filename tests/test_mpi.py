@@ -9,6 +9,7 @@ import json
 import os
 import re
 import shutil
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -136,12 +137,19 @@ def test_contact_tables_gathered_in_binary_equal_the_dump(tmp_path, lammps_avail
     the ``write_dump`` table it replaces, row for row and bit for bit, at three instants; the
     directory is removed when the engine closes. Where the ranks see no common temp directory
     (here: a TMPDIR of its own for each rank, as on two nodes) the dump is used, with the same
-    rows."""
+    rows. A rows directory left by a killed run on this host (its owner's process gone) is removed
+    when the next engine makes its own; one of a live process or of another host is not."""
     script = tmp_path / "rows.py"
     script.write_text(ROWS_SCRIPT)
     py = [sys.executable, str(script), str(tmp_path / "rows.json")]
-    if shared:
-        cmd = [_mpiexec(), "-n", "2", *py]
+    if shared:  # a temp directory with the rows directories of a killed run, a live one, another host's
+        tmp = tmp_path / "tmp"
+        owners = {"killed": f"{socket.gethostname()} {_dead_pid()}", "live": f"{socket.gethostname()} {os.getpid()}",
+                  "other_host": f"not-{socket.gethostname()} {_dead_pid()}"}
+        for name, owner in owners.items():
+            (tmp / f"mesoscales_rows_{name}").mkdir(parents=True)
+            (tmp / f"mesoscales_rows_{name}" / "owner").write_text(owner + "\n")
+        cmd = [_mpiexec(), "-n", "2", "-env", "TMPDIR", str(tmp), *py]
     else:
         for k in (0, 1):
             (tmp_path / f"tmp{k}").mkdir()
@@ -152,6 +160,14 @@ def test_contact_tables_gathered_in_binary_equal_the_dump(tmp_path, lammps_avail
     assert out["shared"] is shared
     assert out["equal"] == [True, True, True] and min(out["rows"]) > 100
     assert out["removed"]
+    if shared:  # the engine removed the killed run's directory only (and its own on close)
+        assert sorted(p.name for p in tmp.iterdir()) == ["mesoscales_rows_live", "mesoscales_rows_other_host"]
+
+
+def _dead_pid() -> int:
+    """The process id of a process that has ended."""
+    p = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    return int(p.stdout)
 
 
 def test_run_all_under_two_ranks(tmp_path, lammps_available):

@@ -682,6 +682,7 @@ class Engine:
         collective."""
         import os
         import secrets
+        import socket
         import tempfile
 
         if hasattr(self, "_rows_dir"):
@@ -689,7 +690,10 @@ class Engine:
         token = int(self.broadcast([float(secrets.randbits(48)) if self.rank == 0 else 0.0])[0])
         path = os.path.join(tempfile.gettempdir(), f"mesoscales_rows_{token:012x}")
         if self.rank == 0:
+            remove_stale_rows_dirs(tempfile.gettempdir())
             os.makedirs(path, exist_ok=True)
+            with open(os.path.join(path, "owner"), "w") as fh:
+                fh.write(f"{socket.gethostname()} {os.getpid()}\n")
         _lammps.barrier()
         if self.rank > 0 and os.path.isdir(path):
             open(os.path.join(path, f"seen_{self.rank}"), "w").close()
@@ -857,6 +861,32 @@ class Engine:
 
     def packing(self) -> Packing:
         return Packing(self.per_atom("x"), self.radii(), self.walls.box.copy())
+
+
+def remove_stale_rows_dirs(tmpdir: str) -> list[str]:
+    """Remove the shared contact-rows directories (``Engine._shared_rows_dir``) in ``tmpdir`` left
+    by MPI runs that were killed: those whose owner (rank 0) ran on this host under a process id
+    that no longer exists. Directories of other hosts, of live processes, or without an owner file
+    are left alone. Returns the paths removed."""
+    import glob
+    import os
+    import shutil
+    import socket
+
+    host, gone = socket.gethostname(), []
+    for d in glob.glob(os.path.join(tmpdir, "mesoscales_rows_*")):
+        try:
+            with open(os.path.join(d, "owner")) as fh:
+                owner_host, pid = fh.read().split()
+            if owner_host != host:
+                continue
+            os.kill(int(pid), 0)  # raises when no such process
+        except ProcessLookupError:
+            shutil.rmtree(d, ignore_errors=True)
+            gone.append(d)
+        except (OSError, ValueError):  # no or unreadable owner file, or a process of another user
+            continue
+    return gone
 
 
 def wall_region_command(face: int, position: float, displacement_var: str) -> str:
