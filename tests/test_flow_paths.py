@@ -214,6 +214,30 @@ def test_restricted_mean_without_censoring_is_the_mean_of_min_d_h():
     assert s == pytest.approx([0.2, 1.0])
 
 
+def test_cutoff_radius_is_the_first_crossing():
+    """A straight line 3 - 5 r crosses 1 at r = 0.4 exactly (interpolation is exact on a line);
+    the first crossing counts where the curve comes back above; NaNs are skipped; a curve never
+    below gives inf, one below from the start the first radius; bad input names the parameter."""
+    from mesoscales.paths import cutoff_radius
+
+    r = np.linspace(0, 0.6, 61)
+    assert cutoff_radius(r, 3 - 5 * r) == pytest.approx(0.4, abs=1e-12)
+    assert cutoff_radius(r, 3 - 5 * r, below=2.0) == pytest.approx(0.2, abs=1e-12)
+    bumpy = np.where(r > 0.5, 1.5, 3 - 5 * r)  # back above 1 beyond 0.5: the first crossing stands
+    assert cutoff_radius(r, bumpy) == pytest.approx(0.4, abs=1e-12)
+    gaps = (3 - 5 * r).copy()
+    gaps[[0, 40, 41]] = np.nan  # the crossing's grid points gone: interpolated between 0.39 and 0.42
+    assert cutoff_radius(r, gaps) == pytest.approx(0.4, abs=1e-12)
+    assert cutoff_radius(r, np.full_like(r, 2.0)) == np.inf
+    assert cutoff_radius(r, np.full_like(r, 0.5)) == 0.0
+    with pytest.raises(ValueError, match="below"):
+        cutoff_radius(r, r, below=0.0)
+    with pytest.raises(ValueError, match="increasing"):
+        cutoff_radius(r[::-1], r)
+    with pytest.raises(ValueError, match="one length"):
+        cutoff_radius(r, r[:-1])
+
+
 def test_restricted_mean_recovers_censored_exponential_distances():
     """Exponential travel distances (mean 10) censored at independent uniform distances on [0, 20] (about 40 %
     censored): the Kaplan-Meier restricted mean recovers the true E[min(D, H)] = 10 (1 - e^(-H/10))

@@ -52,6 +52,9 @@ def test_report_and_summary(analysed):
         assert 0.05 < v["chained_fraction_start"] < 0.5
         # the constriction mode sits below the pore mode (Fig. 12)
         assert v["constriction_mode"] < v["pore_mode"]
+        # a particle that travels one mean radius on average can move: the cutoff is at most the
+        # radius above which no pore passes, and the mean travel falls to 1 r_mean inside the grid
+        assert 0 < v["transport_cutoff_start"] <= v["arrest_radius_start"] and v["transport_cutoff_start"] < 0.6
 
 
 def test_paths_curves_have_the_papers_shape(analysed):

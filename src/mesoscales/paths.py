@@ -282,6 +282,51 @@ def restricted_mean(distance: np.ndarray, censored: np.ndarray, horizon: float) 
     return mean, surv
 
 
+def cutoff_radius(radii: np.ndarray, travel: np.ndarray, *, below: float = 1.0) -> float:
+    """The particle radius above which a mean travel distance stays below ``below``: the first
+    crossing of ``travel`` (a decreasing curve, e.g. the Kaplan-Meier restricted mean
+    E[min(D, H)] / r_mean of :func:`restricted_mean`) through ``below`` on the radius grid,
+    linearly interpolated. With ``below`` = 1 r_mean (the default) a particle of that size
+    travels on average less than one mean grain radius, about one pore-to-pore step (the links
+    between core pores are 0.98 r_mean long on average in the `paper` medium sample): the
+    paper's "no transport above" radius (about 0.5 r_mean). The strict ``arrest_radius`` (no
+    pore lets the particle move at all) lies far above it in a 10,000-sphere sample, where a few
+    wide pores pass any particle of the grid.
+
+    Parameters
+    ----------
+    radii : ndarray of shape (n_radius,)
+        Increasing radii (any unit: the result is in it).
+    travel : ndarray of shape (n_radius,)
+        Travel distance at each radius, in the unit of ``below``; NaN entries are skipped.
+    below : float, keyword-only
+        Threshold, > 0.
+
+    Returns
+    -------
+    float
+        The crossing radius; ``radii[0]`` if ``travel`` starts below the threshold; ``inf`` if it
+        never drops below it on the grid (the radius is beyond the grid's last one).
+    """
+    r, t = np.asarray(radii, float), np.asarray(travel, float)
+    if r.ndim != 1 or r.shape != t.shape:
+        raise ValueError(f"radii {r.shape} and travel {t.shape} must be 1-d arrays of one length")
+    if not below > 0:
+        raise ValueError(f"below = {below!r} must be > 0")
+    ok = np.isfinite(t)
+    r, t = r[ok], t[ok]
+    if r.size and np.any(np.diff(r) <= 0):
+        raise ValueError("radii must be increasing")
+    under = np.flatnonzero(t < below)
+    if under.size == 0:
+        return float("inf")
+    k = int(under[0])
+    if k == 0:
+        return float(r[0])
+    # t[k - 1] >= below > t[k]
+    return float(r[k - 1] + (t[k - 1] - below) / (t[k - 1] - t[k]) * (r[k] - r[k - 1]))
+
+
 def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None = None, rule: str = "default",
                   r_max: float = 0.6, dr: float = 0.01, cap_cells: float = 3.0, horizon: float = 20.0) -> xr.Dataset:
     """Paths from every core pore for every radius and their means.

@@ -404,6 +404,8 @@ def _figures(out: Path, fdir: Path, made: list, macro: xr.Dataset) -> list[Path]
 
 def summary(out: str | Path) -> dict:
     """Key numbers of the study next to the paper's (design.md section 7)."""
+    from .paths import cutoff_radius
+
     out = Path(out)
     chains = xr.load_dataset(out / "chains.nc")
     ac = xr.load_dataset(out / "autocorr.nc")
@@ -427,6 +429,10 @@ def summary(out: str | Path) -> dict:
             "pore_mode": float(x[int(np.argmax(pdf.sel(quantity="pore").values))]),
             "constriction_mode": float(x[int(np.argmax(pdf.sel(quantity="constriction").values))]),
             "arrest_radius_start": float(m["arrest_radius"].isel(strain=0)) / float(chains["radius"].sel(sample=s).isel(strain=0).mean()),
+            # the radius above which a particle travels on average less than one mean radius
+            "transport_cutoff_start": (cutoff_radius(m["radius_normalized"].values,
+                                                     m["restricted_mean_travel_distance_normalized"].isel(strain=0).values)
+                                       if "restricted_mean_travel_distance_normalized" in m else float("nan")),
             "max_mean_travel_start": float(np.nanmax(D)) if np.isfinite(D).any() else float("nan"),
             "max_mean_travel_radius_start": float(m["radius_normalized"].values[int(np.nanargmax(D))]) if np.isfinite(D).any() else float("nan"),
             "restricted_mean_travel_03_start": (float(np.interp(0.3, m["radius_normalized"].values,
@@ -443,6 +449,11 @@ def summary(out: str | Path) -> dict:
     return res
 
 
+def _radius_words(r: float, grid_max: float) -> str:
+    """A radius / r_mean for the report: '> grid_max' for inf (beyond the radius grid)."""
+    return f"> {grid_max:.2f}" if r == np.inf else f"{r:.2f}"
+
+
 def report(out: str | Path) -> Path:
     """``report.md``: the figures and a table of our numbers next to the paper's."""
     out = Path(out)
@@ -450,22 +461,30 @@ def report(out: str | Path) -> Path:
     figs = sorted((out / "figures").glob("*.png"))
     with xr.open_dataset(out / "chains.nc") as ch:
         boundary = ch.attrs.get("boundary", "walls")
+    with xr.open_dataset(out / "paths.nc") as pa:
+        grid_max = float(pa["radius_normalized"].values.max())
     lines = ["# mesoscales study report", "", f"Results directory: `{out}`", "",
              f"Boundary: **{boundary}**: {BOUNDARY_LABEL.get(boundary, boundary)}.", "",
              "## Key numbers (ours vs the paper, design.md section 7)", "",
              "| sample | chained fraction 0 % / end (paper 23-31 % / 24-25 %) | L'/r_mean chained (x, y, z) at 0 % / end (paper 3, 3, 4) "
-             "| pore / constriction mode (paper 0.5 / 0.2-0.25) | no transport above r/r_mean (paper ~0.5) | max D-bar/r_mean (paper ~25) "
+             "| pore / constriction mode (paper 0.5 / 0.2-0.25) | no transport above r/r_mean (paper ~0.5): travel < 1 r_mean / "
+             "no pore passes | max D-bar/r_mean (paper ~25) "
              "| KM E[min(D, 20 r_mean)]/r_mean at r = 0.3 r_mean |",
              "|---|---|---|---|---|---|---|"]
     for name, v in s.items():
         lines.append(
             f"| {name} | {100 * v['chained_fraction_start']:.1f} % / {100 * v['chained_fraction_end']:.1f} % | "
             f"{', '.join(f'{x:.2f}' for x in v['L_prime_chained_start'])} / {', '.join(f'{x:.2f}' for x in v['L_prime_chained_end'])} | "
-            f"{v['pore_mode']:.2f} / {v['constriction_mode']:.2f} | {v['arrest_radius_start']:.2f} | {v['max_mean_travel_start']:.1f} | "
+            f"{v['pore_mode']:.2f} / {v['constriction_mode']:.2f} | {_radius_words(v['transport_cutoff_start'], grid_max)} / "
+            f"{_radius_words(v['arrest_radius_start'], grid_max)} | {v['max_mean_travel_start']:.1f} | "
             f"{v['restricted_mean_travel_03_start']:.1f} |")
     lines += ["", "D-bar is the mean over the paths that stop inside the core (periodic: before the cap), so it depends on "
               "where the censoring happens; the Kaplan-Meier restricted mean E[min(D, H)] counts the censored paths "
-              "too and is comparable across samples and boundary modes.", "", ("Small samples (the `ci` and `quick` presets) are dominated by their wall layers: compare with the paper "
+              "too and is comparable across samples and boundary modes. No transport above: the radius where "
+              "E[min(D, 20 r_mean)] drops below one mean radius (about one pore-to-pore step: "
+              "the links between core pores are 0.98 r_mean long on average in the paper's medium sample; "
+              "mesoscales.paths.cutoff_radius), and the one above which no core pore lets a particle move at all "
+              f"(the paths' arrest_radius; '> {grid_max:.2f}': beyond the radius grid).", "", ("Small samples (the `ci` and `quick` presets) are dominated by their wall layers: compare with the paper "
                    "only at paper scale." if boundary == "walls" else
                    "Periodic cell: every pore is a start, and a path that travels 3 cell lengths along the flow is capped "
                    "there and, like a percolating one in a walled sample, left out of D-bar."), "",
@@ -536,7 +555,8 @@ def realization_report(out: str | Path) -> Path:
     keys = [("chained_fraction_start", 100, "chained fraction at 0 % [%]"),
             ("chained_fraction_end", 100, "chained fraction at the end [%]"),
             ("pore_mode", 1, "pore radius mode / r_mean"), ("constriction_mode", 1, "constriction radius mode / r_mean"),
-            ("arrest_radius_start", 1, "no transport above r / r_mean"), ("max_mean_travel_start", 1, "max D-bar / r_mean")]
+            ("transport_cutoff_start", 1, "no transport above r / r_mean (travel < 1 r_mean)"),
+            ("arrest_radius_start", 1, "no pore passes r / r_mean"), ("max_mean_travel_start", 1, "max D-bar / r_mean")]
     names = list(sums[0])
     lines = ["# mesoscales study report: realizations", "", f"Results directory: `{out}`; {len(reals)} realizations "
              f"({', '.join(d.name for d in reals)}), each with its own report.", "",
