@@ -43,15 +43,20 @@ if (res / "paper_speed.json").exists():
         if r.get("prepared"):
             lines.append(f"- prepared void ratios, box / core ({r['label']}): "
                          + ", ".join(f"{k} {v[0]:.4f} / {v[1]:.4f}" for k, v in r["prepared"].items()) + ".")
-    lines += ["", "| run | sample | knobs | DEM wall time [s] | max q error (1 % / 2 % avg) | rms q error (1 % / 2 %) | "
-              "mean q from 2 % on [kPa] (ref) | lateral stress error rms (ref) |", "|---|---|---|---|---|---|---|---|"]
+    lines += ["", "| run | sample | knobs | strain compared | DEM wall time [s] | max q error (1 % / 2 % avg) | rms q error (1 % / 2 %) | "
+              "mean q from 2 % on [kPa] (ref) | mean q 1-4 / 4-10 / 10-20 % [kPa] (ref) | lateral stress error rms (ref) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
         kn = r["knobs"]
         knobs = (f"rate {kn['strain_rate']:g}/s, mass scaling {kn['preparation.mass_scaling']:g}/{kn['triaxial.mass_scaling']:g}")
         for s_, v in r["samples"].items():
-            lines.append(f"| {r['label']} | {s_} | {knobs} | {v['dem_wall_time_s']:.0f} | {100 * v['max_error_1pct']:.1f} % / "
+            wm = " / ".join("-" if not np.isfinite(a) else f"{a:.1f} ({b:.1f})"
+                            for a, b in zip(v.get("window_mean_q_kpa", []), v.get("window_mean_q_kpa_ref", [])))
+            lines.append(f"| {r['label']} | {s_} | {knobs} | {100 * v['strain_compared']:.0f} %"
+                         + (" (unfinished)" if v.get("partial") else "") + f" | {v['dem_wall_time_s']:.0f} | "
+                         f"{100 * v['max_error_1pct']:.1f} % / "
                          f"{100 * v['max_error_2pct']:.1f} % | {100 * v['rms_error_1pct']:.1f} % / {100 * v['rms_error_2pct']:.1f} % | "
-                         f"{v['q_mean_kpa']:.0f} ({v['q_mean_ref_kpa']:.0f}) | {100 * v['lateral_stress_error_rms']:.1f} % "
+                         f"{v['q_mean_kpa']:.0f} ({v['q_mean_ref_kpa']:.0f}) | {wm} | {100 * v['lateral_stress_error_rms']:.1f} % "
                          f"({100 * ref['lateral_stress_error_rms'][s_]:.1f} %) |")
     pw = [p for p in d.get("pairwise", []) if p["samples"]]
     if pw:

@@ -100,7 +100,34 @@ def curves(d: Path) -> dict[str, dict]:
                     "dem_steps": int(ds.attrs.get("dem_steps", -1)),
                     "config": json.loads(ds.attrs.get("config", "{}")),
                 }
+    # a test still running (or killed): its records up to the last checkpoint, labelled partial
+    for cp in sorted(d.glob("restart/*/checkpoint.json")):
+        if cp.parent.name not in out:
+            out[cp.parent.name] = _partial_curve(cp, d)
     return out
+
+
+def _partial_curve(cp: Path, d: Path) -> dict:
+    """The curve of an unfinished triaxial test from its checkpoint (``restart/NAME/checkpoint.json``:
+    the records up to the last snapshot); its config is that of the ``realizations.py`` command
+    that runs it (``d/../realizations.json``)."""
+    import shlex
+
+    from mesoscales.config import load, parse_override
+
+    ck = json.loads(cp.read_text())
+    r = ck["records"]
+    e, q = np.asarray(r["axial_strain"], float), np.asarray(r["deviatoric_stress"], float)
+    top = float(e.max())
+    g = GRID[GRID <= top + 1e-9]
+    log = json.loads((d.parent / "realizations.json").read_text())
+    run = next(v for v in log["runs"].values() if Path(v["dir"]) == d)
+    words = shlex.split(run["command"])
+    sets = [words[k + 1] for k, w in enumerate(words) if w == "--set"]
+    cfg = load(words[words.index("--preset") + 1], overrides=dict(parse_override(x) for x in sets))
+    return {"strain_max": top, "q": np.interp(g, e, q), "partial": True,
+            "lateral_stress_error_rms": float(np.sqrt(np.nanmean(np.asarray(r["lateral_stress_error"], float) ** 2))),
+            "dem_wall_time_s": float(ck["wall_time"]), "dem_steps": int(ck["steps"]), "config": json.loads(cfg.to_json())}
 
 
 def stage_times(d: Path) -> dict[str, float]:
@@ -190,7 +217,8 @@ def compare(ref: dict, run: dict) -> dict:
                "q_mean_ref_kpa": float(qa[GRID[:n] >= 0.02].mean() / 1e3),
                "q_mean_kpa": float(qb[GRID[:n] >= 0.02].mean() / 1e3),
                "lateral_stress_error_rms": run[s]["lateral_stress_error_rms"],
-               "dem_wall_time_s": run[s]["dem_wall_time_s"], "dem_steps": run[s]["dem_steps"]}
+               "dem_wall_time_s": run[s]["dem_wall_time_s"], "dem_steps": run[s]["dem_steps"],
+               "partial": bool(run[s].get("partial", False))}
         row["window_mean_q_kpa"], row["window_mean_q_kpa_ref"] = _window_means(qb), _window_means(qa)
         for w in WINDOWS:
             row[f"max_error_{100 * w:g}pct"], row[f"rms_error_{100 * w:g}pct"] = _err(qa, qb, int(round(w / 0.001)))

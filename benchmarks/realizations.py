@@ -41,6 +41,12 @@ def jittered(packing: Packing, seed: int, jitter: float) -> Packing:
                    packing.radii, packing.box)
 
 
+def _write_log(path: Path, log: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(log, indent=1))
+    tmp.replace(path)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("packing", help="a prepared packing, e.g. RESULTS/prepared_medium.txt")
@@ -79,13 +85,15 @@ def main() -> None:
             cli, "triaxial", "--preset", a.preset, "--out", str(d), "--name", name, str(pk)]
         for s in a.set:
             cmd += ["--set", s]
+        entry = {"dir": str(d), "jitter": 0.0 if seed == 0 else a.jitter, "ranks": a.ranks, "command": " ".join(cmd)}
+        # the command is logged before it runs, so that paper_speed.py can read an unfinished
+        # test's config (its curve up to the last checkpoint); its wall time once it has finished
+        log["runs"][str(seed)] = {**entry, "running": True}
+        _write_log(log_p, log)
         t = time.perf_counter()
         subprocess.run(cmd, check=True)
-        log["runs"][str(seed)] = {"dir": str(d), "jitter": 0.0 if seed == 0 else a.jitter, "ranks": a.ranks,
-                                  "command": " ".join(cmd), "wall_s": time.perf_counter() - t}
-        tmp = log_p.with_suffix(".tmp")
-        tmp.write_text(json.dumps(log, indent=1))
-        tmp.replace(log_p)
+        log["runs"][str(seed)] = {**entry, "wall_s": time.perf_counter() - t}
+        _write_log(log_p, log)
         print(f"seed {seed}: {d} ({log['runs'][str(seed)]['wall_s']:.0f} s)", flush=True)
 
 
