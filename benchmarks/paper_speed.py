@@ -433,7 +433,7 @@ def tradeoff(ax, res: dict, samples: list[str]):
     for j, r in enumerate(res["runs"]):
         for s in samples:
             v = r["samples"].get(s)
-            if v:
+            if v and not v.get("partial"):  # an unfinished test has neither the time nor the error of a whole one
                 ax.plot(v["dem_wall_time_s"] / 60, 100 * v["max_error_1pct"], "o", color=f"C{j}")
                 ax.plot(v["dem_wall_time_s"] / 60, 100 * v["rms_error_1pct"], "x", color=f"C{j}")
     for s in samples:
@@ -559,7 +559,8 @@ def main() -> None:
                         label=f"{label}: mean")
         for j, (label, c) in enumerate(runs):
             if s in c:
-                ax.plot(GRID[:c[s]["q"].size] * 100, _smooth(c[s]["q"], k) / 1e3, color=f"C{j}", lw=1, label=label)
+                ax.plot(GRID[:c[s]["q"].size] * 100, _smooth(c[s]["q"], k) / 1e3, color=f"C{j}", lw=1,
+                        label=label + (f" (unfinished: to {100 * c[s]['strain_max']:.0f} %)" if c[s].get("partial") else ""))
         ax.set_title(s)
         ax.set_xlabel(r"$|\varepsilon_{zz}|$ [%]")
         ax.set_ylabel(f"q [kPa] ({100 * WINDOWS[0]:g} % moving average)")
