@@ -365,6 +365,11 @@ def rate_law(res: dict, sample: str) -> dict:
                             "at_reference_rate_kpa": float(q0 + slope * r_rate), "pooled_sd_kpa": sd})
             grp["fit"] = fit
         out["groups"].append(grp)
+    # single unscaled runs at a constant rate (the references' kind, not in any fit): shown beside them
+    out["single_runs"] = [{"label": r["label"], "rate": r["knobs"]["strain_rate"], "mean": r["samples"][sample]["window_mean_q_kpa"]}
+                          for r in res["runs"] if sample in r["samples"] and r["knobs"]["rate_control"] == "constant"
+                          and r["knobs"]["triaxial.mass_scaling"] == 1 and not r["samples"][sample].get("partial")
+                          and r["knobs"]["cundall_damping"] == ref["knobs"]["cundall_damping"]]
     return out
 
 
@@ -387,6 +392,8 @@ def rate_panel(ax, law: dict):
                 ax.plot(xx, f["quasi_static_kpa"] + f["slope_kpa_s"] * xx, color=c, lw=0.8, ls="-" if same else ":")
         if "mean" in ref:
             ax.errorbar([ref["rate"]], [ref["mean"][j]], yerr=[ref["se"][j]], fmt="D", color="k", mfc=c, capsize=2)
+        for r in law.get("single_runs", []):
+            ax.plot([r["rate"]], [r["mean"][j]], "d", color=c, mfc="w", mew=1.2)
         ax.plot([], [], color=c, lw=4, label=f"mean q over {100 * a:g}-{100 * b:g} %")
     for k, grp in enumerate(law["groups"]):
         same = grp["cundall_damping"] == ref["cundall_damping"]
@@ -394,6 +401,9 @@ def rate_panel(ax, law: dict):
                 label=f"ensembles, Cundall {grp['cundall_damping']:g}, density scaling {grp['mass_scaling']:g} (+- sd / sqrt K)")
     if "mean" in ref:
         ax.plot([], [], "D", color="k", mfc="w", label=f"the reference (+- sd / sqrt {ref['members']} of its realizations)")
+    if law.get("single_runs"):
+        ax.plot([], [], "d", color="0.3", mfc="w", label="single runs without density scaling: "
+                + ", ".join(f"{r['rate']:g} /s" for r in law["single_runs"]))
     ax.set_xlim(left=0)
     ax.set_xlabel("axial strain rate [1/s]")
     ax.set_ylabel("window-mean q [kPa]")
