@@ -103,12 +103,13 @@ def main(argv=None) -> int:
               f"{c['n_snapshots']} snapshots per realization")
         total = 0.0
         for d, cfg in zip(dirs, cfgs):
-            try:
-                prep, done = dem_done(cfg, d)
-            except DEMError as exc:
-                return fail(str(exc))
-            if args.skip_dem:  # the analyses of the snapshots there, whatever their config
+            if args.skip_dem:  # the analyses of the snapshots there, whatever their config (a run checks none)
                 prep, done = True, [s for s in cfg.preparation.names if (d / f"snapshots_{s}.nc").exists()]
+            else:
+                try:
+                    prep, done = dem_done(cfg, d)
+                except DEMError as exc:
+                    return fail(str(exc))
             # a DEM still to run makes new snapshots, and every analysis of them
             ana_left = analyses_left(d) if done and (len(done) == n or args.skip_dem) else None
             if args.skip_dem:
