@@ -5,7 +5,7 @@ import tomllib
 from pathlib import Path
 
 import numpy as np
-from paper_speed import MEAN_WINDOWS
+from paper_speed import MEAN_WINDOWS, WINDOW_NAMES
 
 here = Path(__file__).parent
 PAPER_RATE = tomllib.loads((here.parent / "inputs" / "paper.toml").read_text())["triaxial"]["strain_rate"]
@@ -44,7 +44,7 @@ if (res / "paper_speed.json").exists():
             lines.append(f"- prepared void ratios, box / core ({r['label']}): "
                          + ", ".join(f"{k} {v[0]:.4f} / {v[1]:.4f}" for k, v in r["prepared"].items()) + ".")
     lines += ["", "| run | sample | knobs | strain compared | DEM wall time [s] | max q error (1 % / 2 % avg) | rms q error (1 % / 2 %) | "
-              "mean q from 2 % on [kPa] (ref) | mean q 1-4 / 4-10 / 10-20 % [kPa] (ref) | lateral stress error rms (ref) |",
+              "mean q from 2 % on [kPa] (ref) | mean q " + WINDOW_NAMES + " [kPa] (ref) | lateral stress error rms (ref) |",
               "|---|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
         kn = r["knobs"]
@@ -77,10 +77,13 @@ if (res / "paper_speed.json").exists():
                   "1e-9 r_mean, or another rank count): the noise of one sample. Pairwise: every pair's error as above "
                   "(min / median / max over the pairs); leave-one-out: each member against the mean of the others.", "",
                   "| setting | sample | members | DEM wall time [s] | pairwise max q error | pairwise rms q error | "
-                  "leave-one-out max q error | mean q 1-4 / 4-10 / 10-20 % [kPa] (std) |", "|---|---|---|---|---|---|---|---|"]
+                  "leave-one-out max q error | mean q " + WINDOW_NAMES + " [kPa] (std) |", "|---|---|---|---|---|---|---|---|"]
         for e in ens:
             for s_, v in e["samples"].items():
-                wm = " / ".join(f"{m:.1f} ({sd:.1f})" for m, sd in zip(v["window_mean_q_kpa_mean"], v["window_mean_q_kpa_std"]))
+                wm = " / ".join("-" if not np.isfinite(m) else f"{m:.1f} (" + (f"{sd:.1f}" if np.isfinite(sd) else "-") + ")"
+                                + (f" [{k}]" if k < v["members"] else "")
+                                for m, sd, k in zip(v["window_mean_q_kpa_mean"], v["window_mean_q_kpa_std"],
+                                                    v.get("window_members", [v["members"]] * len(MEAN_WINDOWS))))
                 lines.append(f"| {e['label']} | {s_} | {v['members']} | {min(v['dem_wall_time_s']):.0f}-{max(v['dem_wall_time_s']):.0f} | "
                              f"{_rng(v['pairwise_max_error_1pct'])} | {_rng(v['pairwise_rms_error_1pct'])} | "
                              f"{_rng(v['leave_one_out_max_error_1pct'])} | {wm} |")
@@ -90,13 +93,14 @@ if (res / "paper_speed.json").exists():
                   "means with the z-score of reference - mean (its own noise taken as that of a mean of K_ref "
                   f"realizations with the setting's sd: sd sqrt(1/K_ref + 1/K); K_ref = {ref.get('realizations', 1)}).", "",
                   "| setting | sample | reference to the mean: max / rms q error | each member to the reference: max q error | "
-                  "inside the envelope (expected) | reference mean q 1-4 / 4-10 / 10-20 % [kPa] (z) |", "|---|---|---|---|---|---|"]
+                  "inside the envelope (expected) | reference mean q " + WINDOW_NAMES + " [kPa] (z) |", "|---|---|---|---|---|---|"]
         for e in ens:
             for s_, v in e["samples"].items():
                 r_ = v.get("reference")
                 if not r_:
                     continue
-                wz = " / ".join(f"{m:.1f} ({z:+.1f})" for m, z in zip(r_["window_mean_q_kpa"], r_["window_z"]))
+                wz = " / ".join("-" if not np.isfinite(m) else f"{m:.1f} (" + (f"{z:+.1f}" if np.isfinite(z) else "-") + ")"
+                                for m, z in zip(r_["window_mean_q_kpa"], r_["window_z"]))
                 lines.append(f"| {e['label']} | {s_} | {100 * r_['max_error_1pct_to_mean']:.1f} % / {100 * r_['rms_error_1pct_to_mean']:.1f} % | "
                              f"{_rng(r_['members_max_error_1pct'])} | "
                              f"{100 * r_['fraction_inside_envelope']:.0f} % "
@@ -108,7 +112,7 @@ if (res / "paper_speed.json").exists():
         for s_, v in (ref.get("noise") or {}).items():
             lines.append(f"- The reference's own {v['members']} realizations ({s_}): max / rms q error between them "
                          f"{_rng(v['pairwise_max_error_1pct'])} / {_rng(v['pairwise_rms_error_1pct'])} (min / median / max "
-                         f"over the pairs); window means 1-4 / 4-10 / 10-20 % of each: "
+                         f"over the pairs); window means {WINDOW_NAMES} of each: "
                          + "; ".join(" / ".join(f"{m:.1f}" for m in w) for w in v["window_mean_q_kpa"]) + " kPa.")
     for s_, law in (d.get("rate_law") or {}).items():
         fits = [g for g in law["groups"] if "fit" in g]
@@ -125,12 +129,30 @@ if (res / "paper_speed.json").exists():
         for g in fits:
             rates = " / ".join(f"{q['rate']:g}" for q in g["points"])
             for j, f in enumerate(g["fit"]):
+                if f is None:  # fewer than two rates over this window
+                    continue
                 a, b = MEAN_WINDOWS[j]
                 refv = (f"{rr['mean'][j]:.1f} +- {rr['se'][j]:.1f}" if "mean" in rr and g["cundall_damping"] == rr["cundall_damping"]
                         else "")
                 lines.append(f"| {g['cundall_damping']:g} | {g['mass_scaling']:g} | {rates} | {100 * a:g}-{100 * b:g} % | {f['slope_kpa_s']:.2f} | "
                              f"{f['quasi_static_kpa']:.1f} | {f['at_reference_rate_kpa']:.1f} | {refv} | "
                              + (f"{f['pooled_sd_kpa']:.1f} |" if "pooled_sd_kpa" in f else " |"))
+    for s_, pool in (d.get("slow_pool") or {}).items():
+        n = pool["window_members"]
+        lines += ["", f"The slow pool ({s_}): every realization without density scaling at a constant rate no faster than "
+                  f"the reference's {ref['knobs']['strain_rate']:g} /s, pooled per window (members per window "
+                  + " / ".join(map(str, n)) + "; window means " + " / ".join(f"{m:.1f}" for m in pool["window_mean_q_kpa"])
+                  + " kPa; one realization's sd pooled over every ensemble " + " / ".join(f"{x:.1f}" for x in pool["pooled_sd_kpa"])
+                  + " kPa). Each setting's mean against it: excess +- standard error (sd sqrt(1/n + 1/K)), and the chance that "
+                  "the true excess is beyond +-2 % (the bar of issue 8; a normal with a flat prior).", "",
+                  "| setting | members K | excess " + WINDOW_NAMES + " | chance beyond +-2 % |", "|---|---|---|---|"]
+        for st in pool["settings"]:
+            ex = " / ".join("-" if not np.isfinite(x) else f"{x:+.1f} +- {e:.1f} %" for x, e in zip(st["excess_pct"], st["se_pct"]))
+            pb = " / ".join("-" if not np.isfinite(x) else f"{100 * x:.0f} %" for x in st["p_beyond_2pct"])
+            lines.append(f"| {st['label']} | {st['members']} | {ex} | {pb} |")
+        lines += ["", "Its members: " + "; ".join(f"{m['label']} ({m['rate']:g} /s, to {100 * m['strain_max']:.0f} %: "
+                                                 + " / ".join("-" if not np.isfinite(x) else f"{x:.1f}" for x in m["window_mean_q_kpa"]) + " kPa)"
+                                                 for m in pool["members"]) + "."]
     if d.get("reading"):
         lines += ["", "How to read it. " + d["reading"]]
     for r in runs:

@@ -22,12 +22,17 @@ microstructure numbers are set side by side.
 ``--ensemble LABEL=DIR1,DIR2,...`` names realizations of one setting (the same knobs, packings
 differing by round-off or a 1e-9 jitter: ``realizations.py``). They give the noise of one sample:
 every pair's error as above, each member against the mean of the others (leave-one-out), and the
-mean q over three strain windows (1-4 %, 4-10 %, 10-20 %) with its spread. The reference is then
+mean q over four strain windows (0.4-1 %, before the first slips; 1-4 %; 4-10 %; 10-20 %) with its spread. The reference is then
 set against them the same way: its error to the ensemble mean beside the members' leave-one-out
 errors, its window means as z-scores (of reference - mean, with the reference's own noise taken
 as that of a mean of K_ref realizations of the setting's sd: sd sqrt(1/K_ref + 1/K)), and the
 fraction of its curve inside the members' envelope (for one more realization of the same setting
 that fraction is (K - 1) / (K + 1) on average; not given for a reference of K_ref > 1).
+
+The slow pool: every realization without density scaling at a constant rate no faster than the
+reference's (the reference's own and any ensemble's, e.g. runs 4x slower than the preset, some
+only to 5 % strain), pooled per window into one reference; each other setting's window means are
+set against it with their standard error and the chance that the true excess is beyond +-2 %.
 
 Writes benchmarks/results/paper_speed.json and paper_speed.png, and each run's curves to
 results/paper_curves/<label>.json: a later comparison may name that file instead of a results
@@ -37,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import re
 from pathlib import Path
@@ -47,7 +53,10 @@ import xarray as xr
 OUT = Path(__file__).parent / "results"
 GRID = np.round(np.arange(0, 0.2 + 1e-9, 0.001), 6)
 WINDOWS = (0.01, 0.02)  # moving-average widths [strain]
-MEAN_WINDOWS = ((0.01, 0.04), (0.04, 0.10), (0.10, 0.20))  # strain windows of the mean q
+# strain windows of the mean q: before the first slips (0.4-1 %: one realization scatters by
+# ~0.3 kPa there, so the rate effect shows clearly), the peak (1-4 %), hardening, critical state
+MEAN_WINDOWS = ((0.004, 0.01), (0.01, 0.04), (0.04, 0.10), (0.10, 0.20))
+WINDOW_NAMES = " / ".join(f"{100 * a:g}-{100 * b:g}" for a, b in MEAN_WINDOWS) + " %"
 
 
 def _smooth(x: np.ndarray, w: int) -> np.ndarray:
@@ -104,6 +113,8 @@ def curves(d: Path) -> dict[str, dict]:
     for cp in sorted(d.glob("restart/*/checkpoint.json")):
         if cp.parent.name not in out:
             out[cp.parent.name] = _partial_curve(cp, d)
+    if not out:
+        raise SystemExit(f"{d}: no macro_*.nc and no restart/*/checkpoint.json: not a triaxial output (yet)")
     return out
 
 
@@ -239,6 +250,12 @@ def _err(qa: np.ndarray, qb: np.ndarray, k: int) -> tuple[float, float]:
     return float(np.abs(sb - sa).max() / sa.max()), float(np.sqrt(np.mean((sb - sa) ** 2)) / sa.max())
 
 
+def _nan_stat(f, wm: np.ndarray, nw: np.ndarray, need: int) -> list[float]:
+    """``f`` over the members (axis 0) per window, NaN (without a warning) where fewer than
+    ``need`` members cover the window."""
+    return [float(f(wm[:, j], axis=0)) if nw[j] >= need else float("nan") for j in range(wm.shape[1])]
+
+
 def ensemble(ref: dict, members: list[dict], *, k_ref: int = 1) -> dict:
     """Per sample every member has: the noise of one realization and where the reference (the mean
     of ``k_ref`` realizations) lies in it."""
@@ -251,12 +268,15 @@ def ensemble(ref: dict, members: list[dict], *, k_ref: int = 1) -> dict:
         sm = np.array([_smooth(q, k) for q in qs])
         pair = [_err(qs[a], qs[b], k) for a in range(K) for b in range(a + 1, K)]
         loo = [_err(np.mean(np.delete(qs, a, axis=0), axis=0), qs[a], k) for a in range(K)]
-        wm = np.array([_window_means(q) for q in qs])
+        # each member's window means over its own curve: a member run only to 5 % still has its 1-4 % mean
+        wm = np.array([_window_means(m[s]["q"]) for m in members])
+        nw = np.isfinite(wm).sum(axis=0)
         row = {"members": K, "strain_compared": float(GRID[n - 1]),
                "pairwise_max_error_1pct": [p[0] for p in pair], "pairwise_rms_error_1pct": [p[1] for p in pair],
                "leave_one_out_max_error_1pct": [x[0] for x in loo], "leave_one_out_rms_error_1pct": [x[1] for x in loo],
-               "window_mean_q_kpa": wm.tolist(), "window_mean_q_kpa_mean": wm.mean(axis=0).tolist(),
-               "window_mean_q_kpa_std": wm.std(axis=0, ddof=1).tolist() if K > 1 else None,
+               "window_mean_q_kpa": wm.tolist(), "window_members": nw.tolist(),
+               "window_mean_q_kpa_mean": _nan_stat(np.nanmean, wm, nw, 1),
+               "window_mean_q_kpa_std": _nan_stat(lambda x, axis: np.nanstd(x, axis=axis, ddof=1), wm, nw, 2),
                "dem_wall_time_s": [m[s]["dem_wall_time_s"] for m in members]}
         if s in ref:
             m = min(n, ref[s]["q"].size)
@@ -274,10 +294,66 @@ def ensemble(ref: dict, members: list[dict], *, k_ref: int = 1) -> dict:
                 "window_mean_q_kpa": wr.tolist(),
                 # z of the difference reference - mean of K, taking the reference's own noise to be
                 # that of a mean of k_ref realizations with this setting's sd: var = sd^2 (1/k_ref + 1/K)
-                "window_z": ((wr - wm.mean(axis=0)) / (wm.std(axis=0, ddof=1) * np.sqrt(1 / k_ref + 1 / K))).tolist()
-                if K > 1 else None}
+                "window_z": ((wr - np.array(row["window_mean_q_kpa_mean"])) / (np.array(row["window_mean_q_kpa_std"])
+                             * np.sqrt(1 / k_ref + 1 / np.maximum(nw, 1)))).tolist()}
         out[s] = row
     return out
+
+
+def _is_slow(k: dict, ref_knobs: dict) -> bool:
+    """A realization of the slow kind: no density scaling, a constant rate no faster than the
+    reference's, the reference's damping."""
+    return (k["triaxial.mass_scaling"] == 1 and k["rate_control"] == "constant"
+            and k["strain_rate"] <= ref_knobs["strain_rate"] * (1 + 1e-9) and k["cundall_damping"] == ref_knobs["cundall_damping"])
+
+
+def slow_pool(res: dict, sample: str, realizations: list[tuple[str, str, dict]]) -> dict | None:
+    """Every slow realization (``_is_slow``) pooled into one reference per window, and each other
+    ensemble's window means set against it.
+
+    ``realizations``: (dir, label, curves) of the reference's realizations and every ensemble
+    member, each dir counted once. Each realization's window means come from its own curve (one run
+    only to 5 % counts in the 1-4 % window only). The spread of one realization is taken as the sd
+    pooled over every ensemble and the reference (degrees of freedom as weights: one sample's
+    noise, the same for every setting within the scatter of the sd), so the excess of a setting's
+    mean of K over the pool's mean of n has the standard error sd sqrt(1/n + 1/K); with a flat prior
+    the chance that its true excess is beyond +-2 % follows from that normal."""
+    ref_kn = res["reference"]["knobs"]
+    seen, pool = set(), []
+    for d, label, c in realizations:
+        if d in seen or sample not in c or not _is_slow(_knobs(c[sample]["config"]), ref_kn):
+            continue
+        seen.add(d)
+        pool.append({"dir": d, "label": label, "rate": c[sample]["config"]["triaxial"]["strain_rate"],
+                     "strain_max": c[sample]["strain_max"], "window_mean_q_kpa": _window_means(c[sample]["q"])})
+    if not pool:
+        return None
+    wm = np.array([m["window_mean_q_kpa"] for m in pool])
+    n = np.isfinite(wm).sum(axis=0)
+    mean = np.array(_nan_stat(np.nanmean, wm, n, 1))
+    groups = [e["samples"][sample] for e in res.get("ensembles", []) if sample in e["samples"]]
+    noise = (res["reference"].get("noise") or {}).get(sample)
+    groups += [noise] if noise else []
+    sd = []
+    for j in range(len(MEAN_WINDOWS)):
+        dof = np.array([g["window_members"][j] - 1 for g in groups if g["window_members"][j] >= 2], float)
+        var = np.array([g["window_mean_q_kpa_std"][j] ** 2 for g in groups if g["window_members"][j] >= 2])
+        sd.append(float(np.sqrt(np.sum(dof * var) / np.sum(dof))) if dof.size else float("nan"))
+    sd = np.array(sd)
+    settings = []
+    for e in res.get("ensembles", []):
+        v = e["samples"].get(sample)
+        if not v or set(e["dirs"]) <= seen:
+            continue
+        k = np.array(v["window_members"])
+        ex = 100 * (np.array(v["window_mean_q_kpa_mean"]) / mean - 1)
+        se = 100 * sd * np.sqrt(1 / np.maximum(n, 1) + 1 / np.maximum(k, 1)) / mean
+        beyond = [float(0.5 * math.erfc((2 - x) / (s_ * math.sqrt(2))) + 0.5 * math.erfc((2 + x) / (s_ * math.sqrt(2))))
+                  if np.isfinite(x) and np.isfinite(s_) else float("nan") for x, s_ in zip(ex, se)]
+        settings.append({"label": e["label"], "members": v["members"], "excess_pct": ex.tolist(), "se_pct": se.tolist(),
+                         "p_beyond_2pct": beyond})
+    return {"members": pool, "window_members": n.tolist(), "window_mean_q_kpa": mean.tolist(),
+            "pooled_sd_kpa": sd.tolist(), "settings": settings}
 
 
 KM = "restricted_mean_travel_distance_normalized"
@@ -339,9 +415,10 @@ def rate_law(res: dict, sample: str) -> dict:
         if not v or len(rates) != 1 or any(k["rate_control"] != "constant" for k in kn) or v["members"] < 2:
             continue
         g = (kn[0]["cundall_damping"], kn[0]["triaxial.mass_scaling"])
-        se = np.array(v["window_mean_q_kpa_std"]) / np.sqrt(v["members"])
+        nw = v.get("window_members", [v["members"]] * len(MEAN_WINDOWS))
+        se = np.array(v["window_mean_q_kpa_std"], float) / np.sqrt(nw)
         pts.setdefault(g, []).append({"label": e["label"], "rate": rates.pop(), "mean": v["window_mean_q_kpa_mean"],
-                                      "se": se.tolist(), "members": v["members"]})
+                                      "se": se.tolist(), "members": v["members"], "window_members": list(nw)})
     ref = res["reference"]
     r_rate = ref["knobs"]["strain_rate"]
     noise = (ref.get("noise") or {}).get(sample)
@@ -352,22 +429,30 @@ def rate_law(res: dict, sample: str) -> dict:
                                 se=(np.array(noise["window_mean_q_kpa_std"]) / np.sqrt(K)).tolist(), members=K)
     for (g, ms), p in sorted(pts.items()):
         grp = {"cundall_damping": g, "mass_scaling": ms, "points": sorted(p, key=lambda x: x["rate"])}
-        if len({x["rate"] for x in p}) >= 2:
-            x = np.array([q["rate"] for q in p])
-            k = np.array([q["members"] for q in p])
-            fit = []
-            for j in range(len(MEAN_WINDOWS)):
-                y = np.array([q["mean"][j] for q in p])
-                var = np.array([(q["se"][j] * np.sqrt(q["members"])) ** 2 for q in p])
-                sd = float(np.sqrt(np.sum((k - 1) * var) / np.sum(k - 1)))
-                slope, q0 = np.polyfit(x, y, 1, w=np.sqrt(k) / max(sd, 1e-9))
-                fit.append({"slope_kpa_s": float(slope), "quasi_static_kpa": float(q0),
-                            "at_reference_rate_kpa": float(q0 + slope * r_rate), "pooled_sd_kpa": sd})
-            grp["fit"] = fit
+        fit = []
+        for j in range(len(MEAN_WINDOWS)):
+            # the ensembles with two or more members over this window (one run only to 5 % has no 4-10 % mean)
+            use = [q for q in p if q["window_members"][j] >= 2]
+            if len({q["rate"] for q in use}) < 2:
+                fit.append(None)
+                continue
+            x = np.array([q["rate"] for q in use])
+            k = np.array([q["window_members"][j] for q in use])
+            y = np.array([q["mean"][j] for q in use])
+            var = np.array([(q["se"][j] * np.sqrt(q["window_members"][j])) ** 2 for q in use])
+            sd = float(np.sqrt(np.sum((k - 1) * var) / np.sum(k - 1)))
+            slope, q0 = np.polyfit(x, y, 1, w=np.sqrt(k) / max(sd, 1e-9))
+            fit.append({"slope_kpa_s": float(slope), "quasi_static_kpa": float(q0),
+                        "at_reference_rate_kpa": float(q0 + slope * r_rate), "pooled_sd_kpa": sd})
+        if any(fit):
+            grp["fit"] = fit  # None for a window with fewer than two rates
         out["groups"].append(grp)
-    # single unscaled runs at a constant rate (the references' kind, not in any fit): shown beside them
+    # single unscaled runs at a constant rate (the references' kind, not in any fit) and not members of
+    # an ensemble (shown there): shown beside them
+    in_ens = {x for e in res.get("ensembles", []) for x in e["dirs"]}
     out["single_runs"] = [{"label": r["label"], "rate": r["knobs"]["strain_rate"], "mean": r["samples"][sample]["window_mean_q_kpa"]}
                           for r in res["runs"] if sample in r["samples"] and r["knobs"]["rate_control"] == "constant"
+                          and r["dir"] not in in_ens
                           and r["knobs"]["triaxial.mass_scaling"] == 1 and not r["samples"][sample].get("partial")
                           and r["knobs"]["cundall_damping"] == ref["knobs"]["cundall_damping"]]
     return out
@@ -386,7 +471,7 @@ def rate_panel(ax, law: dict):
             x = [q["rate"] for q in grp["points"]]
             ax.errorbar(x, [q["mean"][j] for q in grp["points"]], yerr=[q["se"][j] for q in grp["points"]],
                         fmt=marks[k % len(marks)], color=c, mfc=c if same else "none", capsize=2, lw=1)
-            if "fit" in grp:
+            if grp.get("fit") and grp["fit"][j]:
                 f = grp["fit"][j]
                 xx = np.array([0.0, max(x)])
                 ax.plot(xx, f["quasi_static_kpa"] + f["slope_kpa_s"] * xx, color=c, lw=0.8, ls="-" if same else ":")
@@ -430,7 +515,7 @@ def tradeoff(ax, res: dict, samples: list[str]):
     for j, e in enumerate(res.get("ensembles", [])):
         for s in samples:
             v = e["samples"].get(s)
-            if not v:
+            if not v or v["strain_compared"] < GRID[-1] - 1e-9:  # members only to 5 %: no whole-curve error or time
                 continue
             c = _color(len(res["runs"]) + j)
             pm = v["pairwise_max_error_1pct"]
@@ -531,6 +616,9 @@ def main() -> None:
         if _stored(d) is None:
             store(label, d, c)
     res["rate_law"] = {s: rate_law(res, s) for s in ref}
+    everyone_realized = ([(str(x), args.label_reference, m) for x, m in zip(ref_dirs, ref_members)]
+                         + [(str(x), label, m) for label, ds_, members in ens for x, m in zip(ds_, members)])
+    res["slow_pool"] = {s: p for s in ref if (p := slow_pool(res, s, everyone_realized))}
     (OUT / "paper_speed.json").write_text(json.dumps(res, indent=1))
     from mesoscales import plotting
 

@@ -12,7 +12,8 @@ seed this writes ``OUT/seed_<k>/packing.txt``: PACKING with every centre moved b
 themselves, far below anything the test resolves), and runs
 ``mpiexec -n RANKS mesoscales triaxial --preset PRESET`` on it into ``OUT/seed_<k>``. A finished
 seed is skipped and a killed one resumes from its checkpoint (the CLI's), so the script can be
-rerun. Seed 0 means no jitter: PACKING itself.
+rerun; invocations for other seeds may run at once on one OUT (one core each: ``--ranks 1``), the
+log ``OUT/realizations.json`` is updated under a lock. Seed 0 means no jitter: PACKING itself.
 
 Compare the realizations with ``paper_speed.py --ensemble LABEL=OUT/seed_*``.
 """
@@ -41,10 +42,19 @@ def jittered(packing: Packing, seed: int, jitter: float) -> Packing:
                    packing.radii, packing.box)
 
 
-def _write_log(path: Path, log: dict) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(log, indent=1))
-    tmp.replace(path)
+def _log_run(path: Path, packing: str, seed: int, entry: dict) -> None:
+    """Set ``runs[seed]`` of the log ``path`` to ``entry``: under a lock, re-read, updated and
+    replaced atomically, so that two invocations on one OUT (other seeds, at once) keep each
+    other's entries."""
+    import fcntl
+
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        log = json.loads(path.read_text()) if path.exists() else {"packing": packing, "runs": {}}
+        log["runs"][str(seed)] = entry
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(log, indent=1))
+        tmp.replace(path)
 
 
 def main() -> None:
@@ -72,7 +82,7 @@ def main() -> None:
     header = "".join(line[2:] for line in src.read_text().splitlines(keepends=True)[:1] if line.startswith("# "))
     out = Path(a.out)
     log_p = out / "realizations.json"
-    log = json.loads(log_p.read_text()) if log_p.exists() else {"packing": str(src), "runs": {}}
+    out.mkdir(parents=True, exist_ok=True)
     for seed in a.seeds:
         d = out / f"seed_{seed}"
         d.mkdir(parents=True, exist_ok=True)
@@ -88,13 +98,12 @@ def main() -> None:
         entry = {"dir": str(d), "jitter": 0.0 if seed == 0 else a.jitter, "ranks": a.ranks, "command": " ".join(cmd)}
         # the command is logged before it runs, so that paper_speed.py can read an unfinished
         # test's config (its curve up to the last checkpoint); its wall time once it has finished
-        log["runs"][str(seed)] = {**entry, "running": True}
-        _write_log(log_p, log)
+        _log_run(log_p, str(src), seed, {**entry, "running": True})
         t = time.perf_counter()
         subprocess.run(cmd, check=True)
-        log["runs"][str(seed)] = {**entry, "wall_s": time.perf_counter() - t}
-        _write_log(log_p, log)
-        print(f"seed {seed}: {d} ({log['runs'][str(seed)]['wall_s']:.0f} s)", flush=True)
+        wall = time.perf_counter() - t
+        _log_run(log_p, str(src), seed, {**entry, "wall_s": wall})
+        print(f"seed {seed}: {d} ({wall:.0f} s)", flush=True)
 
 
 if __name__ == "__main__":

@@ -524,3 +524,57 @@ def test_rate_schedule_in_a_triaxial_test(ci_study):
     assert set(np.unique(rate)) == {2.5, 5.0}
     de = np.diff(eps) / np.diff(r["time"])
     assert de == pytest.approx(rate[1:], rel=1e-6)
+
+
+def test_secant_friction_step_law():
+    """preparation.friction_step = "secant": on an exact straight line e = a + b ln(mu) the
+    factor lands the next stage on the target (to round-off); it is clipped to
+    [friction_factor_min, friction_factor], falls back to the fixed factor with fewer than two
+    states or where e did not fall, and "fixed" always gives the fixed factor."""
+    import math
+
+    from mesoscales.config import ConfigError, load
+    from mesoscales.dem.protocol import friction_step_factor
+
+    pc = load("ci", overrides={"preparation.friction_step": "secant"}).preparation
+    line = [(math.log(mu), 0.9 + 0.05 * math.log(mu)) for mu in (0.7, 0.49)]
+    f = friction_step_factor(line, 0.9 + 0.05 * math.log(0.2), 0.7, pc)
+    assert f == pytest.approx(0.2 / 0.49, rel=1e-12)
+    assert friction_step_factor(line, 0.9 + 0.05 * math.log(0.45), 0.7, pc) == 0.7  # nearer than one fixed step
+    assert friction_step_factor(line, 0.0, 0.7, pc) == pc.friction_factor_min  # far away: at most 1 / 0.25 per stage
+    assert friction_step_factor(line[:1], 0.5, 0.7, pc) == 0.7
+    assert friction_step_factor([line[0], (line[1][0], line[0][1] + 0.01)], 0.5, 0.7, pc) == 0.7  # e rose
+    fixed = load("ci").preparation
+    assert fixed.friction_step == "fixed" and friction_step_factor(line, 0.5, 0.7, fixed) == 0.7
+    with pytest.raises(ConfigError, match="preparation.friction_step = 'bisect' must be 'fixed' or 'secant'"):
+        load("ci", overrides={"preparation.friction_step": "bisect"})
+    with pytest.raises(ConfigError, match="preparation.friction_factor_min"):
+        load("ci", overrides={"preparation.friction_factor_min": 0.8})
+
+
+def test_secant_friction_steps_reach_the_targets_in_fewer_steps(ci_study, monkeypatch):
+    """A ci preparation with friction_step = "secant" reaches every target within the tolerance,
+    in fewer DEM steps than the fixed ladder of the ci study (297k: the secant skips a friction
+    stage of the medium sample), and at least one of its stages took a factor below the fixed
+    one (the secant acted), each within [friction_factor_min, friction_factor]."""
+    from mesoscales.config import load
+    from mesoscales.dem import protocol
+
+    out, cfg = ci_study
+    law, factors = protocol.friction_step_factor, []
+
+    def spy(*a):
+        factors.append(law(*a))
+        return factors[-1]
+
+    monkeypatch.setattr(protocol, "friction_step_factor", spy)
+    fixed = protocol.prepare(cfg)
+    assert set(factors) == {cfg.preparation.friction_factor}
+    factors.clear()
+    sc = load("ci", overrides={"preparation.friction_step": "secant"})
+    sec = protocol.prepare(sc)
+    for st, tgt in zip(sec.states, cfg.preparation.void_ratios):
+        assert abs(st.void_ratio - tgt) <= cfg.preparation.void_ratio_tol
+    assert sum(s["steps"] for s in sec.stages) < sum(s["steps"] for s in fixed.stages)
+    assert min(factors) < cfg.preparation.friction_factor - 1e-9
+    assert all(sc.preparation.friction_factor_min <= f <= sc.preparation.friction_factor for f in factors)

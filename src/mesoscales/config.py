@@ -118,6 +118,12 @@ class PreparationConfig:
     names: tuple[str, ...] = ("loose", "medium", "dense")
     void_ratio_tol: float = 0.005
     friction_factor: float = 0.7
+    # "fixed": every friction stage multiplies the friction by friction_factor; "secant": from the
+    # second stage towards a target on, the factor that the last two stages' slope of e against
+    # ln(friction) says reaches the target, within [friction_factor_min, friction_factor] (never a
+    # smaller step than "fixed"; e flattens as the friction falls, so the secant undershoots)
+    friction_step: str = "fixed"
+    friction_factor_min: float = 0.25
     pressure_tol: float = 0.03
     unbalanced_tol: float = 0.02
     max_stage_steps: int = 400_000
@@ -145,6 +151,9 @@ class PreparationConfig:
             raise ConfigError("preparation.names must be unique")
         _check("preparation.void_ratio_tol", self.void_ratio_tol, 1e-4, 0.1)
         _check("preparation.friction_factor", self.friction_factor, 0.05, 0.95)
+        if self.friction_step not in ("fixed", "secant"):
+            raise ConfigError(f"preparation.friction_step = {self.friction_step!r} must be 'fixed' or 'secant'")
+        _check("preparation.friction_factor_min", self.friction_factor_min, 0.01, self.friction_factor)
         if self.unreachable not in ("error", "nearest"):
             raise ConfigError(f"preparation.unreachable = {self.unreachable!r} must be 'error' or 'nearest'")
         _check("preparation.pressure_tol", self.pressure_tol, 1e-3, 0.5)

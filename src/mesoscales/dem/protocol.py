@@ -330,6 +330,24 @@ def _relax_growth(eng: Engine, cfg: Config, stages: list[dict], label: str, *, s
     return m, False
 
 
+def friction_step_factor(descent: list[tuple[float, float]], target: float, factor: float, pc) -> float:
+    """The factor of the next friction stage towards the void ratio ``target``.
+
+    ``descent``: (ln mu, e) of the states the stages towards this target started from, in order
+    (the last is the current one). Under ``preparation.friction_step = "fixed"``, or with fewer
+    than two states, or where e did not fall: ``factor``. Under ``"secant"``: the factor that the
+    straight line through the last two states puts at ``target``, clipped to
+    [``friction_factor_min``, ``factor``].
+    """
+    if pc.friction_step != "secant" or len(descent) < 2:
+        return factor
+    (x0, e0), (x1, e1) = descent[-2], descent[-1]
+    slope = (e0 - e1) / (x0 - x1)  # de / d ln mu, > 0 while lowering the friction compacts
+    if not slope > 0:
+        return factor
+    return float(min(factor, max(pc.friction_factor_min, math.exp(-(e1 - target) / slope))))
+
+
 def initial_cloud(cfg: Config) -> Packing:
     """The seeded cloud whose radius expansion ends near ``sample.r_mean``."""
     s = cfg.sample
@@ -367,6 +385,7 @@ def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None) -> Pr
         for name, target in zip(pc.names, pc.void_ratios):
             factor = pc.friction_factor
             tries = 0
+            descent: list[tuple[float, float]] = []  # (ln mu, e) of this target's converged stages
             while m.void_ratio > target + tol:
                 if mu == 0.0 and pc.unreachable == "nearest":
                     break  # the frictionless state is the nearest one
@@ -376,7 +395,10 @@ def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None) -> Pr
                         f"frictionless compaction stopped at e = {m.void_ratio:.4f} (wall layers stay loose in small samples); "
                         f"use more particles or a larger target (or set preparation.unreachable = \"nearest\")")
                 saved = (eng.packing(), eng.edges * eng.scale, mu, m)
-                mu_new = mu * factor if mu * factor > 1e-3 else 0.0
+                if mu > 0.0:
+                    descent.append((math.log(mu), m.void_ratio))
+                f = friction_step_factor(descent, target, factor, pc) if tries == 0 else factor
+                mu_new = mu * f if mu * f > 1e-3 else 0.0
                 eng.set_friction(mu_new)
                 m, cut = _relax_growth(eng, cfg, stages, f"{name} mu={mu_new:.4g}", stop_below=target + 0.5 * tol)
                 if cut:
