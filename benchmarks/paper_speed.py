@@ -54,7 +54,7 @@ OUT = Path(__file__).parent / "results"
 GRID = np.round(np.arange(0, 0.2 + 1e-9, 0.001), 6)
 WINDOWS = (0.01, 0.02)  # moving-average widths [strain]
 # strain windows of the mean q: before the first slips (0.4-1 %: one realization scatters by
-# ~0.3 kPa there, so the rate effect shows clearly), the peak (1-4 %), hardening, critical state
+# ~0.5 kPa there, so the rate effect shows clearly), the peak (1-4 %), hardening, critical state
 MEAN_WINDOWS = ((0.004, 0.01), (0.01, 0.04), (0.04, 0.10), (0.10, 0.20))
 WINDOW_NAMES = " / ".join(f"{100 * a:g}-{100 * b:g}" for a, b in MEAN_WINDOWS) + " %"
 
