@@ -22,6 +22,11 @@ if (res / "paper_speed.json").exists():
     runs = d["runs"]
     lines += ["## The `paper` study: time to solution and its accuracy (`paper_speed.py`)", "",
               f"cores: {d['cores']}. Error: {d['error_measure']}. Reference: {ref['label']} ({ref['note']}).", ""]
+    if (res / "paper_time_extrapolated.json").exists():
+        x = json.loads((res / "paper_time_extrapolated.json").read_text())
+        lines += [f"The preset has changed since this section's runs ({x['supersedes']}): 'the preset' here is the one "
+                  "their notes name; the current one is measured in the sections 'Settings on one packing' and "
+                  "'The current `paper` preset' below.", ""]
     for r in runs:
         if r["note"]:
             lines.append(f"- {r['label']}: {r['note']}")
@@ -184,6 +189,50 @@ if (res / "paper_speed.json").exists():
                       f"gave max errors of " + " / ".join(f"{k} {100 * v['max_error_1pct']:.1f} %" for k, v in fast[0]["samples"].items())
                       + f" for the paper preset of then (2.5 /s), and {100 * f['max_error_1pct']:.1f} % for a rerun of the reference "
                       f"itself on one core (medium): the same picture.", ""]
+for path in sorted(res.glob("paired_*.json")):  # settings compared on one packing (paired_settings.py)
+    d = json.loads(path.read_text())
+    name = path.stem.removeprefix("paired_")
+    lines += [f"## Settings on one packing: {name} (`paired_settings.py`, {d['sample']})", ""]
+    lines += [f"- {s['label']}: {s['note']}" for s in d["settings"] if s["note"]]
+    pw = f" and the ensembles of `{Path(d['sd_pooled_with']).name}` (another packing)" if d.get("sd_pooled_with") else ""
+    lines += ["", f"Window means of q ({d['window_names']}), each member's from its own curve; the sd of one "
+              f"realization pooled over the settings{pw}: " + " / ".join(f"{x:.1f}" for x in d["pooled_sd_kpa"])
+              + " kPa (degrees of freedom " + " / ".join(str(x) for x in d.get("pooled_sd_dof", [])) + "; these settings' own: "
+              + " / ".join("-" if not np.isfinite(x) else f"{x:.1f}" for x in d.get("own_sd_kpa", [])) + f" kPa). Each setting against {d['baseline']}: difference of the means +- its standard error "
+              "(sd sqrt(1/K + 1/K_base)), and the chance that the true difference is beyond +-2 % (issue 8's bar).", "",
+              "| setting | members | DEM wall time [s] | mean q [kPa] (sd) | difference | chance beyond +-2 % |",
+              "|---|---|---|---|---|---|"]
+    for s in d["settings"]:
+        w = [m["dem_wall_time_s"] for m in s["members"]]
+        mq = " / ".join("-" if not np.isfinite(m) else f"{m:.1f} ({'-' if not np.isfinite(v) else f'{v:.1f}'})"
+                        for m, v in zip(s["window_mean_q_kpa_mean"], s["window_mean_q_kpa_std"]))
+        ab = s.get("against_baseline")
+        diff = "(baseline)" if ab is None else " / ".join(
+            "-" if not np.isfinite(x) else f"{x:+.1f} +- {e:.1f} %" for x, e in zip(ab["difference_pct"], ab["se_pct"]))
+        pb = "" if ab is None else " / ".join("-" if not np.isfinite(x) else f"{100 * x:.0f} %" for x in ab["p_beyond_2pct"])
+        lines.append(f"| {s['label']} | {len(s['members'])} | {min(w):.0f}-{max(w):.0f} | {mq} | {diff} | {pb} |")
+    if d.get("reading"):
+        lines += ["", d["reading"]]
+    lines += ["", f"![paired {name}](results/{path.stem}.png)", ""]
+if (res / "paper_time_extrapolated.json").exists():
+    x = json.loads((res / "paper_time_extrapolated.json").read_text())
+    kn = x["knobs"]
+    lines += ["## The current `paper` preset: its time, extrapolated (`extrapolate_time.py`)", "",
+              f"Knobs: rate {kn['strain_rate']} /s ({kn['rate_control']}), density scaling {kn['triaxial.mass_scaling']:g}, "
+              f"time step factor {kn['timestep_factor']}. {x['note']}", "",
+              f"Step ratio {x['step_ratio']:.3f} (from the configs: shear time / time step), wall time per step ratio "
+              f"{x['wall_per_step_ratio']:.3f} (measured on one machine in one run: `paired_{x['paired']}.json`, "
+              + ", ".join(f"{k}: {1e3 * v:.2f} ms per step ({x['members'][k]} members)" for k, v in x["wall_per_step_s"].items())
+              + "). **Not timed as a whole**: the timed run's stages, the triaxial ones scaled by both ratios.", "",
+              f"| stage | {x['timed_run']} (timed) | {x['label']} |", "|---|---|---|"]
+    timed = next((r for r in json.loads((res / "paper_speed.json").read_text())["runs"] if r["label"] == x["timed_run"]), None)
+    for k, v in x["stages_s"].items():
+        if k == "dem_total":
+            continue
+        t0 = timed["stages_s"].get(k, float("nan")) if timed else float("nan")
+        b = "**" if k == "total" else ""
+        lines.append(f"| {b}{'whole study' if k == 'total' else k}{b} | {b}{t0 / 60:.1f} min{b} | {b}{v / 60:.1f} min{b} |")
+    lines.append("")
 for name, title in (("dem.json", "DEM throughput (`dem_bench.py`)"),
                     ("dem_packed.json", "DEM throughput on a dense packing (`dem_bench.py --packing`)")):
     if not (res / name).exists():

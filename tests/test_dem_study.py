@@ -230,11 +230,11 @@ def test_products_of_another_dem_model_are_not_reused(ci_study, tmp_path):
 
 def test_a_triaxial_knob_changed_reuses_the_preparation(ci_study, tmp_path):
     """The preparation reads the sample, material and preparation sections and, of the triaxial
-    one, only the time step factor and the servo chunk: a study rerun with another strain rate,
+    one, only the servo chunk: a study rerun with another strain rate, triaxial time step,
     confining stress, servo or snapshot setting keeps its prepared samples (the files are not
     rewritten), and preparing anew with every other triaxial knob changed gives the same packings
-    to the last digit, which is what makes the reuse right. A changed time step factor or
-    preparation knob is another preparation."""
+    to the last digit, which is what makes the reuse right. A changed preparation time step or
+    other preparation knob is another preparation."""
     import os
     import shutil
 
@@ -250,7 +250,7 @@ def test_a_triaxial_knob_changed_reuses_the_preparation(ci_study, tmp_path):
     before = {f: os.stat(tmp_path / f).st_mtime_ns for f in names}
     other = {"triaxial.strain_rate": 2.0, "triaxial.confining": 5e4, "triaxial.strain": 0.1, "triaxial.servo_gain": 0.5,
              "triaxial.snapshot_every": 0.05, "triaxial.log_every": 0.005, "triaxial.max_wall_rate": 10.0,
-             "triaxial.mass_scaling": 2.0, "triaxial.servo_integral_chunks": 3.0}
+             "triaxial.mass_scaling": 2.0, "triaxial.servo_integral_chunks": 3.0, "triaxial.timestep_factor": 0.45}
     cfg2 = load("ci", overrides=other)
     assert run_preparation(cfg2, tmp_path)
     assert {f: os.stat(tmp_path / f).st_mtime_ns for f in names} == before  # skipped
@@ -259,7 +259,7 @@ def test_a_triaxial_knob_changed_reuses_the_preparation(ci_study, tmp_path):
         pk = read_packing_text(tmp_path / f"prepared_{st.name}.txt")
         assert np.array_equal(pk.positions, st.packing.positions) and np.array_equal(pk.radii, st.packing.radii)
     prep = tmp_path / "preparation.nc"
-    for knob in ({"triaxial.timestep_factor": 0.25}, {"triaxial.chunk_steps": 50}, {"preparation.friction_factor": 0.6},
+    for knob in ({"preparation.timestep_factor": 0.25}, {"triaxial.chunk_steps": 50}, {"preparation.friction_factor": 0.6},
                  {"sample.seed": 2}, {"material.friction_deg": 30.0}):
         assert not _config_matches(prep, load("ci", overrides=knob), inputs=preparation_inputs), knob
     assert not _config_matches(prep, cfg2)  # the triaxial products of cfg2 are not those of cfg
@@ -411,7 +411,7 @@ def test_cost_estimate_follows_the_knobs():
     fast = load("paper")
     a, b = estimate_cost(plain), estimate_cost(fast)
     assert b["timestep_s"] == pytest.approx(4 * a["timestep_s"])
-    assert a["triaxial_steps"] == pytest.approx(plain.triaxial.strain / (plain.triaxial.strain_rate * a["timestep_s"]))
+    assert a["triaxial_steps"] == pytest.approx(plain.triaxial.shear_time() / a["timestep_s"])
     assert b["triaxial_s_per_sample"] == pytest.approx(a["triaxial_s_per_sample"] / 4)
     assert b["preparation_s"] == pytest.approx(a["preparation_s"] / 4)
     two = estimate_cost(fast, ranks=2)
@@ -426,7 +426,10 @@ def test_cost_estimate_matches_the_timed_paper_study():
     the three tests at once on one core each: jobs.triaxial_seconds, the analyses in 2 processes)
     against the timed run of that command in benchmarks/results/paper_speed.json, stage by stage:
     the rates it uses were measured there, so each stage must come within 10 % (the machine's own
-    run-to-run spread is ~5 %); a preset changed without a new timed run fails here."""
+    run-to-run spread is ~5 %). Where the preset changed only triaxial knobs since, the run is
+    the timed one extrapolated by the step ratio and the measured wall time per step
+    (paper_time_extrapolated.json, extrapolate_time.py): then this checks that the wall time per
+    step did not change with the knobs beyond 10 %. A preset changed without either fails here."""
     from pathlib import Path
 
     from mesoscales.config import load
@@ -435,9 +438,16 @@ def test_cost_estimate_matches_the_timed_paper_study():
 
     cfg = load("paper")
     res = json.loads((Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "paper_speed.json").read_text())
-    timed = [r for r in res["runs"] if "--cores 2" in r["label"] and r["knobs"]["strain_rate"] == cfg.triaxial.strain_rate
-             and r["knobs"]["triaxial.mass_scaling"] == cfg.triaxial.mass_scaling]
-    assert timed, "no timed `--cores 2` run of the paper preset's knobs in paper_speed.json"
+    t = cfg.triaxial
+    timed = [r for r in res["runs"] if "--cores 2" in r["label"] and r["knobs"]["strain_rate"] == t.strain_rate
+             and r["knobs"]["triaxial.mass_scaling"] == t.mass_scaling and r["knobs"]["rate_control"] == t.rate_control
+             and r["knobs"].get("timestep_factor", 0.3) == t.timestep_factor]
+    extra = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "paper_time_extrapolated.json"
+    if not timed and extra.exists():
+        x = json.loads(extra.read_text())
+        timed = [x] if x["knobs"] == {**x["knobs"], "strain_rate": t.strain_rate, "triaxial.mass_scaling": t.mass_scaling,
+                                        "rate_control": t.rate_control, "timestep_factor": t.timestep_factor} else []
+    assert timed, "no timed (or extrapolated) `--cores 2` run of the paper preset's knobs in paper_speed.json"
     st = timed[-1]["stages_s"]
     est = estimate_cost(cfg, ranks=2)
     prep = sum(v for k, v in st.items() if k.startswith("preparation "))
@@ -489,7 +499,7 @@ def test_rate_schedule_law_and_errors():
     over = {"triaxial.rate_control": "schedule", "triaxial.rate_schedule": [[0.0, 0.5], [0.04, 1.0], [0.1, 2.0]]}
     cfg = load("paper", overrides=over)  # nested TOML lists become tuples; the config round-trips
     assert cfg.triaxial.rate_schedule == sch
-    base = load("paper")
+    base = load("paper", overrides={"triaxial.rate_control": "constant", "triaxial.rate_schedule": []})
     assert estimate_cost(cfg)["triaxial_steps"] == pytest.approx(
         estimate_cost(base)["triaxial_steps"] * 0.19 / (0.2 / 1.0))  # same strain_rate: 0.19 s against 0.2 s
     bad = [({"triaxial.rate_schedule": [[0.0, 0.5]]}, "rate_control"),  # a schedule that would be ignored

@@ -134,9 +134,13 @@ class PreparationConfig:
     # density scaling during the radius expansion and the friction stages (as triaxial.mass_scaling;
     # the floor grows with the radii): the time step grows by this factor (1 = off)
     mass_scaling: float = 1.0
+    # time step of the preparation: this factor x min_i sqrt(m_i / (2 E r_i)) (as
+    # triaxial.timestep_factor, which sets only the consolidation's and the shear's)
+    timestep_factor: float = 0.3
 
     def validate(self) -> None:
         _check("preparation.mass_scaling", self.mass_scaling, 1.0, 10.0)
+        _check("preparation.timestep_factor", self.timestep_factor, 0.0, 1.0, lo_open=True)
         _check("preparation.growth_pressure", self.growth_pressure, 0.0, 1e8, lo_open=True)
         if len(self.void_ratios) != len(self.names) or not self.void_ratios:
             raise ConfigError("preparation.void_ratios and preparation.names must have the same, non-zero length")

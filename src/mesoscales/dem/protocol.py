@@ -75,15 +75,20 @@ def _mass_scaling(cfg: Config, stage: str) -> float:
     return {"preparation": cfg.preparation, "triaxial": cfg.triaxial}[stage].mass_scaling
 
 
+def _timestep_factor(cfg: Config, stage: str) -> float:
+    """The time step factor of ``stage`` (as :func:`_mass_scaling`)."""
+    return {"preparation": cfg.preparation, "triaxial": cfg.triaxial}[stage].timestep_factor
+
+
 def make_engine(packing: Packing, cfg: Config, *, edges: np.ndarray | None = None, friction: float | None = None,
                 stage: str = "preparation") -> Engine:
     """A walled :class:`Engine` or a :class:`PeriodicEngine` for ``cfg.boundary``, with the density
-    scaling of ``preparation.mass_scaling`` or ``triaxial.mass_scaling`` (``stage``: "preparation"
-    or "triaxial", the latter for consolidation and shear)."""
+    scaling and the time step factor of the preparation section or of the triaxial one (``stage``:
+    "preparation" or "triaxial", the latter for consolidation and shear)."""
     cls = PeriodicEngine if cfg.boundary == "periodic" else Engine
     s = _mass_scaling(cfg, stage)
     floor = s * float(packing.radii.min()) if s > 1 else 0.0
-    return cls(packing, cfg.material, cfg.sample.density, timestep_factor=cfg.triaxial.timestep_factor, edges=edges,
+    return cls(packing, cfg.material, cfg.sample.density, timestep_factor=_timestep_factor(cfg, stage), edges=edges,
                friction=friction, mass_floor=floor)
 
 

@@ -37,16 +37,16 @@ def _attrs(cfg: Config, **extra) -> dict[str, str]:
 
 def preparation_inputs(cfg: Config) -> Config:
     """The part of ``cfg`` that the preparation reads: the sample, material and preparation
-    sections, the boundary, and of the triaxial section only the time step factor and the servo
-    chunk (which the growth servo shares); the other triaxial knobs at their defaults. A
-    preparation made with a config whose inputs are these is reused: changing the strain rate or
-    the confining stress reruns the triaxial tests only."""
+    sections, the boundary, and of the triaxial section only the servo chunk (which the growth
+    servo shares); the other triaxial knobs at their defaults (the preparation has its own time
+    step factor, ``preparation.timestep_factor``). A preparation made with a config whose inputs
+    are these is reused: changing the strain rate, the triaxial time step or the confining stress
+    reruns the triaxial tests only."""
     import dataclasses
 
     from ..config import TriaxialConfig
 
-    t = cfg.triaxial
-    return dataclasses.replace(cfg, triaxial=TriaxialConfig(timestep_factor=t.timestep_factor, chunk_steps=t.chunk_steps))
+    return dataclasses.replace(cfg, triaxial=TriaxialConfig(chunk_steps=cfg.triaxial.chunk_steps))
 
 
 def _config_matches(path: Path, cfg: Config, *, inputs: Callable[[Config], Config] = lambda c: c) -> bool:
@@ -303,6 +303,7 @@ RATE_ATOM_STEPS = 5.0e6        # atom-steps / s of a triaxial test on one core, 
 # and their convergence measures, a contact table every 250 steps (7.8 min on 2 ranks at s = 4:
 # 1.2x the time of the steps alone)
 PREP_STEPS = 1_450_000
+PREP_TIMESTEP_FACTOR = 0.3     # ... at this preparation.timestep_factor
 MPI_EFFICIENCY = 0.77          # speed-up per rank under mpiexec (2 ranks: 1.5-1.7x, the 2-rank tests of the
 #                                paper study and benchmarks/dem_mpi.py)
 ANALYSIS_S_PER_PARTICLE = 5e-4  # s per particle and snapshot: network + flow + paths + autocorrelation + I/O
@@ -325,7 +326,8 @@ def estimate_cost(cfg: Config, *, ranks: int = 1) -> dict[str, float]:
         "timestep_s": dt,
         "triaxial_steps": tri_steps,
         # density scaling: the same physical time in mass_scaling-fold fewer steps
-        "preparation_s": PREP_STEPS / cfg.preparation.mass_scaling * s.n_particles / rate,
+        "preparation_s": PREP_STEPS * PREP_TIMESTEP_FACTOR / cfg.preparation.timestep_factor
+        / cfg.preparation.mass_scaling * s.n_particles / rate,
         # (the consolidation adds about 1 %: 343k steps in all against 349k estimated for the shear)
         "triaxial_s_per_sample": tri_steps * s.n_particles / rate,
         "analysis_s": ANALYSIS_S_PER_PARTICLE * s.n_particles * n_snap * n_samples,
