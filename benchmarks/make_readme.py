@@ -22,11 +22,6 @@ if (res / "paper_speed.json").exists():
     runs = d["runs"]
     lines += ["## The `paper` study: time to solution and its accuracy (`paper_speed.py`)", "",
               f"cores: {d['cores']}. Error: {d['error_measure']}. Reference: {ref['label']} ({ref['note']}).", ""]
-    if (res / "paper_time_extrapolated.json").exists():
-        x = json.loads((res / "paper_time_extrapolated.json").read_text())
-        lines += [f"The preset has changed since this section's runs ({x['supersedes']}): 'the preset' here is the one "
-                  "their notes name; the current one is measured in the sections 'Settings on one packing' and "
-                  "'The current `paper` preset' below.", ""]
     for r in runs:
         if r["note"]:
             lines.append(f"- {r['label']}: {r['note']}")
@@ -214,25 +209,6 @@ for path in sorted(res.glob("paired_*.json")):  # settings compared on one packi
     if d.get("reading"):
         lines += ["", d["reading"]]
     lines += ["", f"![paired {name}](results/{path.stem}.png)", ""]
-if (res / "paper_time_extrapolated.json").exists():
-    x = json.loads((res / "paper_time_extrapolated.json").read_text())
-    kn = x["knobs"]
-    lines += ["## The current `paper` preset: its time, extrapolated (`extrapolate_time.py`)", "",
-              f"Knobs: rate {kn['strain_rate']} /s ({kn['rate_control']}), density scaling {kn['triaxial.mass_scaling']:g}, "
-              f"time step factor {kn['timestep_factor']}. {x['note']}", "",
-              f"Step ratio {x['step_ratio']:.3f} (from the configs: shear time / time step), wall time per step ratio "
-              f"{x['wall_per_step_ratio']:.3f} (measured on one machine in one run: `paired_{x['paired']}.json`, "
-              + ", ".join(f"{k}: {1e3 * v:.2f} ms per step ({x['members'][k]} members)" for k, v in x["wall_per_step_s"].items())
-              + "). **Not timed as a whole**: the timed run's stages, the triaxial ones scaled by both ratios.", "",
-              f"| stage | {x['timed_run']} (timed) | {x['label']} |", "|---|---|---|"]
-    timed = next((r for r in json.loads((res / "paper_speed.json").read_text())["runs"] if r["label"] == x["timed_run"]), None)
-    for k, v in x["stages_s"].items():
-        if k == "dem_total":
-            continue
-        t0 = timed["stages_s"].get(k, float("nan")) if timed else float("nan")
-        b = "**" if k == "total" else ""
-        lines.append(f"| {b}{'whole study' if k == 'total' else k}{b} | {b}{t0 / 60:.1f} min{b} | {b}{v / 60:.1f} min{b} |")
-    lines.append("")
 for name, title in (("dem.json", "DEM throughput (`dem_bench.py`)"),
                     ("dem_packed.json", "DEM throughput on a dense packing (`dem_bench.py --packing`)")):
     if not (res / name).exists():

@@ -374,6 +374,9 @@ def test_density_scaled_triaxial_keeps_the_servo(ci_study):
     assert servo_chunk(plain) == 100 and servo_chunk(scaled) == 25
     assert servo_chunk(load("ci", overrides={"triaxial.mass_scaling": 3.0})) == 33
     assert servo_chunk(load("ci", overrides={"preparation.mass_scaling": 2.0}), "preparation") == 50
+    # a 1.5x longer step (time step factor 0.45 instead of 0.3): 1.5x fewer steps per chunk
+    assert servo_chunk(load("ci", overrides={"triaxial.mass_scaling": 4.0, "triaxial.timestep_factor": 0.45})) == 17
+    assert servo_chunk(load("ci", overrides={"preparation.timestep_factor": 0.15}), "preparation") == 200
     a, b = triaxial(pk, plain), triaxial(pk, scaled)
     assert b.steps == pytest.approx(a.steps / 4, rel=0.15)  # consolidation lengths differ a little
     err = b.records["lateral_stress_error"]
@@ -426,10 +429,7 @@ def test_cost_estimate_matches_the_timed_paper_study():
     the three tests at once on one core each: jobs.triaxial_seconds, the analyses in 2 processes)
     against the timed run of that command in benchmarks/results/paper_speed.json, stage by stage:
     the rates it uses were measured there, so each stage must come within 10 % (the machine's own
-    run-to-run spread is ~5 %). Where the preset changed only triaxial knobs since, the run is
-    the timed one extrapolated by the step ratio and the measured wall time per step
-    (paper_time_extrapolated.json, extrapolate_time.py): then this checks that the wall time per
-    step did not change with the knobs beyond 10 %. A preset changed without either fails here."""
+    run-to-run spread is ~5 %); a preset changed without a new timed run fails here."""
     from pathlib import Path
 
     from mesoscales.config import load
@@ -442,12 +442,7 @@ def test_cost_estimate_matches_the_timed_paper_study():
     timed = [r for r in res["runs"] if "--cores 2" in r["label"] and r["knobs"]["strain_rate"] == t.strain_rate
              and r["knobs"]["triaxial.mass_scaling"] == t.mass_scaling and r["knobs"]["rate_control"] == t.rate_control
              and r["knobs"].get("timestep_factor", 0.3) == t.timestep_factor]
-    extra = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "paper_time_extrapolated.json"
-    if not timed and extra.exists():
-        x = json.loads(extra.read_text())
-        timed = [x] if x["knobs"] == {**x["knobs"], "strain_rate": t.strain_rate, "triaxial.mass_scaling": t.mass_scaling,
-                                        "rate_control": t.rate_control, "timestep_factor": t.timestep_factor} else []
-    assert timed, "no timed (or extrapolated) `--cores 2` run of the paper preset's knobs in paper_speed.json"
+    assert timed, "no timed `--cores 2` run of the paper preset's knobs in paper_speed.json"
     st = timed[-1]["stages_s"]
     est = estimate_cost(cfg, ranks=2)
     prep = sum(v for k, v in st.items() if k.startswith("preparation "))

@@ -92,13 +92,20 @@ def make_engine(packing: Packing, cfg: Config, *, edges: np.ndarray | None = Non
                friction=friction, mass_floor=floor)
 
 
+#: the time step factor at which ``triaxial.chunk_steps`` counts steps (the default's)
+CHUNK_TIMESTEP_FACTOR = 0.3
+
+
 def servo_chunk(cfg: Config, stage: str = "triaxial") -> int:
     """Steps per servo chunk at the time step of ``stage`` ("preparation" or "triaxial"):
-    ``triaxial.chunk_steps`` divided by the stage's density scaling, so that the servos (whose
-    gains are per chunk) update at the same physical interval whatever the time step. A chunk of
-    the same step count but a s-fold longer step lets the walls' stress servo oscillate
-    (benchmarks: lateral stress error 10 % rms at s = 4, against 1.3 % at s = 1)."""
-    s = _mass_scaling(cfg, stage)
+    ``triaxial.chunk_steps`` (steps of the unscaled time step at factor ``CHUNK_TIMESTEP_FACTOR``)
+    divided by the stage's density scaling and by its time step factor over that one, so that
+    the servos (whose gains are per chunk) update at the same physical interval whatever the time
+    step. A chunk of the same step count but a s-fold longer step lets the walls' stress servo
+    oscillate (benchmarks: lateral stress error 10 % rms at s = 4, against 1.3 % at s = 1). (A
+    1.5x longer step, factor 0.45, lowered q in the peak window at N = 10,000 with this chunk and
+    with the one of the same step count alike: benchmarks/README.md, 'Settings on one packing'.)"""
+    s = _mass_scaling(cfg, stage) * _timestep_factor(cfg, stage) / CHUNK_TIMESTEP_FACTOR
     return max(1, int(round(cfg.triaxial.chunk_steps / s)))
 
 
