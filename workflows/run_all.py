@@ -230,4 +230,6 @@ def _run_study(args, out, dirs, cfgs, progress, logfile, client, n_ranks) -> int
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from mesoscales.dem._lammps import end_ranks
+
+    sys.exit(end_ranks(main()))

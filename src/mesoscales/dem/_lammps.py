@@ -75,6 +75,29 @@ def barrier() -> None:
         _sync_instance().gather_atoms("x", 1, 3)
 
 
+def end_ranks(code: int) -> int:
+    """The exit status of a command, under ``mpiexec`` after ending this rank cleanly.
+
+    Serial: returns ``code``. Under an MPI launcher the ranks never called ``MPI_Finalize``
+    (the wheel does not at exit), and MPICH's Hydra ends the whole job with SIGKILL when a rank
+    exits without it: the rank that tore its interpreter down first killed the slower one after
+    the last barrier, so a finished run could end with status 9 (seen once under load, every
+    product written). Here every rank flushes its output, finalizes MPI (collective: they leave
+    together) and exits at once with ``code``, without the interpreter's teardown (after
+    ``MPI_Finalize`` no LAMMPS instance may be closed). Call it only with every file closed and
+    every LAMMPS instance but the barrier's done with.
+    """
+    if world()[1] <= 1:
+        return code
+    import logging
+
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    _sync_instance().finalize()
+    os._exit(code)
+
+
 @lru_cache(maxsize=1)
 def module():
     """The imported ``lammps`` package."""

@@ -181,4 +181,6 @@ def _main(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(_main(sys.argv[1:]))
+    from ._lammps import end_ranks
+
+    sys.exit(end_ranks(_main(sys.argv[1:])))
