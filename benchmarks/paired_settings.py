@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from paper_speed import GRID, MEAN_WINDOWS, WINDOW_NAMES, _knobs, _window_means, curves, store
+from paper_speed import GRID, MEAN_WINDOWS, WINDOW_NAMES, _knobs, _window_means, curves, p_beyond, pooled_sd, store
 
 OUT = Path(__file__).parent / "results"
 
@@ -58,32 +58,12 @@ def member_stats(dirs: list[str], sample: str, label: str) -> dict:
     return {"members": rows, "window_members": n.tolist(), "window_mean_q_kpa_mean": mean, "window_mean_q_kpa_std": sd}
 
 
-def pooled_sd(settings: list[dict]) -> tuple[list[float], list[int]]:
-    """The sd of one realization's window mean, pooled over ``settings`` (each with
-    ``window_members`` and ``window_mean_q_kpa_std``; degrees of freedom as weights), and its
-    degrees of freedom per window."""
-    out, dofs = [], []
-    for j in range(len(MEAN_WINDOWS)):
-        dof = np.array([s["window_members"][j] - 1 for s in settings if s["window_members"][j] >= 2], float)
-        var = np.array([s["window_mean_q_kpa_std"][j] ** 2 for s in settings if s["window_members"][j] >= 2])
-        out.append(float(np.sqrt(np.sum(dof * var) / np.sum(dof))) if dof.size else float("nan"))
-        dofs.append(int(dof.sum()))
-    return out, dofs
-
-
 def other_ensembles(path: Path, sample: str) -> list[dict]:
     """The ensembles of a ``paper_speed.json`` (another packing of the same protocol), for the
     pooled sd: one realization's scatter is a property of the protocol and N, which a few
     members of one setting estimate poorly."""
     d = json.loads(path.read_text())
     return [e["samples"][sample] for e in d.get("ensembles", []) if sample in e["samples"]]
-
-
-def p_beyond(x: float, se: float, bar: float = 2.0) -> float:
-    """P(|X| > bar) for X ~ N(x, se^2): the chance that a difference measured as x +- se is truly beyond +-bar."""
-    if not (math.isfinite(x) and math.isfinite(se) and se > 0):
-        return float("nan")
-    return float(0.5 * math.erfc((bar - x) / (se * math.sqrt(2))) + 0.5 * math.erfc((bar + x) / (se * math.sqrt(2))))
 
 
 def against(base: dict, s: dict, sd: list[float]) -> dict:

@@ -300,6 +300,27 @@ def ensemble(ref: dict, members: list[dict], *, k_ref: int = 1) -> dict:
     return out
 
 
+def pooled_sd(groups: list[dict]) -> tuple[list[float], list[int]]:
+    """The sd of one realization's window mean, pooled over ``groups`` (ensembles, each with
+    ``window_members`` and ``window_mean_q_kpa_std``; degrees of freedom as weights), and its
+    degrees of freedom per window."""
+    out, dofs = [], []
+    for j in range(len(MEAN_WINDOWS)):
+        dof = np.array([g["window_members"][j] - 1 for g in groups if g["window_members"][j] >= 2], float)
+        var = np.array([g["window_mean_q_kpa_std"][j] ** 2 for g in groups if g["window_members"][j] >= 2])
+        out.append(float(np.sqrt(np.sum(dof * var) / np.sum(dof))) if dof.size else float("nan"))
+        dofs.append(int(dof.sum()))
+    return out, dofs
+
+
+def p_beyond(x: float, se: float, bar: float = 2.0) -> float:
+    """P(|X| > bar) for X ~ N(x, se^2): the chance that a difference measured as x +- se is truly
+    beyond +-bar (a flat prior); NaN where x or se is not a finite number (se > 0)."""
+    if not (math.isfinite(x) and math.isfinite(se) and se > 0):
+        return float("nan")
+    return float(0.5 * math.erfc((bar - x) / (se * math.sqrt(2))) + 0.5 * math.erfc((bar + x) / (se * math.sqrt(2))))
+
+
 def _is_slow(k: dict, ref_knobs: dict) -> bool:
     """A realization of the slow kind: no density scaling, a constant rate no faster than the
     reference's, the reference's damping."""
@@ -334,12 +355,7 @@ def slow_pool(res: dict, sample: str, realizations: list[tuple[str, str, dict]])
     groups = [e["samples"][sample] for e in res.get("ensembles", []) if sample in e["samples"]]
     noise = (res["reference"].get("noise") or {}).get(sample)
     groups += [noise] if noise else []
-    sd = []
-    for j in range(len(MEAN_WINDOWS)):
-        dof = np.array([g["window_members"][j] - 1 for g in groups if g["window_members"][j] >= 2], float)
-        var = np.array([g["window_mean_q_kpa_std"][j] ** 2 for g in groups if g["window_members"][j] >= 2])
-        sd.append(float(np.sqrt(np.sum(dof * var) / np.sum(dof))) if dof.size else float("nan"))
-    sd = np.array(sd)
+    sd = np.array(pooled_sd(groups)[0])
     settings = []
     for e in res.get("ensembles", []):
         v = e["samples"].get(sample)
@@ -348,8 +364,7 @@ def slow_pool(res: dict, sample: str, realizations: list[tuple[str, str, dict]])
         k = np.array(v["window_members"])
         ex = 100 * (np.array(v["window_mean_q_kpa_mean"]) / mean - 1)
         se = 100 * sd * np.sqrt(1 / np.maximum(n, 1) + 1 / np.maximum(k, 1)) / mean
-        beyond = [float(0.5 * math.erfc((2 - x) / (s_ * math.sqrt(2))) + 0.5 * math.erfc((2 + x) / (s_ * math.sqrt(2))))
-                  if np.isfinite(x) and np.isfinite(s_) else float("nan") for x, s_ in zip(ex, se)]
+        beyond = [p_beyond(float(x), float(s_)) for x, s_ in zip(ex, se)]
         settings.append({"label": e["label"], "members": v["members"], "excess_pct": ex.tolist(), "se_pct": se.tolist(),
                          "p_beyond_2pct": beyond})
     return {"members": pool, "window_members": n.tolist(), "window_mean_q_kpa": mean.tolist(),

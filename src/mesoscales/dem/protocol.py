@@ -70,14 +70,15 @@ def coordination(contacts: Contacts, n: int) -> tuple[float, float]:
     return z, zm
 
 
+def _stage(cfg: Config, stage: str):
+    """The config section of ``stage``: "preparation" or "triaxial" (consolidation and shear),
+    which holds its density scaling and time step factor."""
+    return {"preparation": cfg.preparation, "triaxial": cfg.triaxial}[stage]
+
+
 def _mass_scaling(cfg: Config, stage: str) -> float:
-    """The density scaling factor of ``stage``: "preparation" or "triaxial" (consolidation and shear)."""
-    return {"preparation": cfg.preparation, "triaxial": cfg.triaxial}[stage].mass_scaling
-
-
-def _timestep_factor(cfg: Config, stage: str) -> float:
-    """The time step factor of ``stage`` (as :func:`_mass_scaling`)."""
-    return {"preparation": cfg.preparation, "triaxial": cfg.triaxial}[stage].timestep_factor
+    """The density scaling factor of ``stage``."""
+    return _stage(cfg, stage).mass_scaling
 
 
 def make_engine(packing: Packing, cfg: Config, *, edges: np.ndarray | None = None, friction: float | None = None,
@@ -88,7 +89,7 @@ def make_engine(packing: Packing, cfg: Config, *, edges: np.ndarray | None = Non
     cls = PeriodicEngine if cfg.boundary == "periodic" else Engine
     s = _mass_scaling(cfg, stage)
     floor = s * float(packing.radii.min()) if s > 1 else 0.0
-    return cls(packing, cfg.material, cfg.sample.density, timestep_factor=_timestep_factor(cfg, stage), edges=edges,
+    return cls(packing, cfg.material, cfg.sample.density, timestep_factor=_stage(cfg, stage).timestep_factor, edges=edges,
                friction=friction, mass_floor=floor)
 
 
@@ -105,7 +106,7 @@ def servo_chunk(cfg: Config, stage: str = "triaxial") -> int:
     oscillate (benchmarks: lateral stress error 10 % rms at s = 4, against 1.3 % at s = 1). (A
     1.5x longer step, factor 0.45, lowered q in the peak window at N = 10,000 with this chunk and
     with the one of the same step count alike: benchmarks/README.md, 'Settings on one packing'.)"""
-    s = _mass_scaling(cfg, stage) * _timestep_factor(cfg, stage) / CHUNK_TIMESTEP_FACTOR
+    s = _mass_scaling(cfg, stage) * _stage(cfg, stage).timestep_factor / CHUNK_TIMESTEP_FACTOR
     return max(1, int(round(cfg.triaxial.chunk_steps / s)))
 
 
