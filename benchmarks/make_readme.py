@@ -273,6 +273,53 @@ if (res / "dem_neighbor.json").exists():
               f"`multi` runs at {d['multi_over_bin']:.2f}x the speed of `bin` here, so we keep `bin`. Our reading, not "
               "measured: granular `bin` lists already keep only the pairs within r_i + r_j + skin, so `multi` can only "
               "shorten the bin search, and its stencils for each pair of the 16 types cost more than they save.", ""]
+if (res / "dem_skin.json").exists():
+    d = json.loads((res / "dem_skin.json").read_text())
+    lines += ["## Neighbour skin of the triaxial test (`dem_skin.py`, one core)", "",
+              f"Packing `{d['packing']}` (N = {d['n_particles']}), preset `{d['preset']}`"
+              + (f" with {', '.join(d['overrides'])}" if d["overrides"] else "")
+              + f": {d['repeats']} whole tests (consolidation, then shear to {100 * d['strain']:g} %) per skin, "
+              "the skins in turn; baseline: the skin before `triaxial.neighbor_skin` existed.", "",
+              "| skin [r_min] | wall time per step [ms] (runs) | consolidation [s] | vs baseline | mean q 0.4-1 % [kPa] (runs) |",
+              "|---|---|---|---|---|"]
+    for r in d["rows"]:
+        base = " (baseline)" if r["skin_r_min"] == d["baseline_skin_r_min"] else ""
+        ms = " / ".join(f"{x:.2f}" for x in r["ms_per_step"])
+        cons = " / ".join(f"{x['consolidation_s']:.0f}" for x in r["runs"])
+        qm = " / ".join(f"{x['q_mean_0.4_1_kpa']:.2f}" for x in r["runs"])
+        lines.append(f"| {r['skin_r_min']:g}{base} | {r['ms_per_step_mean']:.2f} ({ms}) | {cons} | "
+                     f"{r['speedup_vs_baseline']:.2f}x | {qm} |")
+    best = max(d["rows"], key=lambda r: r["speedup_vs_baseline"])
+    others = [r for r in d["rows"] if r is not best]
+    lines += ["", f"The fastest skin is {best['skin_r_min']:g} r_min; the others run at "
+              + ", ".join(f"{r['speedup_vs_baseline']:.2f}x" for r in others) + " of the baseline's speed. "
+              "Under shear at the preset's rate the lists are rebuilt about every 50 steps and a build costs "
+              "~3 % of the time (`dem_profile.py` below), so a thicker skin saves little on the builds and pays "
+              "for it with more pairs in every force loop; a thinner one rebuilds more often. The two runs of "
+              "one skin differ by up to 15 % (the machine's speed drifts; the skins ran in turn to spread it), "
+              "the skins by at most 8 %: the skin is not a lever, and every preset keeps 0.2 r_min. Each skin's "
+              "test is another realization of the same test (the same contacts, other rounding; the two runs of one "
+              "skin are the same to the last digit): their means q before the first slips, "
+              + " / ".join(f"{r['runs'][0]['q_mean_0.4_1_kpa']:.1f}" for r in d["rows"])
+              + " kPa, scatter as realizations do there (sd 0.4-0.5 kPa).", ""]
+if (res / "dem_profile.json").exists():
+    d = json.loads((res / "dem_profile.json").read_text())
+    sec = d["section_ms_per_step"]
+    rows = [*sec.items(), ("Python between the runs (servo, wall set-up)", d["python_ms_per_step"])]
+    lines += ["## Where a triaxial step's time goes (`dem_profile.py`, one core)", "",
+              f"Packing `{d['packing']}` (N = {d['n_particles']}), preset `{d['preset']}`: consolidation, "
+              f"{d['warmup_chunks']} chunks of shear, then {d['chunks']} timed chunks of {d['chunk_steps']} steps at "
+              f"{d['strain_rate']:g} /s; LAMMPS' timer breakdown summed over the chunks' runs.", "",
+              "| part | ms per step | share |", "|---|---|---|"]
+    lines += [f"| {k} | {v:.3f} | {100 * v / d['ms_per_step']:.1f} % |" for k, v in rows]
+    lines += [f"| **total** | {d['ms_per_step']:.3f} | |", "",
+              f"Neighbour lists: {d['neighbor_builds']} builds in {d['steps']} steps (one every "
+              f"{d['steps_per_build']:.0f} steps), {d['dangerous_builds']} dangerous. `Pair` is `pair granular` "
+              "(Hooke normal and linear-history tangential springs with per-type-pair stiffness, restitution damping), "
+              "`Modify` the fixes (integration, the six servo walls on their face groups, the two `fix "
+              "store/force`, the Cundall damping). What is left to gain is in the pair style itself: LIGGGHTS "
+              "runs a similar state 1.6x faster per core (`dem_bench.py`), and the neighbour lists and the "
+              "Python servo together take under 10 %.", ""]
 if (res / "dem_walls.json").exists():
     d = json.loads((res / "dem_walls.json").read_text())
     rows = {}

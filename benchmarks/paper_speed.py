@@ -410,7 +410,8 @@ def _knobs(c: dict) -> dict:
     return {"strain_rate": t.get("strain_rate"), "triaxial.mass_scaling": t.get("mass_scaling", 1.0),
             "preparation.mass_scaling": p.get("mass_scaling", 1.0), "chunk_steps": t.get("chunk_steps"),
             "cundall_damping": c.get("material", {}).get("cundall_damping"),
-            "rate_control": t.get("rate_control", "constant"), "timestep_factor": t.get("timestep_factor", 0.3)}
+            "rate_control": t.get("rate_control", "constant"), "timestep_factor": t.get("timestep_factor", 0.3),
+            "neighbor_skin": t.get("neighbor_skin", 0.2)}
 
 
 def rate_law(res: dict, sample: str) -> dict:

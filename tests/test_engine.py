@@ -247,3 +247,31 @@ def test_store_force_readout_equals_the_wall_fixes_contacts(lammps_available):
         assert touching.sum() > touching.any(axis=0).sum()  # some spheres sit on two faces
     finally:
         eng.close()
+
+
+def test_neighbor_skin_changes_the_cost_not_the_contacts(lammps_available):
+    """The neighbour skin (``skin_factor`` x r_min, ``triaxial.neighbor_skin``) reaches LAMMPS and
+    changes no contact: through the violent compression of a 300-sphere cloud (4000 steps, some
+    spheres moving 34 r_min), a skin of 0.05 r_min (a list rebuilt every few steps) and one of
+    1.0 r_min (pairs 20x further apart carried along) give the same positions and wall forces up
+    to roundoff (measured: 1e-14 r_min; 0.05 and 0.2 bit for bit). A missed pair would shift the
+    positions by an overlap (~1e-3 r_min and more, amplified by the compression), not by the
+    1e-12 r_min allowed here for the reordered sums."""
+    from mesoscales.dem.engine import Engine
+    from mesoscales.generate import cloud, radii_uniform
+
+    pk = cloud(radii_uniform(300, 2e-4, 2e-3, seed=3), seed=4, solid_fraction=0.3)
+    mat = MaterialConfig(n_types=8, wall_types=2, cundall_damping=0.2)
+    thin, thick = Engine(pk, mat, 3000.0, skin_factor=0.05), Engine(pk, mat, 3000.0, skin_factor=1.0)
+    try:
+        assert thin.skin == pytest.approx(0.05 * 2e-4, rel=0.02)  # r_min of the drawn radii ~ 2e-4
+        assert thick.skin / thin.skin == pytest.approx(20.0, rel=1e-12)
+        for eng in (thin, thick):
+            _compress(eng, 80, 50)
+        fa, fb = thin.wall_forces()[0], thick.wall_forces()[0]
+        assert (fa > 0).sum() >= 4  # the walls are loaded
+        assert np.abs(thin.per_atom("x") - thick.per_atom("x")).max() < 1e-12 * 2e-4
+        assert np.abs(fa - fb).max() < 1e-10 * np.abs(fa).max()
+    finally:
+        thin.close()
+        thick.close()

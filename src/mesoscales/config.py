@@ -179,6 +179,12 @@ class TriaxialConfig:
     servo_integral_chunks: float = 5.0
     chunk_steps: int = 50
     timestep_factor: float = 0.3
+    # neighbour-list skin during consolidation and shear, in units of the smallest radius (the
+    # preparation keeps 0.2): lists are rebuilt when a sphere has moved half of it, and each
+    # list holds the pairs within r_i + r_j + skin. It changes the cost per step, not the
+    # physics (a pair is never missed: neigh_modify check yes every 1 delay 0), though like any
+    # change of summation order it gives another realization of the same test
+    neighbor_skin: float = 0.2
     max_wall_rate: float = 20.0
     # periodic cell (boundary = "periodic"): fix deform/pressure gain k [1/s] of the stress-held
     # axes, dL/dt = L k (sigma_t - sigma) / sigma_t (lammps_notes.md 4: 100/s held the lateral
@@ -249,6 +255,7 @@ class TriaxialConfig:
         _check("triaxial.servo_integral_chunks", self.servo_integral_chunks, 1.0, 1e6)
         _check("triaxial.chunk_steps", self.chunk_steps, 1, 100_000)
         _check("triaxial.timestep_factor", self.timestep_factor, 0.0, 1.0, lo_open=True)
+        _check("triaxial.neighbor_skin", self.neighbor_skin, 0.01, 5.0)
         _check("triaxial.max_wall_rate", self.max_wall_rate, 0.0, 1e4, lo_open=True)
         _check("triaxial.periodic_gain", self.periodic_gain, 0.0, 1e5, lo_open=True)
         _check("triaxial.mass_scaling", self.mass_scaling, 1.0, 10.0)

@@ -96,6 +96,9 @@ class Engine:
         floor follows uniform radius growth: ``fix adapt ... scale yes mass yes`` multiplies each
         mass by the cube of the radius ratio (per-atom density kept), so a grown packing carries
         the floor ``mass_floor * scale``.
+    skin_factor : float
+        Neighbour-list skin in units of the smallest radius at construction (a restart keeps
+        the skin it was written with).
     """
 
     periodic = False
@@ -104,7 +107,8 @@ class Engine:
     use_face_groups = True  # ... on each face's part of them, where LAMMPS has groups enough
 
     def __init__(self, packing: Packing, material: MaterialConfig, density: float, *, timestep_factor: float = 0.3,
-                 edges: np.ndarray | None = None, friction: float | None = None, mass_floor: float = 0.0):
+                 edges: np.ndarray | None = None, friction: float | None = None, mass_floor: float = 0.0,
+                 skin_factor: float = 0.2):
         if packing.box is None:
             raise DEMError("the packing needs a wall box")
         self.mat = material
@@ -123,6 +127,7 @@ class Engine:
         self.steps = 0
         self._wall_init = None  # wall reference positions, set by _define_walls
         self.mass_floor = float(mass_floor)
+        self._skin_factor = float(skin_factor)
         self._setup(packing, timestep_factor)
 
     @classmethod
@@ -209,7 +214,7 @@ class Engine:
         if L.get_natoms() != self.n:
             raise DEMError(f"LAMMPS created {L.get_natoms()} of {self.n} atoms")
         self._set_per_atom_radius(packing.radii)
-        self._configure(skin=0.2 * float(packing.radii.min()), dt=self._timestep(packing.radii, timestep_factor), fresh=True)
+        self._configure(skin=self._skin_factor * float(packing.radii.min()), dt=self._timestep(packing.radii, timestep_factor), fresh=True)
 
     def _configure(self, *, skin: float, dt: float, fresh: bool) -> None:
         """Everything a restart file does not hold: pair coefficients (and the pair style when

@@ -85,12 +85,14 @@ def make_engine(packing: Packing, cfg: Config, *, edges: np.ndarray | None = Non
                 stage: str = "preparation") -> Engine:
     """A walled :class:`Engine` or a :class:`PeriodicEngine` for ``cfg.boundary``, with the density
     scaling and the time step factor of the preparation section or of the triaxial one (``stage``:
-    "preparation" or "triaxial", the latter for consolidation and shear)."""
+    "preparation" or "triaxial", the latter for consolidation and shear, with its neighbour
+    skin ``triaxial.neighbor_skin``; the preparation's is 0.2 r_min)."""
     cls = PeriodicEngine if cfg.boundary == "periodic" else Engine
     s = _mass_scaling(cfg, stage)
     floor = s * float(packing.radii.min()) if s > 1 else 0.0
+    skin = cfg.triaxial.neighbor_skin if stage == "triaxial" else 0.2
     return cls(packing, cfg.material, cfg.sample.density, timestep_factor=_stage(cfg, stage).timestep_factor, edges=edges,
-               friction=friction, mass_floor=floor)
+               friction=friction, mass_floor=floor, skin_factor=skin)
 
 
 #: the time step factor at which ``triaxial.chunk_steps`` counts steps (the default's)
