@@ -87,7 +87,7 @@ def plot(res: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 5.4))
     for i, s in enumerate(res["settings"]):
         col = f"C{i}"
         for k, m in enumerate(s["members"]):
@@ -106,7 +106,7 @@ def plot(res: dict, path: Path) -> None:
     a2.set_xticks(range(len(MEAN_WINDOWS)), [f"{100 * a:g}-{100 * b:g} %" for a, b in MEAN_WINDOWS])
     a2.set_ylabel(f"window mean q vs {res['baseline']} [%]")
     a2.set_title("ensemble means, +- 1 standard error")
-    a2.legend(fontsize=7)
+    a2.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -250,13 +250,13 @@ def test_store_force_readout_equals_the_wall_fixes_contacts(lammps_available):
 
 
 def test_neighbor_skin_changes_the_cost_not_the_contacts(lammps_available):
-    """The neighbour skin (``skin_factor`` x r_min, ``triaxial.neighbor_skin``) reaches LAMMPS and
-    changes no contact: through the violent compression of a 300-sphere cloud (4000 steps, some
-    spheres moving 34 r_min), a skin of 0.05 r_min (a list rebuilt every few steps) and one of
-    1.0 r_min (pairs 20x further apart carried along) give the same positions and wall forces up
-    to roundoff (measured: 1e-14 r_min; 0.05 and 0.2 bit for bit). A missed pair would shift the
-    positions by an overlap (~1e-3 r_min and more, amplified by the compression), not by the
-    1e-12 r_min allowed here for the reordered sums."""
+    """The neighbour skin (``skin_factor`` x r_min, ``triaxial.neighbor_skin``; the skin of
+    LAMMPS' ``neighbor`` command) changes no contact: through the violent compression of a
+    300-sphere cloud (4000 steps, some spheres moving 34 r_min), a skin of 0.05 r_min (a list
+    rebuilt every few steps) and one of 1.0 r_min (pairs 20x further apart carried along) give
+    the same positions and wall forces up to roundoff (measured: 1e-14 r_min; 0.05 and 0.2 bit
+    for bit). A missed pair would shift the positions by an overlap (~1e-3 r_min and more,
+    amplified by the compression), not by the 1e-12 r_min allowed here for the reordered sums."""
     from mesoscales.dem.engine import Engine
     from mesoscales.generate import cloud, radii_uniform
 
