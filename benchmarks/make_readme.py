@@ -291,14 +291,19 @@ if (res / "dem_skin.json").exists():
                      f"{r['speedup_vs_baseline']:.2f}x | {qm} |")
     best = max(d["rows"], key=lambda r: r["speedup_vs_baseline"])
     others = [r for r in d["rows"] if r is not best]
+    spread = [max(r["ms_per_step"]) / min(r["ms_per_step"]) - 1 for r in d["rows"]]
+    prof = json.loads((res / "dem_profile.json").read_text()) if (res / "dem_profile.json").exists() else None
+    builds = (f"the lists are rebuilt about every {prof['steps_per_build']:.0f} steps and the builds take "
+              f"{100 * prof['section_ms_per_step']['Neigh'] / prof['ms_per_step']:.0f} % of the time (`dem_profile.py` below), so "
+              if prof else "")
     lines += ["", f"The fastest skin is {best['skin_r_min']:g} r_min; the others run at "
               + ", ".join(f"{r['speedup_vs_baseline']:.2f}x" for r in others) + " of the baseline's speed. "
-              "Under shear at the preset's rate the lists are rebuilt about every 50 steps and a build costs "
-              "~3 % of the time (`dem_profile.py` below), so a thicker skin saves little on the builds and pays "
-              "for it with more pairs in every force loop; a thinner one rebuilds more often. The two runs of "
-              "one skin differ by up to 15 % (the machine's speed drifts; the skins ran in turn to spread it), "
-              "the skins by at most 8 %: the skin is not a lever, and every preset keeps 0.2 r_min. Each skin's "
-              "test is another realization of the same test (the same contacts, other rounding; the two runs of one "
+              f"Under shear at the preset's rate {builds}a thicker skin saves little on the builds and pays "
+              "for it with more pairs in every force loop; a thinner one rebuilds more often. The runs of "
+              f"one skin differ by up to {100 * max(spread):.0f} % (the machine's speed drifts; the skins ran in turn "
+              f"to spread it), the skins by at most {100 * (1 - min(r['speedup_vs_baseline'] for r in d['rows'])):.0f} %: "
+              "the skin is not a lever here, and every preset keeps 0.2 r_min. Each skin's "
+              "test is another realization of the same test (the same contacts, other rounding; the runs of one "
               "skin are the same to the last digit): their means q before the first slips, "
               + " / ".join(f"{r['runs'][0]['q_mean_0.4_1_kpa']:.1f}" for r in d["rows"])
               + " kPa, scatter as realizations do there (sd 0.4-0.5 kPa).", ""]
@@ -319,7 +324,7 @@ if (res / "dem_profile.json").exists():
               "`Modify` the fixes (integration, the six servo walls on their face groups, the two `fix "
               "store/force`, the Cundall damping). What is left to gain is in the pair style itself: LIGGGHTS "
               "runs a similar state 1.6x faster per core (`dem_bench.py`), and the neighbour lists and the "
-              "Python servo together take under 10 %.", ""]
+              f"Python servo together take {100 * (sec['Neigh'] + d['python_ms_per_step']) / d['ms_per_step']:.0f} %.", ""]
 if (res / "dem_walls.json").exists():
     d = json.loads((res / "dem_walls.json").read_text())
     rows = {}
