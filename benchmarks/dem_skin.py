@@ -31,7 +31,8 @@ BASELINE = 0.2
 
 
 def one_test(packing, cfg) -> dict:
-    """Consolidation and shear of ``packing`` under ``cfg``: wall times and steps of each, q."""
+    """Consolidation and shear of ``packing`` under ``cfg``: wall times (whole, consolidation, shear),
+    steps (whole), mean q over 0.4-1 % and at the end, the consolidated void ratio."""
     from mesoscales.dem.protocol import triaxial
 
     marks = []

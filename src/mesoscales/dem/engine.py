@@ -74,6 +74,10 @@ class WallState:
         return self.box.ravel().copy()
 
 
+#: neighbour-list skin [units of the smallest radius]: the preparation's, and the triaxial's default
+DEFAULT_SKIN_FACTOR = 0.2
+
+
 class Engine:
     """One LAMMPS instance holding a packing between walls.
 
@@ -108,7 +112,7 @@ class Engine:
 
     def __init__(self, packing: Packing, material: MaterialConfig, density: float, *, timestep_factor: float = 0.3,
                  edges: np.ndarray | None = None, friction: float | None = None, mass_floor: float = 0.0,
-                 skin_factor: float = 0.2):
+                 skin_factor: float = DEFAULT_SKIN_FACTOR):
         if packing.box is None:
             raise DEMError("the packing needs a wall box")
         self.mat = material

@@ -22,7 +22,7 @@ from ..generate import cloud, core_void_ratio, radii_uniform, uniformity_coeffic
 from ..io import Packing
 from ..snapshots import Contacts, snapshot_dataset
 from .contact import normal_stiffness
-from .engine import DEM_MODEL, DEMError, Engine, PeriodicEngine, WallState
+from .engine import DEFAULT_SKIN_FACTOR, DEM_MODEL, DEMError, Engine, PeriodicEngine, WallState
 
 log = logging.getLogger("mesoscales.dem")
 
@@ -90,7 +90,7 @@ def make_engine(packing: Packing, cfg: Config, *, edges: np.ndarray | None = Non
     cls = PeriodicEngine if cfg.boundary == "periodic" else Engine
     s = _mass_scaling(cfg, stage)
     floor = s * float(packing.radii.min()) if s > 1 else 0.0
-    skin = cfg.triaxial.neighbor_skin if stage == "triaxial" else 0.2
+    skin = cfg.triaxial.neighbor_skin if stage == "triaxial" else DEFAULT_SKIN_FACTOR
     return cls(packing, cfg.material, cfg.sample.density, timestep_factor=_stage(cfg, stage).timestep_factor, edges=edges,
                friction=friction, mass_floor=floor, skin_factor=skin)
 
