@@ -165,6 +165,50 @@ def test_near_wall_groups_change_nothing(lammps_available, growth, wall_types):
         full.close()
 
 
+def _lattice_engine(cls):
+    """125 spheres (radii 0.7-1 mm, seeded) on a simple cubic lattice of spacing 2 mm, at rest,
+    the outer layer's largest spheres touching the walls."""
+    g = (np.arange(5) - 2) * 2e-3
+    pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    r = np.random.default_rng(5).uniform(7e-4, 1e-3, len(pos))
+    pk = Packing(pos, r, BOX.copy())
+    return cls(pk, MaterialConfig(n_types=8, wall_types=2, cundall_damping=0.2), 3000.0)
+
+
+def test_kept_shells_change_nothing(lammps_available):
+    """Near-wall groups kept over chunks while the summed closure bound stays within a quarter of
+    the margin give bit-for-bit the trajectory and wall forces of groups re-assigned before every
+    chunk: each sphere outside a shell stays out of every wall's reach either way. A lattice
+    squeezed by walls closing in at 0.2 m/s until it buckles (spheres up to ~3 m/s), then at
+    0.01 m/s (a quarter of the margin r_min is 0.18 mm; a chunk closes in by 9 um plus the
+    fastest sphere's travel): the counts check that the groups were kept for several chunks and
+    also re-assigned as the travel added up. (Violent compressions, re-assigned at nearly every
+    chunk: test_near_wall_groups_change_nothing.)"""
+    from mesoscales.dem.engine import Engine
+
+    class EveryChunk(Engine):
+        reuse_shells = False
+
+    kept, every = _lattice_engine(Engine), _lattice_engine(EveryChunk)
+    try:
+        for eng in (kept, every):
+            for k, speed in enumerate([0.2] * 60 + [0.01] * 60):
+                d = np.full(3, speed * 50 * eng.dt)
+                eng.set_walls(eng.walls.lo + d, eng.walls.hi - d)
+                eng.run(50)
+                if k == 59:
+                    assert (eng.wall_forces()[0] > 0).all()  # every face is loaded
+        assert every.shell_assignments == 120
+        assert 5 <= kept.shell_assignments <= 80
+        assert kept._shell_on.all()
+        assert np.array_equal(kept.per_atom("x"), every.per_atom("x"))
+        assert np.array_equal(kept.per_atom("v"), every.per_atom("v"))
+        assert np.array_equal(kept.wall_forces()[0], every.wall_forces()[0])
+    finally:
+        kept.close()
+        every.close()
+
+
 @pytest.mark.parametrize("end, outcome", [(-1e-5, "error"), (2.5e-5, "warning")])
 def test_a_sphere_outside_the_shells_reaching_a_wall(engine_factory, monkeypatch, caplog, end, outcome):
     """A sphere of radius r_hi (its group's largest) starts just outside the shell (width r_hi + m,
@@ -179,7 +223,7 @@ def test_a_sphere_outside_the_shells_reaching_a_wall(engine_factory, monkeypatch
     m, steps = 1e-4, 100
     eng = engine_factory([[0, 0, 0], [0, 0, 0]], [5e-4, 1e-3])
     r_hi = eng.edges[-1] * eng.scale
-    monkeypatch.setattr(eng, "shell_widths", lambda n, speed: np.array([r_hi + m]))
+    monkeypatch.setattr(eng, "shell_widths", lambda n, speed, **kw: np.array([r_hi + m]))
     d0 = r_hi + m + 1e-5  # centre to wall: outside the shell
     speed = (d0 - (r_hi + end)) / (steps * eng.dt)
     eng.lmp.commands_list(["group mesofly id 2", f"set atom 2 x {eng.walls.lo[0] + d0:.17g}",
@@ -254,9 +298,11 @@ def test_neighbor_skin_changes_the_cost_not_the_contacts(lammps_available):
     LAMMPS' ``neighbor`` command) changes no contact: through the violent compression of a
     300-sphere cloud (4000 steps, some spheres moving 34 r_min), a skin of 0.05 r_min (a list
     rebuilt every few steps) and one of 1.0 r_min (pairs 20x further apart carried along) give
-    the same positions and wall forces up to roundoff (measured: 1e-14 r_min; 0.05 and 0.2 bit
-    for bit). A missed pair would shift the positions by an overlap (~1e-3 r_min and more,
-    amplified by the compression), not by the 1e-12 r_min allowed here for the reordered sums."""
+    the same positions and wall forces up to roundoff (measured: 1e-14 r_min on an AMD EPYC,
+    2.6e-12 r_min on an Intel Xeon, whose LAMMPS build rounds differently and the compression
+    amplifies it; 0.05 and 0.2 bit for bit). A missed pair would shift the positions by an
+    overlap (~1e-3 r_min and more, amplified by the compression), not by the 1e-9 r_min allowed
+    here for the reordered sums."""
     from mesoscales.dem.engine import Engine
     from mesoscales.generate import cloud, radii_uniform
 
@@ -270,7 +316,7 @@ def test_neighbor_skin_changes_the_cost_not_the_contacts(lammps_available):
             _compress(eng, 80, 50)
         fa, fb = thin.wall_forces()[0], thick.wall_forces()[0]
         assert (fa > 0).sum() >= 4  # the walls are loaded
-        assert np.abs(thin.per_atom("x") - thick.per_atom("x")).max() < 1e-12 * 2e-4
+        assert np.abs(thin.per_atom("x") - thick.per_atom("x")).max() < 1e-9 * 2e-4
         assert np.abs(fa - fb).max() < 1e-10 * np.abs(fa).max()
     finally:
         thin.close()

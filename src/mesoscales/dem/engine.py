@@ -3,7 +3,7 @@
 Walls are moving ``region plane`` + ``fix wall/gran/region`` pairs (one fix per face and wall
 group, so the wall stiffness 2 E r follows the particle's size), displaced continuously by
 internal variables set before each chunk of ``run M``. Each fix acts on the spheres of its group
-near the walls (re-assigned every chunk). Per-face forces come from two ``fix store/force``
+near the walls (re-assigned when the chunks' travel since the last assignment needs it). Per-face forces come from two ``fix store/force``
 around the wall fixes: their difference is each sphere's wall force, which a frictionless
 axis-aligned plane exerts along its axis only, so the force's components split it between the
 faces exactly.
@@ -108,6 +108,7 @@ class Engine:
     periodic = False
     mass_floor = 0.0
     wall_shells = True  # wall fixes on the near-wall groups (``_define_shells``)
+    reuse_shells = True  # ... kept over chunks while the travel since their assignment allows it
     use_face_groups = True  # ... on each face's part of them, where LAMMPS has groups enough
 
     def __init__(self, packing: Packing, material: MaterialConfig, density: float, *, timestep_factor: float = 0.3,
@@ -324,7 +325,8 @@ class Engine:
     def _define_shells(self) -> None:
         """Near-wall groups ``ws<g>``: the spheres of wall group g whose centre lies within the shell
         width ``shw<g>`` of a wall (outside a block that follows the walls inwards by that width),
-        re-assigned before every chunk (:meth:`_set_shells`; LAMMPS refuses dynamic groups for
+        re-assigned before a chunk where the travel since the last assignment needs it
+        (:meth:`_set_shells`; LAMMPS refuses dynamic groups for
         ``wall/gran/region``). The wall fixes act on these groups, so each of them evaluates its
         plane only for the spheres that can reach it during the chunk, not for all of them.
 
@@ -363,15 +365,23 @@ class Engine:
                                                                for g in range(1, self.n_wall + 1)))
         L.commands_list(["compute vhi all reduce max vx vy vz", "compute vlo all reduce min vx vy vz"])
         self._shell_on = np.zeros(self.n_wall, bool)
+        self._shell_allow = -1.0  # travel [m] the current assignment still covers (< 0: none)
+        self._shell_scale = self.scale
+        self.shell_assignments = 0
 
-    def shell_widths(self, steps: int, wall_speed: float) -> np.ndarray:
-        """Shell width of each wall group [m], shape (wall_types,), for a chunk of ``steps`` steps:
-        its largest radius at the end of the chunk plus the margin ``max(r_min, 4 (v_max +
-        wall_speed) steps dt)`` (v_max: the fastest sphere now, bounded by sqrt(3) times its
-        largest velocity component)."""
+    def closure_bound(self, steps: int, wall_speed: float) -> float:
+        """How far a sphere and a wall can close in during a chunk of ``steps`` steps [m]:
+        ``(v_max + wall_speed) steps dt``, v_max the fastest sphere now (bounded by sqrt(3) times
+        its largest velocity component)."""
         v = np.abs(np.r_[self._global_vector("vhi", 3), self._global_vector("vlo", 3)]).max()
-        margin = max(self.edges[0] * self.scale, 4.0 * (math.sqrt(3.0) * v + wall_speed) * steps * self.dt)
-        return self._largest_radii(steps) + margin
+        return float((math.sqrt(3.0) * v + wall_speed) * steps * self.dt)
+
+    def shell_widths(self, steps: int, wall_speed: float, *, closure: float | None = None) -> np.ndarray:
+        """Shell width of each wall group [m], shape (wall_types,), for a chunk of ``steps`` steps:
+        its largest radius at the end of the chunk plus the margin ``max(r_min, 4 c)``, c the
+        :meth:`closure_bound` of the chunk (``closure`` where already known)."""
+        c = self.closure_bound(steps, wall_speed) if closure is None else closure
+        return self._largest_radii(steps) + max(self.edges[0] * self.scale, 4.0 * c)
 
     def _largest_radii(self, steps: int) -> np.ndarray:
         """Largest radius of each wall group at the end of a chunk of ``steps`` steps [m]."""
@@ -384,11 +394,28 @@ class Engine:
     def _set_shells(self, steps: int, vel: np.ndarray, lengths: np.ndarray) -> None:
         """Re-assign the near-wall groups for a chunk of ``steps`` steps with wall velocities ``vel``
         (shape (6,), m/s); ``lengths``: the smallest wall box lengths over the chunk, shape (3,)
-        [m]. Where the width reaches 0.45 of the box, the group is its whole wall group."""
+        [m]. Where the width reaches 0.45 of the box, the group is its whole wall group.
+
+        The groups are kept from an earlier chunk (``reuse_shells``) while the radii stay as they
+        were and the sum of the chunks' :meth:`closure_bound` since the assignment, this one's
+        included, stays within a quarter of the margin: the same factor 4 as a shell made for one
+        chunk. Re-assigning them is ~50 group commands, about 3 % of a chunk's time at N =
+        10,000 in shear (``benchmarks/dem_profile.py``); the trajectory is the same either way."""
+        speed = float(np.abs(vel).max())
+        c = self.closure_bound(steps, speed)
+        if (self.reuse_shells and self.growth_rate == 0.0 and self.scale == self._shell_scale
+                and c <= self._shell_allow):
+            self._shell_allow -= c
+            return
         L = self.lmp
-        w = self.shell_widths(steps, float(np.abs(vel).max()))
+        w = self.shell_widths(steps, speed, closure=c)
         r_hi = self._largest_radii(steps)
         self._shell_on = w < 0.45 * float(lengths.min())
+        self.shell_assignments += 1
+        # what the margin covers beyond this chunk (0 or more: the margin is at least 4 c); with
+        # growing radii the widths hold for one chunk only
+        self._shell_allow = max(0.0, float((w - r_hi).min()) / 4.0 - c) if self.growth_rate == 0.0 else -1.0
+        self._shell_scale = self.scale
         cmds = []
         for g in range(1, self.n_wall + 1):
             cmds.append(f"group ws{g} clear")
