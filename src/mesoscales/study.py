@@ -6,6 +6,7 @@ parameters it was computed from, and a product whose digest differs from that of
 inputs (the DEM was rerun with other knobs, or the parameters changed) is recomputed."""
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -225,30 +226,13 @@ def analyse_share(out: str | Path, *, rank: int, n_ranks: int, params: dict | No
     return len(mine)
 
 
-def analyse_study(out: str | Path, *, params: dict | None = None, progress=print, jobs: int = 1,
-                  client=None) -> dict[str, Path]:
-    """Run chains, autocorrelation, network, flow and paths on every snapshot in ``out``.
-
-    ``jobs > 1`` computes the per-snapshot networks, flows and paths in that many worker
-    processes; a dask ``distributed.Client`` given as ``client`` computes them on its cluster
-    instead (its workers must see ``out``: they write the per-snapshot files); under MPI,
-    :func:`analyse_share` on every rank first. Either way the results are the same files as a
-    serial run's.
-    """
+def _chains_and_autocorr(plan: _Plan, timings: dict, paths: dict, progress) -> xr.Dataset:
+    """The study's chains and autocorrelation products, each computed and written only where
+    missing or made from other inputs; returns the chains and adds their timings and paths."""
     from .autocorr import autocorr_dataset
     from .chains import chains_dataset
-    from .network import radius_pdfs
 
-    if int(jobs) != jobs or jobs < 1:
-        raise ValueError(f"jobs = {jobs!r} must be an integer >= 1")
-    out = Path(out)
-    plan = _Plan(out, params)
-    snaps, params, attrs = plan.snaps, plan.params, plan.attrs
-    samples, strains, rm0 = plan.samples, plan.strains, plan.rm0
-    job_args = plan.job_args
-    timings: dict[str, float] = {}
-    paths: dict[str, Path] = {}
-
+    out, snaps, params, attrs = plan.out, plan.snaps, plan.params, plan.attrs
     p = out / "chains.nc"
     d_chains = plan.chains_digest()
     if not _current(p, d_chains):
@@ -271,18 +255,52 @@ def analyse_study(out: str | Path, *, params: dict | None = None, progress=print
     paths["autocorr"] = p
     if progress:
         progress("chains and autocorrelation done")
+    return chains
+
+
+def analyse_study(out: str | Path, *, params: dict | None = None, progress=print, jobs: int = 1,
+                  client=None) -> dict[str, Path]:
+    """Run chains, autocorrelation, network, flow and paths on every snapshot in ``out``.
+
+    ``jobs > 1`` computes the per-snapshot networks, flows and paths in that many worker
+    processes; a dask ``distributed.Client`` given as ``client`` computes them on its cluster
+    instead (its workers must see ``out``: they write the per-snapshot files); under MPI,
+    :func:`analyse_share` on every rank first. Either way the results are the same files as a
+    serial run's.
+    """
+    from .network import radius_pdfs
+
+    if int(jobs) != jobs or jobs < 1:
+        raise ValueError(f"jobs = {jobs!r} must be an integer >= 1")
+    out = Path(out)
+    plan = _Plan(out, params)
+    params, attrs = plan.params, plan.attrs
+    samples, strains, rm0 = plan.samples, plan.strains, plan.rm0
+    job_args = plan.job_args
+    timings: dict[str, float] = {}
+    paths: dict[str, Path] = {}
 
     t_net = t_flow = t_paths = 0.0
     todo = plan.todo()
-    if (jobs > 1 or client is not None) and len(todo) > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+    with contextlib.ExitStack() as stack:
+        futs = []
+        if (jobs > 1 or client is not None) and len(todo) > 1:
+            # the workers start on the snapshots' networks, flows and paths while this process
+            # computes the chains and the autocorrelation, which need none of them
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
 
-        t0 = time.perf_counter()
-        pool = (client.get_executor() if client is not None
-                else ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")))
-        with pool as ex:
+            t0 = time.perf_counter()
+            pool = (client.get_executor() if client is not None
+                    else ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")))
+            ex = stack.enter_context(pool)
             futs = [ex.submit(_snapshot_job, *job_args(s, e)) for s, e in todo]
+            # on an error, the snapshots not yet started are dropped (before the pool's shutdown)
+            stack.callback(lambda: [f.cancel() for f in futs])
+        chains = _chains_and_autocorr(plan, timings, paths, progress)
+        if futs:
+            from concurrent.futures import as_completed
+
             for k, f in enumerate(as_completed(futs)):
                 tn, tf, tp = f.result()
                 t_net, t_flow, t_paths = t_net + tn, t_flow + tf, t_paths + tp
