@@ -325,6 +325,31 @@ if (res / "dem_profile.json").exists():
               "store/force`, the Cundall damping). What is left to gain is in the pair style itself: LIGGGHTS "
               "runs a similar state 1.6x faster per core (`dem_bench.py`), and the neighbour lists and the "
               f"Python servo together take {100 * (sec['Neigh'] + d['python_ms_per_step']) / d['ms_per_step']:.0f} %.", ""]
+if (res / "dem_shells.json").exists():
+    d = json.loads((res / "dem_shells.json").read_text())
+    sm = d["summary"]
+    allms = [r["ms_per_step"] for rs in d["blocks"].values() for r in rs]
+    lines += ["## Near-wall groups kept over chunks (`dem_shells.py`, one core)", "",
+              f"Packing `{d['packing']}` (N = {d['n_particles']}), preset `{d['preset']}`: consolidation, "
+              f"{d['warmup_chunks']} chunks of shear at {d['strain_rate']:g} /s, then {d['blocks_per_mode']} pairs "
+              f"of blocks of {d['chunks_per_block']} chunks ({d['chunk_steps']} steps), one block in each mode, on "
+              "one engine (the same trajectory bit for bit either way); medians over the blocks.", "",
+              "| near-wall groups | ms per step | re-assigned per chunk | their upkeep [ms per chunk] | its share of the time |",
+              "|---|---|---|---|---|"]
+    for mode, label in (("every chunk", "re-assigned before every chunk (baseline)"),
+                        ("kept", "kept while the travel since their assignment allows (ours)")):
+        lines.append(f"| {label} | {sm[mode]['ms_per_step']:.2f} | {sm[mode]['assignments_per_chunk']:.2f} | "
+                     f"{sm[mode]['groups_ms_per_chunk']:.2f} | {100 * sm[mode]['groups_share']:.1f} % |")
+    lines += ["", "Re-assigning the groups takes about 50 LAMMPS group commands per chunk. They are now kept while "
+              "the sum of the chunks' closure bounds (fastest sphere plus wall speed, times the chunk's duration) "
+              "since their assignment stays within a quarter of the margin (the smallest radius), the same "
+              "factor 4 as a group made for one chunk: in shear they are re-assigned once every "
+              f"{1 / max(sm['kept']['assignments_per_chunk'], 1e-9):.0f} chunks (the fastest sphere anywhere "
+              "bounds the travel; what is left of the upkeep is mostly reading its speed), which saves "
+              f"{100 * d['saved_share']:.1f} % of a step's time. That is below what the machine's drift lets a "
+              f"whole-step timing show: the step time ranged over {min(allms):.1f}-{max(allms):.1f} ms in these blocks, "
+              f"and the pairs' time ratio is {d['speedup']:.3f}x (median; quartiles "
+              f"{d['speedup_quartiles'][0]:.2f}-{d['speedup_quartiles'][1]:.2f}x).", ""]
 if (res / "dem_walls.json").exists():
     d = json.loads((res / "dem_walls.json").read_text())
     rows = {}
@@ -350,7 +375,7 @@ if (res / "dem_walls.json").exists():
                   "N = 10,000, three times the pair forces (1.2 ms; LAMMPS timer, one run of 300 steps). The walls now "
                   "have no `contacts`: two `fix store/force` around them give each sphere's wall force, split between the "
                   "faces by its components (frictionless axis-aligned planes). Each fix also acts only on the spheres of "
-                  "its group within reach of a wall (re-assigned before every chunk and checked after it; the trajectory is "
+                  "its group within reach of a wall (re-assigned before a chunk when the travel since the last assignment needs it, and checked after every chunk; the trajectory is "
                   "bit for bit the same, tests/test_engine.py), and since 2026-12-17 each face's fixes act only on the "
                   "part of that shell near their own face (a sphere is near one face, seldom two): "
                   + (f"{1 / (sum(r['over_ours'] for r in rows['whole shells']) / len(rows['whole shells'])):.2f}x over whole "
