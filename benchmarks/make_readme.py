@@ -333,7 +333,9 @@ if (res / "dem_shells.json").exists():
               f"Packing `{d['packing']}` (N = {d['n_particles']}), preset `{d['preset']}`: consolidation, "
               f"{d['warmup_chunks']} chunks of shear at {d['strain_rate']:g} /s, then {d['blocks_per_mode']} pairs "
               f"of blocks of {d['chunks_per_block']} chunks ({d['chunk_steps']} steps), one block in each mode, on "
-              "one engine (the same trajectory bit for bit either way); medians over the blocks.", "",
+              "one engine (the same trajectory bit for bit either way); medians over the blocks"
+              + (f"; CPU: {d['cpu']}, {d['cores']} cores (not the machine of the other tables)" if d.get("cpu") else "")
+              + ".", "",
               "| near-wall groups | ms per step | re-assigned per chunk | their upkeep [ms per chunk] | its share of the time |",
               "|---|---|---|---|---|"]
     for mode, label in (("every chunk", "re-assigned before every chunk (baseline)"),
