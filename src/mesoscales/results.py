@@ -117,13 +117,18 @@ class MesoAccessor:
         raise ValueError("not a mesoscales product (no 'product' attribute)")
 
     def mean_std(self, dim: str = "realization") -> tuple[xr.Dataset, xr.Dataset]:
-        """Mean and standard deviation (ddof = 1) over ``dim``; std is NaN with one realization."""
+        """Mean and standard deviation (ddof = 1) over ``dim``; std is NaN with one realization,
+        and where a member is infinite (``arrest_radius`` is inf where spheres still move at the
+        largest radius of the grid): a spread of infinities is undefined, not 0."""
         ds = self._ds
         if dim not in ds.dims:
             return ds, xr.full_like(ds, np.nan)
         keep = [v for v in ds.data_vars if np.issubdtype(ds[v].dtype, np.number) and dim in ds[v].dims]
         d = ds[keep]
-        return d.mean(dim), d.std(dim, ddof=1) if ds.sizes[dim] > 1 else xr.full_like(d.mean(dim), np.nan)
+        if ds.sizes[dim] == 1:
+            return d.mean(dim), xr.full_like(d.mean(dim), np.nan)
+        with np.errstate(invalid="ignore"):  # inf - inf inside the std: NaN, as documented
+            return d.mean(dim), d.std(dim, ddof=1)
 
     def plot(self, ax=None, **kw):
         """The standard figure panel of the product; returns the Axes.

@@ -301,10 +301,13 @@ def analyse_study(out: str | Path, *, params: dict | None = None, progress=print
         if futs:
             from concurrent.futures import as_completed
 
+            early = sum(f.done() for f in futs)  # finished while the chains were computed: one line
+            if progress and early:
+                progress(f"networks {early}/{len(todo)} done during the chains, {time.perf_counter() - t0:.0f} s elapsed")
             for k, f in enumerate(as_completed(futs)):
                 tn, tf, tp = f.result()
                 t_net, t_flow, t_paths = t_net + tn, t_flow + tf, t_paths + tp
-                if progress:
+                if progress and k >= early:
                     el = time.perf_counter() - t0
                     progress(f"networks {k + 1}/{len(todo)}, {el:.0f} s elapsed, ETA {el * (len(todo) - k - 1) / (k + 1):.0f} s")
     pdf_rows, mean_rows = [], []
@@ -584,7 +587,8 @@ def realization_report(out: str | Path) -> Path:
         cells = []
         for n in names:
             v = np.array([s[n][key] for s in sums], float) * f
-            cells.append(f"{np.nanmean(v):.3g} +- {np.nanstd(v, ddof=1) if v.size > 1 else float('nan'):.2g}")
+            with np.errstate(invalid="ignore"):  # the spread of infinite arrest radii: nan
+                cells.append(f"{np.nanmean(v):.3g} +- {np.nanstd(v, ddof=1) if v.size > 1 else float('nan'):.2g}")
         lines.append(f"| {lab} | " + " | ".join(cells) + " |")
     for ax_i, ax_n in enumerate("xyz"):
         cells = []
