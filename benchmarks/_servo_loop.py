@@ -34,3 +34,24 @@ def timed_chunks(eng, chunks: int, steps: int, before: Callable[[int], None]) ->
         before(k)
         eng.run(steps)
     return eng.n * chunks * steps / (time.perf_counter() - t)
+
+
+def sheared_engine(pk, cfg, warmup: int):
+    """An engine on the packing ``pk`` consolidated and sheared for ``warmup`` chunks of the
+    preset's triaxial servo loop: ``(engine, chunk steps, servo, axial wall speed [m/s])``. The
+    caller closes the engine (here on an error)."""
+    from mesoscales.dem.protocol import _advance_axial, _servo, consolidate, make_engine, servo_chunk
+
+    eng = make_engine(pk, cfg, stage="triaxial")
+    try:
+        consolidate(eng, cfg)
+        M = servo_chunk(cfg)
+        servo = _servo(cfg, (0, 1))
+        vz = cfg.triaxial.strain_rate * eng.walls.lengths[2] / 2
+        for _ in range(warmup):
+            _advance_axial(eng, servo, M, vz)
+            eng.run(M)
+    except BaseException:
+        eng.close()
+        raise
+    return eng, M, servo, vz

@@ -21,6 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _servo_loop import sheared_engine
+
 OUT = Path(__file__).parent / "results"
 SECTIONS = ("Pair", "Neigh", "Comm", "Modify", "Output", "Other")
 
@@ -45,7 +47,7 @@ def parse_log(text: str) -> dict:
 def main() -> None:
     from mesoscales import __version__
     from mesoscales.config import load, parse_override
-    from mesoscales.dem.protocol import _advance_axial, _servo, consolidate, make_engine, servo_chunk
+    from mesoscales.dem.protocol import _advance_axial
     from mesoscales.io import read_packing_text
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -59,15 +61,8 @@ def main() -> None:
         ap.error("--chunks must be >= 1 and --warmup >= 0")
     cfg = load(a.preset, overrides=dict(parse_override(s) for s in a.set))
     pk = read_packing_text(Path(a.packing))
-    eng = make_engine(pk, cfg, stage="triaxial")
+    eng, M, servo, vz = sheared_engine(pk, cfg, a.warmup)
     try:
-        consolidate(eng, cfg)
-        M = servo_chunk(cfg)
-        servo = _servo(cfg, (0, 1))
-        vz = cfg.triaxial.strain_rate * eng.walls.lengths[2] / 2
-        for _ in range(a.warmup):
-            _advance_axial(eng, servo, M, vz)
-            eng.run(M)
         with tempfile.TemporaryDirectory() as tmp:
             log = os.path.join(tmp, "profile.log")
             eng.lmp.command(f"log {log}")
@@ -98,10 +93,9 @@ def main() -> None:
            "python_ms_per_step": python_ms, "neighbor_builds": prof["neighbor_builds"],
            "steps_per_build": steps / max(prof["neighbor_builds"], 1), "dangerous_builds": prof["dangerous_builds"],
            "strain_rate": cfg.triaxial.strain_rate}
-    OUT.mkdir(exist_ok=True)
-    tmpf = OUT / f".dem_profile.json.{os.getpid()}"
-    tmpf.write_text(json.dumps(res, indent=1))
-    tmpf.replace(OUT / "dem_profile.json")
+    from mesoscales.io import atomic_write_text
+
+    atomic_write_text(OUT / "dem_profile.json", json.dumps(res, indent=1))
     print(json.dumps(res, indent=1))
 
 

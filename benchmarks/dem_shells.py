@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _servo_loop import sheared_engine
 
 OUT = Path(__file__).parent / "results"
 
@@ -43,7 +44,7 @@ def _cpu_model() -> str:
 def main() -> None:
     from mesoscales import __version__
     from mesoscales.config import load, parse_override
-    from mesoscales.dem.protocol import _advance_axial, _servo, consolidate, make_engine, servo_chunk
+    from mesoscales.dem.protocol import _advance_axial
     from mesoscales.io import read_packing_text
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -58,16 +59,9 @@ def main() -> None:
         ap.error("--blocks and --chunks must be >= 1 and --warmup >= 0")
     cfg = load(a.preset, overrides=dict(parse_override(s) for s in a.set))
     pk = read_packing_text(Path(a.packing))
-    eng = make_engine(pk, cfg, stage="triaxial")
+    eng, M, servo, vz = sheared_engine(pk, cfg, a.warmup)
     rows = {"kept": [], "every chunk": []}
     try:
-        consolidate(eng, cfg)
-        M = servo_chunk(cfg)
-        servo = _servo(cfg, (0, 1))
-        vz = cfg.triaxial.strain_rate * eng.walls.lengths[2] / 2
-        for _ in range(a.warmup):
-            _advance_axial(eng, servo, M, vz)
-            eng.run(M)
         inner = eng._set_shells
         spent = [0.0]
 
@@ -109,10 +103,9 @@ def main() -> None:
            "speedup_quartiles": [float(q) for q in np.percentile(ratios["wall_s"], [25, 75])],
            # the step time saved: the baseline's share of time in the groups' upkeep less ours
            "saved_share": summary["every chunk"]["groups_share"] - summary["kept"]["groups_share"]}
-    OUT.mkdir(exist_ok=True)
-    tmpf = OUT / f".dem_shells.json.{os.getpid()}"
-    tmpf.write_text(json.dumps(res, indent=1))
-    tmpf.replace(OUT / "dem_shells.json")
+    from mesoscales.io import atomic_write_text
+
+    atomic_write_text(OUT / "dem_shells.json", json.dumps(res, indent=1))
     print(json.dumps(res, indent=1))
 
 
