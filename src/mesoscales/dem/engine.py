@@ -3,10 +3,10 @@
 Walls are moving ``region plane`` + ``fix wall/gran/region`` pairs (one fix per face and wall
 group, so the wall stiffness 2 E r follows the particle's size), displaced continuously by
 internal variables set before each chunk of ``run M``. Each fix acts on the spheres of its group
-near the walls (re-assigned when the chunks' travel since the last assignment needs it). Per-face forces come from two ``fix store/force``
-around the wall fixes: their difference is each sphere's wall force, which a frictionless
-axis-aligned plane exerts along its axis only, so the force's components split it between the
-faces exactly.
+near the walls (re-assigned when the chunks' travel since the last assignment needs it). Per-face
+forces come from two ``fix store/force`` around the wall fixes: their difference is each
+sphere's wall force, which a frictionless axis-aligned plane exerts along its axis only, so the
+force's components split it between the faces exactly.
 
 Under ``mpiexec -n N`` every rank runs the same Python code and LAMMPS splits the atoms: per-atom
 arrays and the wall contacts are gathered to every rank (ordered by atom id), the pair contacts
