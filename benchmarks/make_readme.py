@@ -184,6 +184,23 @@ if (res / "paper_speed.json").exists():
                       f"gave max errors of " + " / ".join(f"{k} {100 * v['max_error_1pct']:.1f} %" for k, v in fast[0]["samples"].items())
                       + f" for the paper preset of then (2.5 /s), and {100 * f['max_error_1pct']:.1f} % for a rerun of the reference "
                       f"itself on one core (medium): the same picture.", ""]
+if (res / "against_pool.json").exists():  # later ensembles against the stored slow pool (against_pool.py)
+    d = json.loads((res / "against_pool.json").read_text())
+    lines += ["## Later ensembles against the slow pool (`against_pool.py`)", "",
+              "Each ensemble's window means set against the slow pool as `paper_speed.json` stores it (the table of "
+              "the slow pool above): excess of the ensemble's mean +- its standard error (the pool's sd of one "
+              "realization, sd sqrt(1/n + 1/K)) and the chance that the true excess is beyond +-2 %.", ""]
+    lines += [f"- {r['label']}: {r['note']}" for r in d.values() if r.get("note")]
+    lines += ["", f"| setting | sample | members | DEM wall time [s] | mean q {WINDOW_NAMES} [kPa] (pool) | excess | "
+              "chance beyond +-2 % |", "|---|---|---|---|---|---|---|"]
+    for r in d.values():
+        mq = " / ".join("-" if not np.isfinite(m) else f"{m:.1f} ({p:.1f})"
+                        for m, p in zip(r["window_mean_q_kpa_mean"], r["pool_window_mean_q_kpa"]))
+        ex = " / ".join("-" if not np.isfinite(x) else f"{x:+.1f} +- {e:.1f} %" for x, e in zip(r["excess_pct"], r["se_pct"]))
+        pb = " / ".join("-" if not np.isfinite(x) else f"{100 * x:.0f} %" for x in r["p_beyond_2pct"])
+        w = r["dem_wall_time_s"]
+        lines.append(f"| {r['label']} | {r['sample']} | {r['members']} | {min(w):.0f}-{max(w):.0f} | {mq} | {ex} | {pb} |")
+    lines.append("")
 for path in sorted(res.glob("paired_*.json")):  # settings compared on one packing (paired_settings.py)
     d = json.loads(path.read_text())
     name = path.stem.removeprefix("paired_")
