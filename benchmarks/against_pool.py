@@ -28,15 +28,10 @@ def against(pool: dict, members: list[dict], sample: str) -> dict:
     """The window means of ``members`` (curves as :func:`paper_speed.curves` gives them) and
     their mean's excess over the stored ``pool`` of ``sample``, in % of the pool's mean."""
     e = ps.ensemble({}, members)[sample]
-    mean, n = np.array(pool["window_mean_q_kpa"]), np.array(pool["window_members"])
-    sd = np.array(pool["pooled_sd_kpa"])
-    k = np.array(e["window_members"])
-    ex = 100 * (np.array(e["window_mean_q_kpa_mean"]) / mean - 1)
-    se = 100 * sd * np.sqrt(1 / np.maximum(n, 1) + 1 / np.maximum(k, 1)) / mean
-    return {"members": e["members"], "window_members": k.tolist(), "window_mean_q_kpa": e["window_mean_q_kpa"],
+    mean = np.array(pool["window_mean_q_kpa"])
+    return {"members": e["members"], "window_members": e["window_members"], "window_mean_q_kpa": e["window_mean_q_kpa"],
             "window_mean_q_kpa_mean": e["window_mean_q_kpa_mean"], "pool_window_mean_q_kpa": mean.tolist(),
-            "excess_pct": ex.tolist(), "se_pct": se.tolist(),
-            "p_beyond_2pct": [ps.p_beyond(float(x), float(s)) for x, s in zip(ex, se)],
+            **ps.excess_over_pool(mean, np.array(pool["window_members"]), np.array(pool["pooled_sd_kpa"]), e),
             "pairwise_max_error_1pct": e["pairwise_max_error_1pct"], "dem_wall_time_s": e["dem_wall_time_s"]}
 
 

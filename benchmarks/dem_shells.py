@@ -2,7 +2,7 @@
 """What keeping the near-wall groups over chunks saves (issue 8): the `paper` preset's triaxial
 servo loop on a prepared packing, one core, in alternating blocks of chunks with the groups kept
 while the travel since their assignment allows it (``Engine.reuse_shells = True``, the default)
-and re-assigned before every chunk (the baseline, as before 2026-12-17 c). Both run on one
+and re-assigned before every chunk (the baseline: the engine before this change). Both run on one
 engine: the trajectory is the same bit for bit either way (tests/test_engine.py), so the blocks
 measure the same physics in turn and the machine's drift is spread over both.
 

@@ -321,6 +321,17 @@ def p_beyond(x: float, se: float, bar: float = 2.0) -> float:
     return float(0.5 * math.erfc((bar - x) / (se * math.sqrt(2))) + 0.5 * math.erfc((bar + x) / (se * math.sqrt(2))))
 
 
+def excess_over_pool(mean: np.ndarray, n: np.ndarray, sd: np.ndarray, ens: dict) -> dict:
+    """The excess [%] of an ensemble's window means (``ens``: an :func:`ensemble` row) over a pool's
+    (``mean`` [kPa] of ``n`` realizations per window, ``sd`` [kPa] of one realization), its standard
+    error sd sqrt(1/n + 1/K) and the chance that the true excess is beyond +-2 %."""
+    k = np.array(ens["window_members"])
+    ex = 100 * (np.array(ens["window_mean_q_kpa_mean"]) / mean - 1)
+    se = 100 * sd * np.sqrt(1 / np.maximum(n, 1) + 1 / np.maximum(k, 1)) / mean
+    return {"excess_pct": ex.tolist(), "se_pct": se.tolist(),
+            "p_beyond_2pct": [p_beyond(float(x), float(s_)) for x, s_ in zip(ex, se)]}
+
+
 def _is_slow(k: dict, ref_knobs: dict) -> bool:
     """A realization of the slow kind: no density scaling, a constant rate no faster than the
     reference's, the reference's damping."""
@@ -361,12 +372,7 @@ def slow_pool(res: dict, sample: str, realizations: list[tuple[str, str, dict]])
         v = e["samples"].get(sample)
         if not v or set(e["dirs"]) <= seen:
             continue
-        k = np.array(v["window_members"])
-        ex = 100 * (np.array(v["window_mean_q_kpa_mean"]) / mean - 1)
-        se = 100 * sd * np.sqrt(1 / np.maximum(n, 1) + 1 / np.maximum(k, 1)) / mean
-        beyond = [p_beyond(float(x), float(s_)) for x, s_ in zip(ex, se)]
-        settings.append({"label": e["label"], "members": v["members"], "excess_pct": ex.tolist(), "se_pct": se.tolist(),
-                         "p_beyond_2pct": beyond})
+        settings.append({"label": e["label"], "members": v["members"], **excess_over_pool(mean, n, sd, v)})
     return {"members": pool, "window_members": n.tolist(), "window_mean_q_kpa": mean.tolist(),
             "pooled_sd_kpa": sd.tolist(), "settings": settings}
 

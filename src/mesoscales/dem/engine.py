@@ -400,7 +400,7 @@ class Engine:
         were and the sum of the chunks' :meth:`closure_bound` since the assignment, this one's
         included, stays within a quarter of the margin: the same factor 4 as a shell made for one
         chunk. Re-assigning them is ~50 group commands, about 3 % of a chunk's time at N =
-        10,000 in shear (``benchmarks/dem_profile.py``); the trajectory is the same either way."""
+        10,000 in shear (``benchmarks/dem_shells.py``); the trajectory is the same either way."""
         speed = float(np.abs(vel).max())
         c = self.closure_bound(steps, speed)
         if (self.reuse_shells and self.growth_rate == 0.0 and self.scale == self._shell_scale
