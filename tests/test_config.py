@@ -48,6 +48,32 @@ def test_overrides_and_unknown_preset(tmp_path):
     assert (inputs_dir() / "ci.toml").exists()
 
 
+def test_extends_takes_the_base_and_replaces_keys(tmp_path):
+    """``extends``: a file that names a base preset is that preset with the file's keys replacing
+    the base's one by one (other keys of a section kept), under the file's own name; a base given
+    as a relative path is found beside the file; a cycle and a missing base are clear errors."""
+    import dataclasses
+
+    (tmp_path / "a.toml").write_text('extends = "ci"\n[triaxial]\nstrain = 0.05\n')
+    a, ci = load(tmp_path / "a.toml"), load("ci")
+    assert a.name == "a" and a.triaxial.strain == 0.05
+    assert dataclasses.replace(a, name="ci", triaxial=dataclasses.replace(a.triaxial, strain=ci.triaxial.strain)) == ci
+    (tmp_path / "b.toml").write_text('name = "bee"\nextends = "a.toml"\n[sample]\nseed = 7\n')
+    b = load(tmp_path / "b.toml", overrides={"triaxial.snapshot_every": 0.05})
+    assert (b.name, b.sample.seed, b.triaxial.strain, b.triaxial.snapshot_every) == ("bee", 7, 0.05, 0.05)
+    assert b.sample.n_particles == ci.sample.n_particles
+    (tmp_path / "c.toml").write_text('extends = "d.toml"\n')
+    (tmp_path / "d.toml").write_text('extends = "c.toml"\n')
+    with pytest.raises(ConfigError, match="cycle"):
+        load(tmp_path / "c.toml")
+    (tmp_path / "e.toml").write_text('extends = "no-such-preset"\n')
+    with pytest.raises(ConfigError, match="unknown preset 'no-such-preset'"):
+        load(tmp_path / "e.toml")
+    (tmp_path / "f.toml").write_text("extends = 3\n")
+    with pytest.raises(ConfigError, match="extends = 3 must be"):
+        load(tmp_path / "f.toml")
+
+
 def test_config_json_roundtrip():
     import json
 

@@ -381,8 +381,8 @@ def inputs_dir() -> Path:
     return Path(__file__).resolve().parents[2] / "inputs"
 
 
-def load(path_or_preset: str | os.PathLike[str], *, overrides: dict[str, Any] | None = None) -> Config:
-    """Load a TOML file or a preset name from ``inputs/`` and apply ``section.key=value`` overrides."""
+def _preset_path(path_or_preset: str | os.PathLike[str]) -> Path:
+    """The TOML file of a preset name (``inputs/<name>.toml``) or of a path."""
     p = Path(path_or_preset)
     if not p.suffix:
         p = inputs_dir() / f"{path_or_preset}.toml"
@@ -391,11 +391,44 @@ def load(path_or_preset: str | os.PathLike[str], *, overrides: dict[str, Any] | 
             raise ConfigError(f"unknown preset {str(path_or_preset)!r}; available: {', '.join(avail)}")
     if not p.exists():
         raise ConfigError(f"config file {str(p)!r} does not exist")
+    return p
+
+
+def _read_toml(p: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """The TOML layout of ``p`` with its ``extends = "<preset or path>"`` resolved: the base's
+    sections, each key of ``p`` replacing the base's (a section's keys one by one); the name is
+    ``p``'s own (``name`` or its file stem), never the base's."""
     with open(p, "rb") as fh:
         try:
             data = tomllib.load(fh)
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{p}: invalid TOML: {exc}") from None
+    name = data.get("name", p.stem)
+    base = data.pop("extends", None)
+    if base is None:
+        return {**data, "name": name}
+    if not isinstance(base, str):
+        raise ConfigError(f"{p}: extends = {base!r} must be a preset name or a TOML file path")
+    bp = _preset_path(base if Path(base).suffix == "" or Path(base).is_absolute() else p.parent / base)
+    if bp.resolve() in chain + (p.resolve(),):
+        raise ConfigError(f"{p}: extends = {base!r} makes a cycle of presets")
+    merged = _read_toml(bp, chain + (p.resolve(),))
+    for section, value in data.items():
+        if isinstance(value, dict) and isinstance(merged.get(section), dict):
+            merged[section] = {**merged[section], **value}
+        else:
+            merged[section] = value
+    merged["name"] = name
+    return merged
+
+
+def load(path_or_preset: str | os.PathLike[str], *, overrides: dict[str, Any] | None = None) -> Config:
+    """Load a TOML file or a preset name from ``inputs/`` and apply ``section.key=value`` overrides.
+
+    A file may start from another preset: ``extends = "paper"`` (a preset name, or a TOML path
+    relative to the file) takes every section of that one, and the file's own keys replace it.
+    """
+    data = _read_toml(_preset_path(path_or_preset))
     for dotted, value in (overrides or {}).items():
         section, _, key = dotted.partition(".")
         if not key and section in TOP_LEVEL:
@@ -404,7 +437,7 @@ def load(path_or_preset: str | os.PathLike[str], *, overrides: dict[str, Any] | 
         if not key:
             raise ConfigError(f"override {dotted!r} must be section.key=value (or one of {', '.join(TOP_LEVEL)}=value)")
         data.setdefault(section, {})[key] = value
-    return from_dict(data, name=data.get("name", p.stem))
+    return from_dict(data, name=data["name"])
 
 
 def parse_override(text: str) -> tuple[str, Any]:
