@@ -10,7 +10,9 @@ against it. Rerunning it needs every run it compares; this sets the realizations
 as stored, the same way: the excess of their mean over the pool's mean, its standard error (the
 pool's sd of one realization, sd sqrt(1/n + 1/K)) and the chance that the true excess is beyond
 +-2 % (a normal, flat prior). Windows a member does not reach count without it; with no member
-there they are NaN. Writes ``results/against_pool.json`` (one entry per LABEL, others kept).
+there they are NaN. A member that is a whole ``run_all.py`` study (its ``run_all.log``) also gives
+its stage times (``studies``: what ``tests/test_dem_study.py`` sets the cost estimate against).
+Writes ``results/against_pool.json`` (one entry per LABEL, others kept).
 """
 from __future__ import annotations
 
@@ -52,7 +54,8 @@ def main() -> None:
         raise SystemExit(f"no sample {a.sample!r} in {', '.join(missing)}")
     row = against(pool, members, a.sample)
     knobs = members[0][a.sample]["config"]
-    row.update(label=a.label, sample=a.sample, dirs=a.dirs, note=a.note, config=knobs,
+    studies = {d: st for d in a.dirs if (st := ps.stage_times(Path(d)))}
+    row.update(label=a.label, sample=a.sample, dirs=a.dirs, note=a.note, config=knobs, studies=studies,
                pool_members=[m["label"] for m in pool["members"]])
     path = OUT / "against_pool.json"
     allr = json.loads(path.read_text()) if path.exists() else {}

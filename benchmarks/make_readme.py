@@ -201,6 +201,13 @@ if (res / "against_pool.json").exists():  # later ensembles against the stored s
         w = r["dem_wall_time_s"]
         lines.append(f"| {r['label']} | {r['sample']} | {r['members']} | {min(w):.0f}-{max(w):.0f} | {mq} | {ex} | {pb} |")
     lines.append("")
+    for r in d.values():  # members that are whole run_all.py studies: their stage times
+        for st in r.get("studies", {}).values():
+            prep = sum(v for k, v in st.items() if k.startswith("preparation "))
+            lines.append(f"- {r['label']}: the whole study (a member) took **{st['total'] / 60:.1f} min**: preparation "
+                         f"{prep / 60:.1f} min, the three tests {st['triaxial tests (wall time)'] / 60:.1f} min, analyses "
+                         f"and report {st['analyses'] / 60:.1f} min.")
+    lines.append("")
 for path in sorted(res.glob("paired_*.json")):  # settings compared on one packing (paired_settings.py)
     d = json.loads(path.read_text())
     name = path.stem.removeprefix("paired_")

@@ -4,7 +4,7 @@ import pytest
 from mesoscales.config import ConfigError, from_dict, inputs_dir, load, parse_override
 
 
-@pytest.mark.parametrize("preset", ["ci", "quick", "paper"])
+@pytest.mark.parametrize("preset", ["ci", "quick", "paper", "paper_peak"])
 def test_presets_load(preset):
     cfg = load(preset)
     assert cfg.name == preset
@@ -84,7 +84,8 @@ def test_config_json_roundtrip():
 
 def test_results_of_an_older_config_still_match(tmp_path):
     """A product whose stored config lacks an option added since (at its default) still matches the
-    config, so finished results are not recomputed; a changed value does not match."""
+    config, so finished results are not recomputed, as does one stored under another name; a
+    changed value does not match."""
     import json
 
     import xarray as xr
@@ -99,6 +100,8 @@ def test_results_of_an_older_config_still_match(tmp_path):
     p = tmp_path / "macro.nc"
     xr.Dataset(attrs={"config": json.dumps(old), "dem_model": str(DEM_MODEL)}).to_netcdf(p)
     assert _config_matches(p, cfg)
+    # the name is a label: the same values under another preset's name match too
+    assert _config_matches(p, load("ci", overrides={"name": "ci_renamed"}))
     old["triaxial"]["strain_rate"] = 1.0
     xr.Dataset(attrs={"config": json.dumps(old), "dem_model": str(DEM_MODEL)}).to_netcdf(p)
     assert not _config_matches(p, cfg)

@@ -424,32 +424,51 @@ def test_cost_estimate_follows_the_knobs():
     assert half["analysis_s"] == pytest.approx(b["analysis_s"] / 2)
 
 
-def test_cost_estimate_matches_the_timed_paper_study():
-    """The --dry-run estimate of `run_all.py --preset paper --cores 2` (the preparation on 2 ranks,
-    the three tests at once on one core each: jobs.triaxial_seconds, the analyses in 2 processes)
-    against the timed run of that command in benchmarks/results/paper_speed.json, stage by stage:
-    the rates it uses were measured there, so each stage must come within 10 % (the machine's own
-    run-to-run spread is ~5 %); a preset changed without a new timed run fails here."""
+def _timed_studies(cfg) -> list[dict]:
+    """Stage times [s] of the timed `run_all.py --cores 2` studies with ``cfg``'s triaxial knobs:
+    the runs of benchmarks/results/paper_speed.json, then the studies among the ensemble members
+    of against_pool.json (those are `--cores 2` runs too: benchmarks/README.md)."""
     from pathlib import Path
 
+    res = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+    t = cfg.triaxial
+    want = (t.strain_rate, t.mass_scaling, t.rate_control, t.timestep_factor, [list(p) for p in t.rate_schedule])
+    runs = json.loads((res / "paper_speed.json").read_text())["runs"]
+    out = [r["stages_s"] for r in runs if "--cores 2" in r["label"] and (
+        r["knobs"]["strain_rate"], r["knobs"]["triaxial.mass_scaling"], r["knobs"]["rate_control"],
+        r["knobs"].get("timestep_factor", 0.3), r["knobs"].get("rate_schedule", [])) == want]
+    pool = json.loads((res / "against_pool.json").read_text()) if (res / "against_pool.json").exists() else {}
+    for row in pool.values():
+        c = row["config"]["triaxial"]
+        if (c["strain_rate"], c["mass_scaling"], c["rate_control"], c["timestep_factor"],
+                [list(p) for p in c.get("rate_schedule", [])]) == want:
+            out += list(row.get("studies", {}).values())
+    return out
+
+
+@pytest.mark.parametrize("preset", ["paper", "paper_peak"])
+def test_cost_estimate_matches_the_timed_paper_study(preset):
+    """The --dry-run estimate of `run_all.py --preset P --cores 2` (the preparation on 2 ranks,
+    the three tests at once on one core each: jobs.triaxial_seconds, the analyses in 2 processes)
+    against the timed run of that command (benchmarks/results), stage by stage: the rates it uses
+    were measured on the `paper` preset, so each DEM stage must come within 10 % (the machine's
+    own run-to-run spread is ~5 %; `paper_peak` only differs in its shear time) and the analyses
+    within 15 % (the same 63 snapshots took 139-168 s in the timed studies); a preset changed
+    without a new timed run fails here."""
     from mesoscales.config import load
     from mesoscales.dem.jobs import triaxial_seconds
     from mesoscales.dem.study import estimate_cost
 
-    cfg = load("paper")
-    res = json.loads((Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "paper_speed.json").read_text())
-    t = cfg.triaxial
-    timed = [r for r in res["runs"] if "--cores 2" in r["label"] and r["knobs"]["strain_rate"] == t.strain_rate
-             and r["knobs"]["triaxial.mass_scaling"] == t.mass_scaling and r["knobs"]["rate_control"] == t.rate_control
-             and r["knobs"].get("timestep_factor", 0.3) == t.timestep_factor]
-    assert timed, "no timed `--cores 2` run of the paper preset's knobs in paper_speed.json"
-    st = timed[-1]["stages_s"]
+    cfg = load(preset)
+    timed = _timed_studies(cfg)
+    assert timed, f"no timed `--cores 2` run of the {preset} preset's knobs in benchmarks/results"
+    st = timed[-1]
     est = estimate_cost(cfg, ranks=2)
     prep = sum(v for k, v in st.items() if k.startswith("preparation "))
     tri = triaxial_seconds(cfg, list(cfg.preparation.names), 2)
     assert est["preparation_s"] == pytest.approx(prep, rel=0.1)
     assert tri == pytest.approx(st["triaxial tests (wall time)"], rel=0.1)
-    assert est["analysis_s"] / 2 == pytest.approx(st["analyses"], rel=0.1)
+    assert est["analysis_s"] / 2 == pytest.approx(st["analyses"], rel=0.15)
 
 
 def test_adaptive_rate_in_a_triaxial_test(ci_study):

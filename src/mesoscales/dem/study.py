@@ -53,13 +53,15 @@ def _config_matches(path: Path, cfg: Config, *, inputs: Callable[[Config], Confi
     """Whether the product at ``path`` was made with ``cfg`` (with the same ``inputs(cfg)``: for
     the preparation, :func:`preparation_inputs`). Its stored config is read back through
     :func:`mesoscales.config.from_dict`, so that options added to the package since, at their
-    defaults, do not make finished results look stale."""
+    defaults, do not make finished results look stale; the config's name is a label, not an
+    input (a preset that extends another, with the same values, reuses its products)."""
     from ..config import from_dict
 
     try:
         with xr.open_dataset(path) as ds:
             old = json.loads(ds.attrs.get("config", "{}"))
-        same = inputs(from_dict(old, name=str(old.pop("name", cfg.name)))).to_json() == inputs(cfg).to_json()
+        old.pop("name", None)
+        same = inputs(from_dict(old, name=cfg.name)).to_json() == inputs(cfg).to_json()
     except Exception:
         return False
     if same:
