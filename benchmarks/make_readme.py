@@ -208,6 +208,21 @@ if (res / "against_pool.json").exists():  # later ensembles against the stored s
                          f"{prep / 60:.1f} min, the three tests {st['triaxial tests (wall time)'] / 60:.1f} min, analyses "
                          f"and report {st['analyses'] / 60:.1f} min.")
     lines.append("")
+for path in sorted(res.glob("sample_reference_*.json")):  # another sample against its own slow references
+    d = json.loads(path.read_text())
+    wn = " / ".join(f"{100 * a:g}-{100 * b:g}" for a, b in d["windows"]) + " %"
+    lines += [f"## The {d['sample']} sample against its own slow references (`sample_reference.py`)", "",
+              f"The slow pool above is of the medium sample. {d['note']}.", "",
+              f"| run | DEM wall time [s] | mean q {wn} [kPa] | against the references' mean |", "|---|---|---|---|"]
+    for r in d["references"]:
+        lines.append(f"| reference: {r['label']} | {r['dem_wall_time_s']:.0f} | "
+                     + " / ".join(f"{x:.1f}" for x in r["window_mean_q_kpa"]) + " | |")
+    lines.append("| references' mean (spread max - min) | | " + " / ".join(
+        f"{m:.1f} ({v:.1f})" for m, v in zip(d["reference_mean_q_kpa"], d["reference_spread_kpa"])) + " | |")
+    for r in d["runs"]:
+        lines.append(f"| {r['label']} | {r['dem_wall_time_s']:.0f} | " + " / ".join(f"{x:.1f}" for x in r["window_mean_q_kpa"])
+                     + " | " + " / ".join(f"{x:+.1f} %" for x in r["difference_pct"]) + " |")
+    lines += ["", f"![{d['sample']} against its references](results/{path.stem}.png)", ""]
 for path in sorted(res.glob("paired_*.json")):  # settings compared on one packing (paired_settings.py)
     d = json.loads(path.read_text())
     name = path.stem.removeprefix("paired_")

@@ -1,0 +1,122 @@
+#!/usr/bin/env python
+"""Runs of one sample set against slow reference realizations of that same sample (issue 8).
+
+    python benchmarks/sample_reference.py SAMPLE --ref LABEL=DIR [--ref ...] --run LABEL=DIR [--run ...] \
+        [--note "how the references were made"]
+
+``paper_speed.py`` and ``against_pool.py`` judge the accuracy bar on the medium sample, where the
+slow pool is. This sets any runs of another sample (``run_all.py`` studies or ``realizations.py``
+outputs: directories with ``macro_<SAMPLE>.nc``, or ``results/paper_curves/*.json``) against the
+mean of that sample's own slow references, over the strain windows of ``paper_speed.MEAN_WINDOWS``
+that every reference covers: each run's window means and their difference to the references'
+mean in %, and the references' own spread (max - min). Each directory's curves are stored in
+``results/paper_curves/`` (so that it need not be kept: pass the JSON instead next time). Writes
+``results/sample_reference_<SAMPLE>.json`` and a chart of q against the strain up to the
+references' end (``.png``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import paper_speed as ps  # noqa: E402
+
+OUT = Path(__file__).parent / "results"
+
+
+def _pairs(items: list[str], what: str) -> list[tuple[str, Path]]:
+    out = []
+    for it in items:
+        label, sep, d = it.partition("=")
+        if not sep:
+            raise SystemExit(f"--{what} {it!r}: expected LABEL=DIR")
+        out.append((label, Path(d)))
+    return out
+
+
+def compare(sample: str, refs: list[tuple[str, dict]], runs: list[tuple[str, dict]]) -> dict:
+    """Window means [kPa] of the references (of ``sample``: curves as :func:`paper_speed.curves`
+    gives them) and of each run, over the windows every reference covers, and each run's
+    difference to the references' mean [%]."""
+    top = min(c["strain_max"] for _, c in refs)
+    windows = [w for w in ps.MEAN_WINDOWS if w[1] <= top + 1e-9]
+    if not windows:
+        raise SystemExit(f"the references of {sample!r} end at {100 * top:.1f} % strain, before the first window "
+                         f"({100 * ps.MEAN_WINDOWS[0][1]:g} %)")
+    k = len(windows)
+    rm = np.array([ps._window_means(c["q"])[:k] for _, c in refs])
+    mean = rm.mean(axis=0)
+    rows = []
+    for label, c in runs:
+        wm = np.array(ps._window_means(c["q"])[:k])
+        rows.append({"label": label, "window_mean_q_kpa": wm.tolist(), "difference_pct": (100 * (wm / mean - 1)).tolist(),
+                     "dem_wall_time_s": c["dem_wall_time_s"], "config": c["config"]})
+    return {"sample": sample, "windows": [list(w) for w in windows], "strain_compared": top,
+            "references": [{"label": lab, "window_mean_q_kpa": m.tolist(), "config": c["config"],
+                            "dem_wall_time_s": c["dem_wall_time_s"]} for (lab, c), m in zip(refs, rm)],
+            "reference_mean_q_kpa": mean.tolist(), "reference_spread_kpa": (rm.max(axis=0) - rm.min(axis=0)).tolist(),
+            "runs": rows}
+
+
+def chart(res: dict, refs: list[tuple[str, dict]], runs: list[tuple[str, dict]], path: Path) -> None:
+    top = res["strain_compared"]
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for j, (label, c) in enumerate(refs):
+        g = ps.GRID[:c["q"].size]
+        ax.plot(100 * g, c["q"] / 1e3, color="k", lw=1.0, alpha=0.7, ls=("-", "--", ":", "-.")[j % 4],
+                label=f"reference: {label}")
+    for i, (label, c) in enumerate(runs):
+        g = ps.GRID[:c["q"].size]
+        m = g <= top + 1e-9
+        ax.plot(100 * g[m], c["q"][m] / 1e3, color=f"C{i}", lw=1.2, label=label)
+    for a, b in res["windows"]:
+        ax.axvline(100 * b, color="0.8", lw=0.8, zorder=0)
+    ax.set_xlabel(r"axial strain $|\varepsilon_{zz}|$ [%]")
+    ax.set_ylabel("q [kPa]")
+    ax.set_title(f"{res['sample']} sample: runs against its slow references (window ends in grey)", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("sample")
+    ap.add_argument("--ref", action="append", default=[], metavar="LABEL=DIR", required=True)
+    ap.add_argument("--run", action="append", default=[], metavar="LABEL=DIR", required=True)
+    ap.add_argument("--note", default="", help="how the references and runs were made (benchmarks/README.md shows it)")
+    a = ap.parse_args()
+
+    def load(pairs):
+        out = []
+        for label, d in pairs:
+            c = ps.curves(d)
+            if a.sample not in c:
+                raise SystemExit(f"{d}: no sample {a.sample!r}")
+            out.append((label, d, c))
+        return out
+
+    refs, runs = load(_pairs(a.ref, "ref")), load(_pairs(a.run, "run"))
+    for label, d, c in refs + runs:
+        if d.suffix != ".json":
+            ps.store(label, d, c)
+    res = compare(a.sample, [(lab, c[a.sample]) for lab, _, c in refs], [(lab, c[a.sample]) for lab, _, c in runs])
+    res["note"] = a.note
+    from mesoscales.io import atomic_write_text
+
+    atomic_write_text(OUT / f"sample_reference_{a.sample}.json", json.dumps(res, indent=1))
+    chart(res, [(lab, c[a.sample]) for lab, _, c in refs], [(lab, c[a.sample]) for lab, _, c in runs],
+          OUT / f"sample_reference_{a.sample}.png")
+    print(json.dumps({r["label"]: [round(x, 1) for x in r["difference_pct"]] for r in res["runs"]}))
+
+
+if __name__ == "__main__":
+    main()
