@@ -58,6 +58,7 @@ def fig3(macro: xr.Dataset, path=None):
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(5.5, 6.5), sharex=True)
     plot_deviatoric(macro, ax=a1)
     plot_volumetric(macro, ax=a2)
+    a1.set_xlabel("")  # the shared axis is labelled once, under the bottom panel
     conf = _confining(macro)
     a1.set_title(f"drained triaxial, {conf}" if conf else "drained triaxial")
     fig.tight_layout()
