@@ -1,15 +1,16 @@
 #!/usr/bin/env python
 """Runs of one sample set against slow reference realizations of that same sample (issue 8).
 
-    python benchmarks/sample_reference.py SAMPLE --ref LABEL=DIR [--ref ...] --run LABEL=DIR [--run ...] \
-        [--note "how the references were made"]
+    python benchmarks/sample_reference.py SAMPLE --ref LABEL=DIR [--ref ...] --run LABEL=DIR[,DIR...] \
+        [--run ...] [--note "how the references were made"]
 
 ``paper_speed.py`` and ``against_pool.py`` judge the accuracy bar on the medium sample, where the
 slow pool is. This sets any runs of another sample (``run_all.py`` studies or ``realizations.py``
 outputs: directories with ``macro_<SAMPLE>.nc``, or ``results/paper_curves/*.json``) against the
 mean of that sample's own slow references, over the strain windows of ``paper_speed.MEAN_WINDOWS``
-that every reference covers: each run's window means and their difference to the references'
-mean in %, and the references' own spread (max - min). Each directory's curves are stored in
+that every reference covers: each run's window means (the mean of its realizations where it
+names several directories) and their difference to the references' mean in %, and the
+references' own spread (max - min). Each directory's curves are stored in
 ``results/paper_curves/`` (so that it need not be kept: pass the JSON instead next time). Writes
 ``results/sample_reference_<SAMPLE>.json`` and a chart of q against the strain up to the
 references' end (``.png``).
@@ -30,20 +31,20 @@ import paper_speed as ps  # noqa: E402
 OUT = Path(__file__).parent / "results"
 
 
-def _pairs(items: list[str], what: str) -> list[tuple[str, Path]]:
+def _pairs(items: list[str], what: str) -> list[tuple[str, list[Path]]]:
     out = []
     for it in items:
         label, sep, d = it.partition("=")
         if not sep:
-            raise SystemExit(f"--{what} {it!r}: expected LABEL=DIR")
-        out.append((label, Path(d)))
+            raise SystemExit(f"--{what} {it!r}: expected LABEL=DIR[,DIR...]")
+        out.append((label, [Path(x) for x in d.split(",")]))
     return out
 
 
-def compare(sample: str, refs: list[tuple[str, dict]], runs: list[tuple[str, dict]]) -> dict:
+def compare(sample: str, refs: list[tuple[str, dict]], runs: list[tuple[str, list[dict]]]) -> dict:
     """Window means [kPa] of the references (of ``sample``: curves as :func:`paper_speed.curves`
-    gives them) and of each run, over the windows every reference covers, and each run's
-    difference to the references' mean [%]."""
+    gives them) and of each run (the mean over its realizations), over the windows every
+    reference covers, and each run's difference to the references' mean [%]."""
     top = min(c["strain_max"] for _, c in refs)
     windows = [w for w in ps.MEAN_WINDOWS if w[1] <= top + 1e-9]
     if not windows:
@@ -53,10 +54,12 @@ def compare(sample: str, refs: list[tuple[str, dict]], runs: list[tuple[str, dic
     rm = np.array([ps._window_means(c["q"])[:k] for _, c in refs])
     mean = rm.mean(axis=0)
     rows = []
-    for label, c in runs:
-        wm = np.array(ps._window_means(c["q"])[:k])
-        rows.append({"label": label, "window_mean_q_kpa": wm.tolist(), "difference_pct": (100 * (wm / mean - 1)).tolist(),
-                     "dem_wall_time_s": c["dem_wall_time_s"], "config": c["config"]})
+    for label, cs in runs:
+        each = np.array([ps._window_means(c["q"])[:k] for c in cs])
+        wm = each.mean(axis=0)
+        rows.append({"label": label, "members": len(cs), "member_window_mean_q_kpa": each.tolist(),
+                     "window_mean_q_kpa": wm.tolist(), "difference_pct": (100 * (wm / mean - 1)).tolist(),
+                     "dem_wall_time_s": [c["dem_wall_time_s"] for c in cs], "config": cs[0]["config"]})
     return {"sample": sample, "windows": [list(w) for w in windows], "strain_compared": top,
             "references": [{"label": lab, "window_mean_q_kpa": m.tolist(), "config": c["config"],
                             "dem_wall_time_s": c["dem_wall_time_s"]} for (lab, c), m in zip(refs, rm)],
@@ -64,17 +67,19 @@ def compare(sample: str, refs: list[tuple[str, dict]], runs: list[tuple[str, dic
             "runs": rows}
 
 
-def chart(res: dict, refs: list[tuple[str, dict]], runs: list[tuple[str, dict]], path: Path) -> None:
+def chart(res: dict, refs: list[tuple[str, dict]], runs: list[tuple[str, list[dict]]], path: Path) -> None:
     top = res["strain_compared"]
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for j, (label, c) in enumerate(refs):
         g = ps.GRID[:c["q"].size]
         ax.plot(100 * g, c["q"] / 1e3, color="k", lw=1.0, alpha=0.7, ls=("-", "--", ":", "-.")[j % 4],
                 label=f"reference: {label}")
-    for i, (label, c) in enumerate(runs):
-        g = ps.GRID[:c["q"].size]
-        m = g <= top + 1e-9
-        ax.plot(100 * g[m], c["q"][m] / 1e3, color=f"C{i}", lw=1.2, label=label)
+    for i, (label, cs) in enumerate(runs):
+        for j, c in enumerate(cs):
+            g = ps.GRID[:c["q"].size]
+            m = g <= top + 1e-9
+            ax.plot(100 * g[m], c["q"][m] / 1e3, color=f"C{i}", lw=1.2 if j == 0 else 0.8, alpha=1.0 if j == 0 else 0.6,
+                    label=label if j == 0 else None)
     for a, b in res["windows"]:
         ax.axvline(100 * b, color="0.8", lw=0.8, zorder=0)
     ax.set_xlabel(r"axial strain $|\varepsilon_{zz}|$ [%]")
@@ -96,25 +101,28 @@ def main() -> None:
     a = ap.parse_args()
 
     def load(pairs):
+        """(label, [sample curve per directory]); each directory's curves stored (paper_curves/)."""
         out = []
-        for label, d in pairs:
-            c = ps.curves(d)
-            if a.sample not in c:
-                raise SystemExit(f"{d}: no sample {a.sample!r}")
-            out.append((label, d, c))
+        for label, dirs in pairs:
+            cs = []
+            for k, d in enumerate(dirs):
+                c = ps.curves(d)
+                if a.sample not in c:
+                    raise SystemExit(f"{d}: no sample {a.sample!r}")
+                if d.suffix != ".json":
+                    ps.store(label if len(dirs) == 1 else f"{label} realization {k}", d, c)
+                cs.append(c[a.sample])
+            out.append((label, cs))
         return out
 
-    refs, runs = load(_pairs(a.ref, "ref")), load(_pairs(a.run, "run"))
-    for label, d, c in refs + runs:
-        if d.suffix != ".json":
-            ps.store(label, d, c)
-    res = compare(a.sample, [(lab, c[a.sample]) for lab, _, c in refs], [(lab, c[a.sample]) for lab, _, c in runs])
+    refs = [(lab, cs[0]) for lab, cs in load(_pairs(a.ref, "ref"))]
+    runs = load(_pairs(a.run, "run"))
+    res = compare(a.sample, refs, runs)
     res["note"] = a.note
     from mesoscales.io import atomic_write_text
 
     atomic_write_text(OUT / f"sample_reference_{a.sample}.json", json.dumps(res, indent=1))
-    chart(res, [(lab, c[a.sample]) for lab, _, c in refs], [(lab, c[a.sample]) for lab, _, c in runs],
-          OUT / f"sample_reference_{a.sample}.png")
+    chart(res, refs, runs, OUT / f"sample_reference_{a.sample}.png")
     print(json.dumps({r["label"]: [round(x, 1) for x in r["difference_pct"]] for r in res["runs"]}))
 
 
