@@ -33,7 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from paper_speed import GRID, MEAN_WINDOWS, WINDOW_NAMES, _knobs, _window_means, curves, p_beyond, pooled_sd, store
+from paper_speed import (GRID, MEAN_WINDOWS, WINDOW_NAMES, _knobs, _window_means, curves, labelled_dirs, p_beyond,
+                         pooled_sd, store)
 
 OUT = Path(__file__).parent / "results"
 
@@ -127,10 +128,11 @@ def main() -> None:
         ap.error(f"NAME {a.name!r}: letters, digits and _ only")
     pairs = []
     for s in a.setting:
-        label, sep, dirs = s.partition("=")
-        if not sep or not dirs:
-            ap.error(f"--setting {s!r}: expected LABEL=DIR1,DIR2,...")
-        pairs.append((label, dirs.split(",")))
+        try:
+            label, dirs = labelled_dirs(s, "--setting")
+        except ValueError as exc:
+            ap.error(str(exc))
+        pairs.append((label, [str(d) for d in dirs]))
     labels = [p[0] for p in pairs]
     if len(set(labels)) != len(labels):
         ap.error("--setting: the labels must differ")

@@ -59,6 +59,16 @@ MEAN_WINDOWS = ((0.004, 0.01), (0.01, 0.04), (0.04, 0.10), (0.10, 0.20))
 WINDOW_NAMES = " / ".join(f"{100 * a:g}-{100 * b:g}" for a, b in MEAN_WINDOWS) + " %"
 
 
+def labelled_dirs(spec: str, option: str) -> tuple[str, list[Path]]:
+    """``LABEL=DIR1,DIR2,...`` -> (label, directories); the last ``=`` splits, so that a label
+    may hold one (``s = 4``). Raises ValueError naming ``option`` when either side is empty."""
+    label, sep, dirs = spec.rpartition("=")
+    ds_ = [Path(x) for x in dirs.split(",") if x]
+    if not sep or not label or not ds_:
+        raise ValueError(f"{option} {spec!r}: expected LABEL=DIR1,DIR2,...")
+    return label, ds_
+
+
 def _smooth(x: np.ndarray, w: int) -> np.ndarray:
     if w <= 1:
         return x
@@ -617,8 +627,10 @@ def main() -> None:
                        for k, (la, ca) in enumerate(everyone) for lb, cb in everyone[k + 1:]]
     ens = []
     for spec in args.ensemble:
-        label, dirs = spec.rsplit("=", 1)
-        ds_ = [Path(x) for x in dirs.split(",") if x]
+        try:
+            label, ds_ = labelled_dirs(spec, "--ensemble")
+        except ValueError as exc:
+            ap.error(str(exc))
         if len(ds_) < 2:
             ap.error(f"--ensemble {label}: needs at least 2 realizations, got {len(ds_)}")
         members = [curves(x) for x in ds_]

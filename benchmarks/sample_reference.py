@@ -32,13 +32,10 @@ OUT = Path(__file__).parent / "results"
 
 
 def _pairs(items: list[str], what: str) -> list[tuple[str, list[Path]]]:
-    out = []
-    for it in items:
-        label, sep, d = it.partition("=")
-        if not sep:
-            raise SystemExit(f"--{what} {it!r}: expected LABEL=DIR[,DIR...]")
-        out.append((label, [Path(x) for x in d.split(",")]))
-    return out
+    try:
+        return [ps.labelled_dirs(it, f"--{what}") for it in items]
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
 
 
 def compare(sample: str, refs: list[tuple[str, dict]], runs: list[tuple[str, list[dict]]]) -> dict:
