@@ -213,20 +213,25 @@ for path in sorted(res.glob("sample_reference_*.json")):  # another sample again
     wn = " / ".join(f"{100 * a:g}-{100 * b:g}" for a, b in d["windows"]) + " %"
     lines += [f"## The {d['sample']} sample against its own slow references (`sample_reference.py`)", "",
               f"The slow pool above is of the medium sample. {d['note']}.", "",
-              f"| run | members | DEM wall time [s] | mean q {wn} [kPa] (members) | against the references' mean |",
-              "|---|---|---|---|---|"]
+              f"| run | members | DEM wall time [s] | mean q {wn} [kPa] (members) | against the references' mean "
+              "| chance beyond +-2 % |", "|---|---|---|---|---|---|"]
     for r in d["references"]:
         lines.append(f"| reference: {r['label']} | 1 | {r['dem_wall_time_s']:.0f} | "
-                     + " / ".join(f"{x:.1f}" for x in r["window_mean_q_kpa"]) + " | |")
+                     + " / ".join(f"{x:.1f}" for x in r["window_mean_q_kpa"]) + " | | |")
     lines.append("| references' mean (spread max - min) | | | " + " / ".join(
-        f"{m:.1f} ({v:.1f})" for m, v in zip(d["reference_mean_q_kpa"], d["reference_spread_kpa"])) + " | |")
+        f"{m:.1f} ({v:.1f})" for m, v in zip(d["reference_mean_q_kpa"], d["reference_spread_kpa"])) + " | | |")
     for r in d["runs"]:
         w = r["dem_wall_time_s"]
         each = np.array(r["member_window_mean_q_kpa"])
         mq = " / ".join(f"{m:.1f} ({', '.join(f'{x:.1f}' for x in col)})" for m, col in zip(r["window_mean_q_kpa"], each.T))
         lines.append(f"| {r['label']} | {r['members']} | {min(w):.0f}-{max(w):.0f} | {mq} | "
-                     + " / ".join(f"{x:+.1f} %" for x in r["difference_pct"]) + " |")
-    lines += ["", f"![{d['sample']} against its references](results/{path.stem}.png)", ""]
+                     + " / ".join(f"{x:+.1f} +- {e:.1f} %" for x, e in zip(r["difference_pct"], r["se_pct"])) + " | "
+                     + " / ".join(f"{100 * p:.0f} %" for p in r["p_beyond_2pct"]) + " |")
+    lines += ["", f"The sd of one realization's window mean, pooled over the references and every run's members "
+              f"(each group about its own mean; {d['pooled_sd_dof']} degrees of freedom): "
+              + " / ".join(f"{x:.1f}" for x in d["pooled_sd_kpa"]) + " kPa; a difference is given +- its standard "
+              "error sd sqrt(1/K + 1/K_ref).", "",
+              f"![{d['sample']} against its references](results/{path.stem}.png)", ""]
 for path in sorted(res.glob("paired_*.json")):  # settings compared on one packing (paired_settings.py)
     d = json.loads(path.read_text())
     name = path.stem.removeprefix("paired_")

@@ -9,8 +9,10 @@ slow pool is. This sets any runs of another sample (``run_all.py`` studies or ``
 outputs: directories with ``macro_<SAMPLE>.nc``, or ``results/paper_curves/*.json``) against the
 mean of that sample's own slow references, over the strain windows of ``paper_speed.MEAN_WINDOWS``
 that every reference covers: each run's window means (the mean of its realizations where it
-names several directories) and their difference to the references' mean in %, and the
-references' own spread (max - min). Each directory's curves are stored in
+names several directories) and their difference to the references' mean in %, with its
+standard error (the sd of one realization's window mean pooled over the references and every
+run's members, each group about its own mean: sd sqrt(1/K + 1/K_ref)) and the chance that the
+true difference is beyond +-2 % (issue 8's bar), and the references' own spread (max - min). Each directory's curves are stored in
 ``results/paper_curves/`` (so that it need not be kept: pass the JSON instead next time). Writes
 ``results/sample_reference_<SAMPLE>.json`` and a chart of q against the strain up to the
 references' end (``.png``).
@@ -50,18 +52,31 @@ def compare(sample: str, refs: list[tuple[str, dict]], runs: list[tuple[str, lis
     k = len(windows)
     rm = np.array([ps._window_means(c["q"])[:k] for _, c in refs])
     mean = rm.mean(axis=0)
+    each = [np.array([ps._window_means(c["q"])[:k] for c in cs]) for _, cs in runs]
+    sd, dof = pooled_sd([rm, *each])
     rows = []
-    for label, cs in runs:
-        each = np.array([ps._window_means(c["q"])[:k] for c in cs])
-        wm = each.mean(axis=0)
-        rows.append({"label": label, "members": len(cs), "member_window_mean_q_kpa": each.tolist(),
-                     "window_mean_q_kpa": wm.tolist(), "difference_pct": (100 * (wm / mean - 1)).tolist(),
+    for (label, cs), e in zip(runs, each):
+        wm = e.mean(axis=0)
+        diff = 100 * (wm / mean - 1)
+        se = 100 * sd * np.sqrt(1 / len(cs) + 1 / len(refs)) / mean
+        rows.append({"label": label, "members": len(cs), "member_window_mean_q_kpa": e.tolist(),
+                     "window_mean_q_kpa": wm.tolist(), "difference_pct": diff.tolist(), "se_pct": se.tolist(),
+                     "p_beyond_2pct": [ps.p_beyond(x, s) for x, s in zip(diff, se)],
                      "dem_wall_time_s": [c["dem_wall_time_s"] for c in cs], "config": cs[0]["config"]})
     return {"sample": sample, "windows": [list(w) for w in windows], "strain_compared": top,
             "references": [{"label": lab, "window_mean_q_kpa": m.tolist(), "config": c["config"],
                             "dem_wall_time_s": c["dem_wall_time_s"]} for (lab, c), m in zip(refs, rm)],
             "reference_mean_q_kpa": mean.tolist(), "reference_spread_kpa": (rm.max(axis=0) - rm.min(axis=0)).tolist(),
-            "runs": rows}
+            "pooled_sd_kpa": sd.tolist(), "pooled_sd_dof": dof, "runs": rows}
+
+
+def pooled_sd(groups: list[np.ndarray]) -> tuple[np.ndarray, int]:
+    """The sd [kPa] of one realization's window means, pooled over ``groups`` (arrays of shape
+    (members, windows), each about its own mean), and its degrees of freedom (sum of members - 1
+    over the groups); NaN where no group has two members."""
+    ss = sum(((g - g.mean(axis=0)) ** 2).sum(axis=0) for g in groups)
+    dof = sum(len(g) - 1 for g in groups)
+    return (np.sqrt(ss / dof) if dof > 0 else np.full(groups[0].shape[1], np.nan)), dof
 
 
 def chart(res: dict, refs: list[tuple[str, dict]], runs: list[tuple[str, list[dict]]], path: Path) -> None:
