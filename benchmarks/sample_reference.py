@@ -81,7 +81,7 @@ def pooled_sd(groups: list[np.ndarray]) -> tuple[np.ndarray, int]:
 
 def chart(res: dict, refs: list[tuple[str, dict]], runs: list[tuple[str, list[dict]]], path: Path) -> None:
     top = res["strain_compared"]
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10.4, 4.0), gridspec_kw={"width_ratios": [1.6, 1]})
     for j, (label, c) in enumerate(refs):
         g = ps.GRID[:c["q"].size]
         ax.plot(100 * g, c["q"] / 1e3, color="k", lw=1.0, alpha=0.7, ls=("-", "--", ":", "-.")[j % 4],
@@ -99,6 +99,20 @@ def chart(res: dict, refs: list[tuple[str, dict]], runs: list[tuple[str, list[di
     ax.set_title(f"{res['sample']} sample: runs against its slow references (window ends in grey)", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
+    # each run's difference to the references' mean per window, +- its standard error
+    bx.axhspan(-2, 2, color="0.9", zorder=0, label="issue 8's bar, +-2 %")
+    bx.axhline(0, color="k", lw=0.8)
+    nw = len(res["windows"])
+    for i, r in enumerate(res["runs"]):
+        x = np.arange(nw) + (i - (len(res["runs"]) - 1) / 2) * 0.8 / max(len(res["runs"]), 1)
+        bx.errorbar(x, r["difference_pct"], yerr=r["se_pct"], fmt="o", ms=4, capsize=2, color=f"C{i}",
+                    label=f"{r['label']} ({r['members']})")
+    bx.set_xticks(range(nw), [f"{100 * a:g}-{100 * b:g} %" for a, b in res["windows"]])
+    bx.set_xlabel("strain window")
+    bx.set_ylabel("window mean of q against the references' [%]")
+    bx.set_title("difference +- standard error (members)", fontsize=9)
+    bx.grid(alpha=0.3, axis="y")
+    bx.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
