@@ -12,10 +12,11 @@ that every reference covers: each run's window means (the mean of its realizatio
 names several directories) and their difference to the references' mean in %, with its
 standard error (the sd of one realization's window mean pooled over the references and every
 run's members, each group about its own mean: sd sqrt(1/K + 1/K_ref)) and the chance that the
-true difference is beyond +-2 % (issue 8's bar), and the references' own spread (max - min). Each directory's curves are stored in
-``results/paper_curves/`` (so that it need not be kept: pass the JSON instead next time). Writes
-``results/sample_reference_<SAMPLE>.json`` and a chart of q against the strain up to the
-references' end (``.png``).
+true difference is beyond +-2 % (issue 8's bar), and the references' own spread (max - min).
+Each directory's curves are stored in ``results/paper_curves/`` (so that it need not be kept:
+pass the JSON instead next time). Writes ``results/sample_reference_<SAMPLE>.json`` and a chart
+(``.png``): q against the strain up to the references' end, and each run's difference per window
++- its standard error against the 2 % band.
 """
 from __future__ import annotations
 
