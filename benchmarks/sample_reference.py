@@ -82,7 +82,7 @@ def pooled_sd(groups: list[np.ndarray]) -> tuple[np.ndarray, int]:
 
 def chart(res: dict, refs: list[tuple[str, dict]], runs: list[tuple[str, list[dict]]], path: Path) -> None:
     top = res["strain_compared"]
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10.4, 4.0), gridspec_kw={"width_ratios": [1.6, 1]})
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10.4, 4.8), gridspec_kw={"width_ratios": [1.6, 1]})
     for j, (label, c) in enumerate(refs):
         g = ps.GRID[:c["q"].size]
         ax.plot(100 * g, c["q"] / 1e3, color="k", lw=1.0, alpha=0.7, ls=("-", "--", ":", "-.")[j % 4],
@@ -113,7 +113,7 @@ def chart(res: dict, refs: list[tuple[str, dict]], runs: list[tuple[str, list[di
     bx.set_ylabel("window mean of q against the references' [%]")
     bx.set_title("difference +- standard error (members)", fontsize=9)
     bx.grid(alpha=0.3, axis="y")
-    bx.legend(fontsize=6)
+    bx.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)  # below: clear of the points
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
