@@ -73,11 +73,14 @@ def compare(sample: str, refs: list[tuple[str, dict]], runs: list[tuple[str, lis
 
 def pooled_sd(groups: list[np.ndarray]) -> tuple[np.ndarray, int]:
     """The sd [kPa] of one realization's window means, pooled over ``groups`` (arrays of shape
-    (members, windows), each about its own mean), and its degrees of freedom (sum of members - 1
-    over the groups); NaN where no group has two members."""
-    ss = sum(((g - g.mean(axis=0)) ** 2).sum(axis=0) for g in groups)
-    dof = sum(len(g) - 1 for g in groups)
-    return (np.sqrt(ss / dof) if dof > 0 else np.full(groups[0].shape[1], np.nan)), dof
+    (members, windows), each about its own mean) by :func:`paper_speed.pooled_sd`, and its degrees
+    of freedom (sum of members - 1 over the groups); NaN where no group has two members."""
+    k = groups[0].shape[1]
+    pad = [np.nan] * (len(ps.MEAN_WINDOWS) - k)
+    sd, dofs = ps.pooled_sd([{"window_members": [len(g)] * len(ps.MEAN_WINDOWS),
+                              "window_mean_q_kpa_std": [*(g.std(axis=0, ddof=1) if len(g) > 1 else [np.nan] * k), *pad]}
+                             for g in groups])
+    return np.array(sd[:k]), dofs[0]
 
 
 def chart(res: dict, refs: list[tuple[str, dict]], runs: list[tuple[str, list[dict]]], path: Path) -> None:
