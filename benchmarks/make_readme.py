@@ -232,6 +232,31 @@ for path in sorted(res.glob("sample_reference_*.json")):  # another sample again
               + " / ".join(f"{x:.1f}" for x in d["pooled_sd_kpa"]) + " kPa; a difference is given +- its standard "
               "error sd sqrt(1/K + 1/K_ref).", "",
               f"![{d['sample']} against its references](results/{path.stem}.png)", ""]
+for path in sorted(res.glob("rate_ladder_*.json")):  # q against the rate per model setting
+    d = json.loads(path.read_text())
+    wn = " / ".join(f"{100 * a:g}-{100 * b:g}" for a, b in d["windows"]) + " %"
+    lines += [f"## How the {d['sample']} sample converges in rate (`rate_ladder.py`)", "", f"{d['note']}", "",
+              f"| ladder | rate [1/s] | members | DEM wall time [s] | mean q {wn} [kPa] (+- se) | against the rung 4x "
+              "slower | chance beyond +-2 % |", "|---|---|---|---|---|---|---|"]
+    for lad in d["ladders"]:
+        for r in lad["rungs"][::-1]:
+            w = r["dem_wall_time_s"]
+            s = r.get("against_4x_slower")
+            lines.append(f"| {lad['label']} | {r['rate']:g} | {r['members']} | {min(w):.0f}-{max(w):.0f} | "
+                         + " / ".join(f"{m:.1f} +- {e:.1f}" for m, e in zip(r["window_mean_q_kpa"], r["se_kpa"])) + " | "
+                         + (" / ".join(f"{x:+.1f} +- {e:.1f} %" for x, e in zip(s["difference_pct"], s["se_pct"])) if s else "-") + " | "
+                         + (" / ".join(f"{100 * p:.0f} %" for p in s["p_beyond_2pct"]) if s else "-") + " |")
+    lines += ["", f"Change of q per halving of the rate ({wn}; a line in log2(rate) through each ladder's rungs, "
+              "weighted by their members, in % of its slowest rung's q):", ""]
+    for lad in d["ladders"]:
+        f = lad["fit"]
+        if f:
+            lines.append(f"- {lad['label']} ({f['rates_span'][0]:g}-{f['rates_span'][1]:g} /s): " + " / ".join(
+                f"{x:+.1f} +- {e:.1f} %" for x, e in zip(f["per_halving_pct"], f["per_halving_se_pct"])))
+    lines += ["", f"The sd of one realization's window mean, pooled over every rung ({d['pooled_sd_dof']} degrees of "
+              "freedom): " + " / ".join(f"{x:.1f}" for x in d["pooled_sd_kpa"]) + " kPa; a rung's standard error is "
+              "sd / sqrt(K), a difference's sd sqrt(1/K + 1/K_slow).", "",
+              f"![{d['sample']} in rate](results/{path.stem}.png)", ""]
 for path in sorted(res.glob("paired_*.json")):  # settings compared on one packing (paired_settings.py)
     d = json.loads(path.read_text())
     name = path.stem.removeprefix("paired_")
