@@ -253,10 +253,15 @@ for path in sorted(res.glob("rate_ladder_*.json")):  # q against the rate per mo
         if f:
             lines.append(f"- {lad['label']} ({f['rates_span'][0]:g}-{f['rates_span'][1]:g} /s): " + " / ".join(
                 f"{x:+.1f} +- {e:.1f} %" for x, e in zip(f["per_halving_pct"], f["per_halving_se_pct"])))
-    lines += ["", f"The sd of one realization's window mean, pooled over every rung ({d['pooled_sd_dof']} degrees of "
-              "freedom): " + " / ".join(f"{x:.1f}" for x in d["pooled_sd_kpa"]) + " kPa; a rung's standard error is "
-              "sd / sqrt(K), a difference's sd sqrt(1/K + 1/K_slow).", "",
-              f"![{d['sample']} in rate](results/{path.stem}.png)", ""]
+    sds = "; ".join(f"{lad['label']} " + " / ".join(f"{x:.1f}" if o else f"({x:.1f})" for x, o in zip(lad["sd_kpa"], lad["sd_own"]))
+                    + f" ({lad['sd_dof']} dof)" for lad in d["ladders"])
+    lines += ["", f"The sd of one realization's window mean, pooled over each ladder's rungs: {sds} kPa (in brackets: "
+              "the sd pooled over every ladder, " + " / ".join(f"{x:.1f}" for x in d["pooled_sd_kpa"]) + f" kPa, "
+              f"{d['pooled_sd_dof']} dof, where the ladder's own has fewer than 4 dof); a rung's standard error is "
+              "sd / sqrt(K), a difference's sd sqrt(1/K + 1/K_slow).", ""]
+    if d.get("reading"):
+        lines += [f"Reading. {d['reading']}", ""]
+    lines += [f"![{d['sample']} in rate](results/{path.stem}.png)", ""]
 for path in sorted(res.glob("paired_*.json")):  # settings compared on one packing (paired_settings.py)
     d = json.loads(path.read_text())
     name = path.stem.removeprefix("paired_")

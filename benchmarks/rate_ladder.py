@@ -2,7 +2,7 @@
 """How q of one sample converges as the strain rate falls, per model setting (issue 8).
 
     python benchmarks/rate_ladder.py SAMPLE --rung "LADDER@RATE=DIR[,DIR...]" [--rung ...] \
-        [--note "how the runs were made"]
+        [--note "how the runs were made"] [--reading "what they say"]
 
 Issue 8's accuracy bar compares a run with one 4x slower. This asks it of each rung of a ladder
 of constant-rate runs of one sample that differ only in the rate (RATE, 1/s), for one or more
@@ -13,7 +13,9 @@ realizations. Over the strain windows of ``paper_speed.MEAN_WINDOWS`` that every
 gives, per ladder and window:
 
 - each rung's window mean of q (the mean over its members) +- its standard error (the sd of one
-  realization, pooled over every rung of every ladder about its own mean, over sqrt K);
+  realization, pooled over the ladder's rungs, each about its own mean, over sqrt K: the settings
+  of two ladders may scatter differently; where that sd has fewer than 4 degrees of freedom, the
+  sd pooled over every ladder's rungs instead);
 - the change of q per halving of the rate [% of the slowest rung's q]: the slope of a straight
   line in log2(rate) through the rungs, weighted by their members, +- its standard error; a ladder
   that has reached its quasi-static limit has a slope within noise of 0;
@@ -57,9 +59,10 @@ def parse_rung(spec: str) -> tuple[str, float, list[Path]]:
     return ladder, r, dirs
 
 
-def ladders(rungs: list[tuple[str, float, list[dict]]]) -> dict:
+def ladders(rungs: list[tuple[str, float, list[dict]]], *, min_dof: int = 4) -> dict:
     """The analysis described in the module docstring, for ``rungs`` (ladder, rate, [a curve per
-    member, as :func:`paper_speed.curves` gives them for one sample])."""
+    member, as :func:`paper_speed.curves` gives them for one sample]); a ladder's own sd is used
+    where it has at least ``min_dof`` degrees of freedom, else the sd pooled over every ladder."""
     seen = {}
     for lad, rate, _ in rungs:
         if (lad, rate) in seen:
@@ -72,15 +75,18 @@ def ladders(rungs: list[tuple[str, float, list[dict]]]) -> dict:
                          f"({100 * ps.MEAN_WINDOWS[0][1]:g} %)")
     k = len(windows)
     each = [np.array([ps._window_means(c["q"])[:k] for c in cs]) for _, _, cs in rungs]
-    sd, dof = pooled_sd(each)
-    out = {"windows": [list(w) for w in windows], "strain_compared": top, "pooled_sd_kpa": sd.tolist(),
-           "pooled_sd_dof": dof, "ladders": []}
+    sd_all, dof_all = pooled_sd(each)
+    out = {"windows": [list(w) for w in windows], "strain_compared": top, "pooled_sd_kpa": sd_all.tolist(),
+           "pooled_sd_dof": dof_all, "ladders": []}
     for lad in dict.fromkeys(r[0] for r in rungs):
         idx = sorted((i for i, r in enumerate(rungs) if r[0] == lad), key=lambda i: rungs[i][1])
         rates = np.array([rungs[i][1] for i in idx])
         K = np.array([len(rungs[i][2]) for i in idx], float)
         mean = np.array([each[i].mean(axis=0) for i in idx])  # (rung, window)
         base = mean[0]  # the slowest rung
+        sd, dof = pooled_sd([each[i] for i in idx])
+        own = np.isfinite(sd) & (dof >= min_dof)
+        sd = np.where(own, sd, sd_all)
         rows = []
         for j, i in enumerate(idx):
             row = {"rate": float(rates[j]), "members": int(K[j]), "member_window_mean_q_kpa": each[i].tolist(),
@@ -103,7 +109,8 @@ def ladders(rungs: list[tuple[str, float, list[dict]]]) -> dict:
             fit = {"per_halving_pct": (-100 * slope / base).tolist(),
                    "per_halving_se_pct": (100 * sd / np.sqrt(sxx) / base).tolist(),
                    "rates_span": [float(rates[0]), float(rates[-1])]}
-        out["ladders"].append({"label": lad, "rungs": rows, "fit": fit})
+        out["ladders"].append({"label": lad, "rungs": rows, "fit": fit, "sd_kpa": sd.tolist(), "sd_dof": dof,
+                               "sd_own": own.tolist()})
     return out
 
 
@@ -121,14 +128,15 @@ def chart(res: dict, path: Path) -> None:
             s = row.get("against_4x_slower")
             if s:
                 for w in range(len(res["windows"])):
-                    bx.errorbar(row["rate"] * (1 + 0.06 * (w - 0.5)), s["difference_pct"][w], yerr=s["se_pct"][w],
+                    off = 0.05 * (w - 0.5) + 0.14 * (li - (len(res["ladders"]) - 1) / 2)  # ladders side by side
+                    bx.errorbar(row["rate"] * 2 ** off, s["difference_pct"][w], yerr=s["se_pct"][w],
                                 fmt=mk[w % 4], ms=4, capsize=2, color=f"C{li}", mfc="white" if w == 0 else f"C{li}")
     rates = sorted({x["rate"] for lad in res["ladders"] for x in lad["rungs"]})
     for a in (ax, bx):
         a.set_xscale("log", base=2)
         a.set_xticks(rates, [f"{r:g}" for r in rates], fontsize=7)
         a.minorticks_off()
-        a.set_xlim(rates[0] / 1.3, rates[-1] * 1.3)
+        a.set_xlim(rates[0] / 1.45, rates[-1] * 1.45)
         a.set_xlabel("axial strain rate [1/s]")
         a.grid(alpha=0.3)
     ax.set_ylabel("window mean of q [kPa] (+- standard error)")
@@ -137,7 +145,7 @@ def chart(res: dict, path: Path) -> None:
     bx.axhspan(-2, 2, color="0.9", zorder=0)
     bx.axhline(0, color="k", lw=0.8)
     bx.set_ylabel("against the rung 4x slower [%]")
-    bx.set_title("issue 8's bar (grey, +-2 %) within each ladder", fontsize=9)
+    bx.set_title("issue 8's bar (grey, +-2 %), colours as left", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -148,6 +156,7 @@ def main() -> None:
     ap.add_argument("sample")
     ap.add_argument("--rung", action="append", default=[], metavar="LADDER@RATE=DIR", required=True)
     ap.add_argument("--note", default="", help="how the runs were made (benchmarks/README.md shows it)")
+    ap.add_argument("--reading", default="", help="what the numbers say (stored with them; benchmarks/README.md shows it)")
     a = ap.parse_args()
     rungs = []
     for spec in a.rung:
@@ -161,7 +170,7 @@ def main() -> None:
                 ps.store(f"{lad}, {rate:g} /s, {a.sample}, realization {k}", d, c)
             cs.append(c[a.sample])
         rungs.append((lad, rate, cs))
-    res = {"sample": a.sample, **ladders(rungs), "note": a.note}
+    res = {"sample": a.sample, **ladders(rungs), "note": a.note, "reading": a.reading}
     from mesoscales.io import atomic_write_text
 
     atomic_write_text(OUT / f"rate_ladder_{a.sample}.json", json.dumps(res, indent=1))

@@ -53,3 +53,24 @@ def test_flat_ladder_is_converged_and_bad_specs_are_named():
         with pytest.raises(SystemExit, match="--rung"):
             rl.parse_rung(bad)
     assert rl.parse_rung("damping 0, s = 4@0.25=/a,/b") == ("damping 0, s = 4", 0.25, [Path("/a"), Path("/b")])
+
+
+def test_each_ladder_has_its_own_sd_and_a_ladder_with_too_few_members_borrows_the_pool():
+    # ladder "calm" scatters by +-0.1, "rough" by +-1.0; "lone" has one member per rung
+    rungs = [("calm", r, [_curve(50.0 + s) for s in (-0.1, 0.1)]) for r in (0.5, 0.125)]
+    rungs += [("rough", r, [_curve(40.0 + s) for s in (-1.0, 1.0)]) for r in (0.5, 0.125)]
+    rungs += [("lone", r, [_curve(30.0)]) for r in (0.5, 0.125)]
+    res = rl.ladders(rungs, min_dof=2)
+    by = {lad["label"]: lad for lad in res["ladders"]}
+    assert by["calm"]["sd_kpa"] == pytest.approx([0.1 * np.sqrt(2)] * 2, rel=1e-9)
+    assert by["rough"]["sd_kpa"] == pytest.approx([1.0 * np.sqrt(2)] * 2, rel=1e-9)
+    # the pool over all four two-member rungs: sqrt((2 x 0.02 + 2 x 2) / 4)
+    pool = np.sqrt((2 * 0.02 + 2 * 2.0) / 4)
+    assert res["pooled_sd_kpa"] == pytest.approx([pool] * 2, rel=1e-9)
+    assert by["lone"]["sd_kpa"] == pytest.approx([pool] * 2, rel=1e-9) and by["lone"]["sd_own"] == [False, False]
+    assert by["calm"]["sd_own"] == [True, True]
+    se = by["rough"]["rungs"][1]["against_4x_slower"]["se_pct"]
+    assert se == pytest.approx([100 * np.sqrt(2) / 40.0] * 2, rel=1e-9)
+    # by default a ladder's own sd needs 4 degrees of freedom: these have 2, so all borrow the pool
+    by = {lad["label"]: lad for lad in rl.ladders(rungs)["ladders"]}
+    assert by["calm"]["sd_kpa"] == pytest.approx([pool] * 2, rel=1e-9) and by["calm"]["sd_own"] == [False, False]
