@@ -37,7 +37,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import paper_speed as ps  # noqa: E402
-from sample_reference import pooled_sd  # noqa: E402
+from sample_reference import load_sample, pooled_sd  # noqa: E402
 
 OUT = Path(__file__).parent / "results"
 
@@ -161,15 +161,8 @@ def main() -> None:
     rungs = []
     for spec in a.rung:
         lad, rate, dirs = parse_rung(spec)
-        cs = []
-        for k, d in enumerate(dirs):
-            c = ps.curves(d)
-            if a.sample not in c:
-                raise SystemExit(f"{d}: no sample {a.sample!r}")
-            if d.suffix != ".json":
-                ps.store(f"{lad}, {rate:g} /s, {a.sample}, realization {k}", d, c)
-            cs.append(c[a.sample])
-        rungs.append((lad, rate, cs))
+        name = f"{lad}, {rate:g} /s, {a.sample}"
+        rungs.append((lad, rate, load_sample(a.sample, dirs, lambda k, n: f"{name}, realization {k}")))
     res = {"sample": a.sample, **ladders(rungs), "note": a.note, "reading": a.reading}
     from mesoscales.io import atomic_write_text
 

@@ -83,6 +83,20 @@ def pooled_sd(groups: list[np.ndarray]) -> tuple[np.ndarray, int]:
     return np.array(sd[:k]), dofs[0]
 
 
+def load_sample(sample: str, dirs: list[Path], label) -> list[dict]:
+    """``sample``'s curves (as :func:`paper_speed.curves` gives them) from each of ``dirs``; each
+    directory's curves are stored in ``results/paper_curves/`` under ``label(k, len(dirs))``."""
+    cs = []
+    for k, d in enumerate(dirs):
+        c = ps.curves(d)
+        if sample not in c:
+            raise SystemExit(f"{d}: no sample {sample!r}")
+        if d.suffix != ".json":
+            ps.store(label(k, len(dirs)), d, c)
+        cs.append(c[sample])
+    return cs
+
+
 def chart(res: dict, refs: list[tuple[str, dict]], runs: list[tuple[str, list[dict]]], path: Path) -> None:
     top = res["strain_compared"]
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(10.4, 4.8), gridspec_kw={"width_ratios": [1.6, 1]})
@@ -131,19 +145,9 @@ def main() -> None:
     a = ap.parse_args()
 
     def load(pairs):
-        """(label, [sample curve per directory]); each directory's curves stored (paper_curves/)."""
-        out = []
-        for label, dirs in pairs:
-            cs = []
-            for k, d in enumerate(dirs):
-                c = ps.curves(d)
-                if a.sample not in c:
-                    raise SystemExit(f"{d}: no sample {a.sample!r}")
-                if d.suffix != ".json":
-                    ps.store(label if len(dirs) == 1 else f"{label} realization {k}", d, c)
-                cs.append(c[a.sample])
-            out.append((label, cs))
-        return out
+        """(label, [sample curve per directory])."""
+        return [(label, load_sample(a.sample, dirs, lambda k, n: label if n == 1 else f"{label} realization {k}"))
+                for label, dirs in pairs]
 
     refs = [(lab, cs[0]) for lab, cs in load(_pairs(a.ref, "ref"))]
     runs = load(_pairs(a.run, "run"))
