@@ -115,7 +115,7 @@ def ladders(rungs: list[tuple[str, float, list[dict]]], *, min_dof: int = 4) -> 
 
 
 def chart(res: dict, path: Path) -> None:
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10.4, 5.2))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10.4, 5.6))
     mk = ("o", "s", "^", "D")
     for li, lad in enumerate(res["ladders"]):
         r = np.array([x["rate"] for x in lad["rungs"]])
@@ -134,19 +134,20 @@ def chart(res: dict, path: Path) -> None:
     rates = sorted({x["rate"] for lad in res["ladders"] for x in lad["rungs"]})
     for a in (ax, bx):
         a.set_xscale("log", base=2)
-        a.set_xticks(rates, [f"{r:g}" for r in rates], fontsize=7)
+        a.set_xticks(rates, [f"{r:.3g}" for r in rates], fontsize=7)
         a.minorticks_off()
         a.set_xlim(rates[0] / 1.45, rates[-1] * 1.45)
         a.set_xlabel("axial strain rate [1/s]")
         a.grid(alpha=0.3)
     ax.set_ylabel("window mean of q [kPa] (+- standard error)")
     ax.set_title(f"{res['sample']} sample: q against the rate (open: first window)", fontsize=9)
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2)  # below: clear of the points
     bx.axhspan(-2, 2, color="0.9", zorder=0)
     bx.axhline(0, color="k", lw=0.8)
     bx.set_ylabel("against the rung 4x slower [%]")
     bx.set_title("issue 8's bar (grey, +-2 %), colours as left", fontsize=9)
-    fig.tight_layout()
+    h, lab = ax.get_legend_handles_labels()
+    fig.legend(h, lab, loc="lower center", ncol=2, fontsize=7)  # below both panels: clear of the points
+    fig.tight_layout(rect=(0, 0.035 * -(-len(lab) // 2) + 0.02, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
