@@ -257,7 +257,7 @@ for path in sorted(res.glob("rate_ladder_*.json")):  # q against the rate per mo
                     + f" ({lad['sd_dof']} dof)" for lad in d["ladders"])
     lines += ["", f"The sd of one realization's window mean, pooled over each ladder's rungs: {sds} kPa (in brackets: "
               "the sd pooled over every ladder, " + " / ".join(f"{x:.1f}" for x in d["pooled_sd_kpa"]) + f" kPa, "
-              f"{d['pooled_sd_dof']} dof, where the ladder's own has fewer than 4 dof); a rung's standard error is "
+              f"{d['pooled_sd_dof']} dof, where the ladder's own has fewer than {d['min_dof']} dof); a rung's standard error is "
               "sd / sqrt(K), a difference's sd sqrt(1/K + 1/K_slow).", ""]
     if d.get("reading"):
         lines += [f"Reading. {d['reading']}", ""]

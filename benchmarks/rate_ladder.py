@@ -77,7 +77,7 @@ def ladders(rungs: list[tuple[str, float, list[dict]]], *, min_dof: int = 4) -> 
     each = [np.array([ps._window_means(c["q"])[:k] for c in cs]) for _, _, cs in rungs]
     sd_all, dof_all = pooled_sd(each)
     out = {"windows": [list(w) for w in windows], "strain_compared": top, "pooled_sd_kpa": sd_all.tolist(),
-           "pooled_sd_dof": dof_all, "ladders": []}
+           "pooled_sd_dof": dof_all, "min_dof": min_dof, "ladders": []}
     for lad in dict.fromkeys(r[0] for r in rungs):
         idx = sorted((i for i, r in enumerate(rungs) if r[0] == lad), key=lambda i: rungs[i][1])
         rates = np.array([rungs[i][1] for i in idx])

@@ -7,6 +7,7 @@ cd "$(dirname "$0")/.."
 C=benchmarks/results/paper_curves; PY=${PYTHON:-python}
 A="Cundall damping 0.2 (the presets'), density scaling 4"; Z="Cundall damping 0, density scaling 4"; U="Cundall damping 0.2, no density scaling"; E="Cundall damping 0.2, contact restitution 0.9 (the presets' 0.5), density scaling 4"
 j() { local out=""; for f in "$@"; do out="$out,$C/$f.json"; done; echo "${out#,}"; }
+pair() { j "$1_realization_0" "$1_realization_1"; }  # two realizations stored by rate_ladder.py
 COMMON="Every run a constant-rate triaxial test from the sample's prepared packing of the paper study (prepared with Cundall damping 0.2), seed 0 = that packing, seed k its centres jittered by 1e-9 r_mean (realizations.py), one core each, two at once, the members of one rung its realizations. Cundall damping 0: material.cundall_damping = 0 in the consolidation and the shear (2026-12-18, to 4.2 %)."
 $PY benchmarks/rate_ladder.py loose \
  --rung "$A@0.625=$(j paper_0_625_s_study_of_2026_12_17 paper_0_625_s_realization_1 paper_0_625_s_realization_2)" \
@@ -14,14 +15,14 @@ $PY benchmarks/rate_ladder.py loose \
  --rung "$A@0.15625=$(j 0_15625_s_density_scaling_4_loose_realization_0 0_15625_s_density_scaling_4_loose_realization_1 0_15625_s_density_scaling_4_loose_realization_2)" \
  --rung "$A@0.078125=$(j 0_078125_s_density_scaling_4_loose_realization_0 0_078125_s_density_scaling_4_loose_realization_1)" \
  --rung "$A@0.0390625=$(j 0_0390625_s_density_scaling_4_loose_realization_0 0_0390625_s_density_scaling_4_loose_realization_1)" \
- --rung "$Z@0.625=$C/cundall_damping_0_density_scaling_4_0_625_s_loose_realization_0.json,$C/cundall_damping_0_density_scaling_4_0_625_s_loose_realization_1.json" \
- --rung "$Z@0.3125=$C/cundall_damping_0_density_scaling_4_0_3125_s_loose_realization_0.json,$C/cundall_damping_0_density_scaling_4_0_3125_s_loose_realization_1.json" \
- --rung "$Z@0.15625=$C/cundall_damping_0_density_scaling_4_0_15625_s_loose_realization_0.json,$C/cundall_damping_0_density_scaling_4_0_15625_s_loose_realization_1.json" \
- --rung "$Z@0.078125=$C/cundall_damping_0_density_scaling_4_0_078125_s_loose_realization_0.json,$C/cundall_damping_0_density_scaling_4_0_078125_s_loose_realization_1.json" \
- --rung "$Z@0.0390625=$C/cundall_damping_0_density_scaling_4_0_0390625_s_loose_realization_0.json,$C/cundall_damping_0_density_scaling_4_0_0390625_s_loose_realization_1.json" \
+ --rung "$Z@0.625=$(pair cundall_damping_0_density_scaling_4_0_625_s_loose)" \
+ --rung "$Z@0.3125=$(pair cundall_damping_0_density_scaling_4_0_3125_s_loose)" \
+ --rung "$Z@0.15625=$(pair cundall_damping_0_density_scaling_4_0_15625_s_loose)" \
+ --rung "$Z@0.078125=$(pair cundall_damping_0_density_scaling_4_0_078125_s_loose)" \
+ --rung "$Z@0.0390625=$(pair cundall_damping_0_density_scaling_4_0_0390625_s_loose)" \
  --rung "$U@0.3125=$(j 0_3125_s_unscaled_loose_realization_0 0_3125_s_unscaled_loose_realization_1)" \
- --rung "$E@0.15625=$C/cundall_damping_0_2_contact_restitution_0_9_the_presets_0_5_density_scaling_4_0_15625_s_loose_realization_0.json,$C/cundall_damping_0_2_contact_restitution_0_9_the_presets_0_5_density_scaling_4_0_15625_s_loose_realization_1.json" \
- --rung "$E@0.0390625=$C/cundall_damping_0_2_contact_restitution_0_9_the_presets_0_5_density_scaling_4_0_0390625_s_loose_realization_0.json,$C/cundall_damping_0_2_contact_restitution_0_9_the_presets_0_5_density_scaling_4_0_0390625_s_loose_realization_1.json" \
+ --rung "$E@0.15625=$(pair cundall_damping_0_2_contact_restitution_0_9_the_presets_0_5_density_scaling_4_0_15625_s_loose)" \
+ --rung "$E@0.0390625=$(pair cundall_damping_0_2_contact_restitution_0_9_the_presets_0_5_density_scaling_4_0_0390625_s_loose)" \
  --rung "$U@0.15625=$(j 0_15625_s_unscaled_loose_paper_packing 0_15625_s_unscaled_loose_seed_1)" \
  --reading "With the presets' damping 0.2 the peak-window (1-4 %) q falls by 3.0 +- 0.3 % per halving of the rate down to 0.039 /s, while the first window stops falling below about 0.16 /s (48.3 / 48.9 / 48.2 kPa at 0.156 / 0.078 / 0.039 /s). Without Cundall damping the peak window falls half as fast (-1.6 +- 0.5 % per halving; 58.9 / 58.2 / 56.3 / 57.4 / 54.9 kPa from 0.625 /s down) and lies 7-13 % lower at every rate, the gap narrowing from 12.7 % at 0.625 /s to 7.7 % at 0.039 /s; but its first window, where the undamped loose sample already slips (sd 1.9 kPa there against 0.8 with damping), falls by 3.5 +- 1.1 % per halving. With a weaker viscous contact damping (restitution 0.9, Cundall damping 0.2) the peak window falls less from 0.15625 to 0.039 /s (63.0 -> 61.3 kPa, -1.4 +- 0.8 % per halving, two realizations each, against 63.2 -> 59.5 kPa at the presets' 0.5; the two drops differ by 2.0 kPa, 1.6 standard errors: a hint, not settled). So the Cundall damping carries about half of the loose sample's rate dependence in the peak window, the contacts' viscous damping perhaps part of the rest, and with neither damping is any rate within 2 % of the rate 4x slower in both windows (damping 0: 0.3125 /s is +9.0 +- 4.9 / +1.4 +- 2.0 % above 0.078 /s, 0.15625 /s +4.0 +- 4.8 / +2.6 +- 2.1 % above 0.039 /s). The two dampings' peak-window q approach each other as the rate falls, as they would towards a quasi-static limit common to both; where they would meet is beyond the rates run here." \
  --note "Loose (box e = 0.74). $COMMON The 0.625 /s rung of damping 0.2 is the loose test of the paper study (run_all.py --preset paper --cores 2) and two realizations; its 0.3125 /s rung the loose test of the timed paper_peak study (0.3125 /s up to 4 %) and two realizations; the unscaled rungs are the references of the loose section above. Restitution 0.9: material.restitution = 0.9 (the contacts' and the walls' viscous damping, a damping ratio 6.4x below that of 0.5) in the consolidation and the shear, two realizations each (2026-12-18, to 4.2 %)."
@@ -29,8 +30,8 @@ $PY benchmarks/rate_ladder.py dense \
  --rung "$A@0.625=$(j paper_0_625_s_study_of_2026_12_17 paper_0_625_s_dense_realization_1 paper_0_625_s_dense_realization_2)" \
  --rung "$A@0.3125=$(j paper_peak_its_timed_study paper_peak_0_3125_s_up_to_4_dense_realization_1 paper_peak_0_3125_s_up_to_4_dense_realization_2)" \
  --rung "$A@0.15625=$(j 0_15625_s_density_scaling_4_dense)" \
- --rung "$Z@0.625=$C/cundall_damping_0_density_scaling_4_0_625_s_dense_realization_0.json,$C/cundall_damping_0_density_scaling_4_0_625_s_dense_realization_1.json" \
- --rung "$Z@0.15625=$C/cundall_damping_0_density_scaling_4_0_15625_s_dense_realization_0.json,$C/cundall_damping_0_density_scaling_4_0_15625_s_dense_realization_1.json" \
+ --rung "$Z@0.625=$(pair cundall_damping_0_density_scaling_4_0_625_s_dense)" \
+ --rung "$Z@0.15625=$(pair cundall_damping_0_density_scaling_4_0_15625_s_dense)" \
  --rung "$U@0.15625=$(j 0_15625_s_unscaled_dense_paper_packing 0_15625_s_unscaled_dense_seed_1)" \
  --reading "The dense sample meets the bar at the paper preset's rate with either damping: 0.625 /s is +0.3 +- 0.3 / +1.7 +- 0.9 % above 0.15625 /s with damping 0.2 and -0.8 +- 0.3 / +1.2 +- 0.7 % without it. Damping 0 lowers q by 0.7 / 3.2 % at 0.15625 /s (1.8 / 3.7 % at 0.625 /s)." \
  --note "Dense (box e = 0.60). $COMMON The 0.625 /s rung of damping 0.2 is the dense test of the paper study and two realizations, its 0.3125 /s rung that of the timed paper_peak study and two realizations; the unscaled rung is the references of the dense section above."
@@ -42,8 +43,8 @@ $PY benchmarks/rate_ladder.py medium \
  --rung "$A@0.15625=$(j density_scaling_4_0_15625_s_to_5_realization_0 density_scaling_4_0_15625_s_to_5_realization_1 density_scaling_4_0_15625_s_to_5_realization_2 density_scaling_4_0_15625_s_to_5_realization_3)" \
  --rung "$Z@2.5=$(j cundall_damping_0_2_5_s_realization_0 cundall_damping_0_2_5_s_realization_1 cundall_damping_0_2_5_s_realization_2)" \
  --rung "$Z@1.25=$(j cundall_damping_0_1_25_s_realization_0 cundall_damping_0_1_25_s_realization_1 cundall_damping_0_1_25_s_realization_2 cundall_damping_0_1_25_s_realization_3)" \
- --rung "$Z@0.625=$C/cundall_damping_0_density_scaling_4_0_625_s_medium_realization_0.json,$C/cundall_damping_0_density_scaling_4_0_625_s_medium_realization_1.json" \
- --rung "$Z@0.15625=$C/cundall_damping_0_density_scaling_4_0_15625_s_medium_realization_0.json,$C/cundall_damping_0_density_scaling_4_0_15625_s_medium_realization_1.json" \
+ --rung "$Z@0.625=$(pair cundall_damping_0_density_scaling_4_0_625_s_medium)" \
+ --rung "$Z@0.15625=$(pair cundall_damping_0_density_scaling_4_0_15625_s_medium)" \
  --rung "$U@0.625=$(j slow_reference_rate_0_625_s_1)" \
  --rung "$U@0.3125=$(j reference_rate_0_3125_s_1 reference_rate_0_3125_s_1_realization_1)" \
  --rung "$U@0.15625=$(j 4x_slower_than_the_preset_0_15625_s_s_1_realization_0 4x_slower_than_the_preset_0_15625_s_s_1_realization_1 4x_slower_than_the_preset_0_15625_s_s_1_realization_2)" \
