@@ -105,3 +105,57 @@ def test_results_of_an_older_config_still_match(tmp_path):
     old["triaxial"]["strain_rate"] = 1.0
     xr.Dataset(attrs={"config": json.dumps(old), "dem_model": str(DEM_MODEL)}).to_netcdf(p)
     assert not _config_matches(p, cfg)
+
+
+def test_triaxial_keys_of_one_sample(tmp_path):
+    """[triaxial_by_sample.<name>]: that sample's test runs with the study's [triaxial] section
+    and its own keys replaced (Config.for_sample, what its products store, without the table);
+    the other samples run the study's; the table survives the JSON round trip and a dotted
+    --set; keys that would change what is measured (strain, confining stress, snapshot grid), an
+    unknown sample and an invalid merged section are one-line errors naming the table."""
+    import json
+
+    from mesoscales.dem.study import preparation_inputs
+
+    (tmp_path / "p.toml").write_text('extends = "ci"\n[triaxial_by_sample.dense]\nstrain_rate = 2.5\n'
+                                     'rate_control = "schedule"\nrate_schedule = [[0, 0.5], [0.01, 1]]\n')
+    cfg = load(tmp_path / "p.toml")
+    ci = load("ci")
+    dense, loose = cfg.for_sample("dense"), cfg.for_sample("loose")
+    assert dense.triaxial.strain_rate == 2.5 and dense.triaxial.rate_schedule == ((0, 0.5), (0.01, 1))
+    assert dense.triaxial.strain == ci.triaxial.strain and dense.triaxial_by_sample == ()
+    assert loose.triaxial == ci.triaxial and loose.for_sample("loose") == loose
+    assert ci.for_sample("dense") is ci
+    again = from_dict({k: v for k, v in json.loads(cfg.to_json()).items() if k != "name"}, name=cfg.name)
+    assert again == cfg
+    # the preparation does not read the per-sample keys: changing them reuses a preparation
+    assert preparation_inputs(cfg).to_json() == preparation_inputs(ci).to_json().replace('"ci"', '"p"')
+    dotted = load("ci", overrides={"triaxial_by_sample.dense.strain_rate": 2.5})
+    assert dotted.for_sample("dense").triaxial.strain_rate == 2.5 and dotted.for_sample("medium").triaxial == ci.triaxial
+    for over, words in [({"triaxial_by_sample.dense.strain": 0.1}, ["triaxial_by_sample.dense.strain", "may set only"]),
+                        ({"triaxial_by_sample.solid.strain_rate": 1.0}, ["[triaxial_by_sample.solid]", "not a sample"]),
+                        ({"triaxial_by_sample.dense.strain_rate": -1.0}, ["[triaxial_by_sample.dense]",
+                                                                          "triaxial.strain_rate", "(0, 1000]"]),
+                        ({"triaxial_by_sample.dense.rate_control": "schedule"}, ["[triaxial_by_sample.dense]", "rate_schedule"]),
+                        ({"triaxial_by_sample.dense.strain_rate": "fast"}, ["triaxial_by_sample.dense.strain_rate", "number"])]:
+        with pytest.raises(ConfigError) as exc:
+            load("ci", overrides=over)
+        assert "\n" not in str(exc.value) and all(w in str(exc.value) for w in words), str(exc.value)
+
+
+def test_a_sample_test_is_current_for_its_own_keys(tmp_path):
+    """A sample's stored test (macro_<name>.nc holds cfg.for_sample(name)) is current while its own
+    keys and the study's section are unchanged, whatever another sample's keys are."""
+    import xarray as xr
+
+    from mesoscales.dem.engine import DEM_MODEL
+    from mesoscales.dem.study import _triaxial_current
+
+    cfg = load("ci", overrides={"triaxial_by_sample.dense.strain_rate": 2.5})
+    for f in ("macro_dense.nc", "snapshots_dense.nc"):
+        xr.Dataset(attrs={"config": cfg.for_sample("dense").to_json(), "dem_model": str(DEM_MODEL)}).to_netcdf(tmp_path / f)
+    assert _triaxial_current(cfg, tmp_path, "dense")
+    assert _triaxial_current(load("ci", overrides={"triaxial_by_sample.dense.strain_rate": 2.5,
+                                                   "triaxial_by_sample.loose.strain_rate": 1.0}), tmp_path, "dense")
+    assert not _triaxial_current(load("ci"), tmp_path, "dense")
+    assert not _triaxial_current(load("ci", overrides={"triaxial_by_sample.dense.strain_rate": 1.0}), tmp_path, "dense")

@@ -242,13 +242,17 @@ def test_run_all_on_two_cores(tmp_path, lammps_available):
     three tests at once on one core each, then the analyses in 2 processes. A test run on one
     core is the serial test, value for value (each job
     is the in-process run_triaxial of the prepared packing, in its own process); every product is
-    written once and complete; a second run finds everything done."""
+    written once and complete; a second run finds everything done. The medium sample runs at a
+    quarter of the others' rate (triaxial_by_sample), so it runs on alone after they end, and
+    the snapshots of those two are analysed on the core it leaves idle (EarlyAnalyses): their
+    network files are older than medium's test products, so the analyses that follow kept them
+    (they would have been remade from other inputs)."""
     from mesoscales.config import load
     from mesoscales.dem.study import run_triaxial
     from mesoscales.io import read_packing_text
 
     out = tmp_path / "study"
-    sets = {"triaxial.strain": 0.02, "triaxial.snapshot_every": 0.01}
+    sets = {"triaxial.strain": 0.02, "triaxial.snapshot_every": 0.01, "triaxial_by_sample.medium.strain_rate": 1.25}
     cmd = [sys.executable, "workflows/run_all.py", "--preset", "ci", "--out", str(out), "--cores", "2"]
     for k, v in sets.items():
         cmd += ["--set", f"{k}={v}"]
@@ -261,6 +265,13 @@ def test_run_all_on_two_cores(tmp_path, lammps_available):
         with xr.open_dataset(out / f) as ds:
             assert ds.attrs["product"]
     assert len(list((out / "network").glob("network_*.nc"))) == 9
+    assert "analysing the snapshots of loose, dense on the free core" in log
+    assert "early analyses of loose, dense stopped (exit 0)" in log
+    medium_end = (out / "macro_medium.nc").stat().st_mtime
+    early = sorted(f.stat().st_mtime for f in (out / "network").glob("*_loose_*.nc"))
+    assert len(early) == 9 and early[-1] < medium_end  # network, flow, paths x 3 strains
+    with xr.open_dataset(out / "macro_medium.nc") as m, xr.open_dataset(out / "macro_loose.nc") as lo:
+        assert float(m["axial_strain_rate"].max()) == pytest.approx(1.25) and float(lo["axial_strain_rate"].max()) == 5.0
     assert (out / "report.md").exists()
     assert not list(out.glob("**/.*.tmp*"))
     serial = tmp_path / "serial"
@@ -311,9 +322,10 @@ def test_dem_job_schedule():
 
 
 def test_a_round_of_jobs_shares_the_cores():
-    """A round lasts as long as its longest job, or its core-seconds over the cores when the jobs
-    outnumber them: 3 one-core jobs on 2 cores take 1.5x one; 2 on 2 cores, or one on 2 ranks,
-    take one job's time."""
+    """The jobs of a round share the cores fairly: 3 one-core jobs on 2 cores take 1.5x one; 2 on
+    2 cores, or one on 2 ranks, take one job's time; of three on 2 cores, a longer one runs on
+    alone after the two shorter end (600 + 600 + 800 s: the three at 2/3 speed until 900 s, then
+    the 200 s left at full speed; the core-seconds over the cores would say 1000 s)."""
     from mesoscales.dem.jobs import round_seconds
 
     assert round_seconds([(600.0, 1)] * 3, 2) == 900.0
@@ -321,3 +333,5 @@ def test_a_round_of_jobs_shares_the_cores():
     assert round_seconds([(390.0, 2)], 2) == 390.0
     assert round_seconds([(100.0, 1)] * 4, 1) == 400.0
     assert round_seconds([], 2) == 0.0
+    assert round_seconds([(600.0, 1), (800.0, 1), (600.0, 1)], 2) == pytest.approx(1100.0, rel=1e-12)
+    assert round_seconds([(600.0, 1), (900.0, 2)], 2) == pytest.approx(1200.0, rel=1e-12)  # 3 ranks on 2 cores

@@ -270,7 +270,8 @@ def test_dry_run_reads_the_digests(analysed, tmp_path):
     """run_all --dry-run says what a run would do, by the same checks: nothing for a finished
     study; after one snapshot changed, the chains, the autocorrelation and that snapshot's
     networks (1 of 33); after a triaxial knob changed, the three tests and every analysis, not the
-    preparation. It writes nothing."""
+    preparation; after one sample's own knob changed (triaxial_by_sample), that sample's test. It
+    writes nothing."""
     from mesoscales.study import analyses_left
 
     out = _copy_study(analysed[0], tmp_path / "study")
@@ -292,6 +293,11 @@ def test_dry_run_reads_the_digests(analysed, tmp_path):
     assert "analyses to run: chains, autocorr, networks of 1/33 snapshots" in dry("--skip-dem")
     text = dry("--set", "triaxial.strain_rate=2.0")
     assert "preparation done; triaxial done for none; analyses to run ->" in text
+    # a key of one sample's own reruns that test only, and --samples drops the others' keys
+    text = dry("--set", "triaxial_by_sample.dense.strain_rate=2.0")
+    assert "preparation done; triaxial done for ['loose', 'medium']; analyses to run ->" in text
+    assert "dense: time step" in text
+    assert "samples loose, 1 realization" in dry("--set", "triaxial_by_sample.dense.strain_rate=2.0", "--samples", "loose")
     after = files()
     assert set(after) == set(before) and {p for p in before if after[p] != before[p]} == {out / "snapshots_medium.nc"}
 

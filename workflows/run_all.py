@@ -79,6 +79,9 @@ def main(argv=None) -> int:
             keep = [k for k, n in enumerate(names) if n in want]
             overrides["preparation.names"] = [names[k] for k in keep]
             overrides["preparation.void_ratios"] = [base.preparation.void_ratios[k] for k in keep]
+            # the other samples' own triaxial keys go with them (base has the --set ones merged in)
+            overrides = {k: v for k, v in overrides.items() if not k.startswith("triaxial_by_sample.")}
+            overrides["triaxial_by_sample"] = {n: dict(items) for n, items in base.triaxial_by_sample if n in want}
         seed0 = base.sample.seed if args.seed is None else args.seed
         if not 0 <= seed0 < 2**31 - args.realizations:
             return fail(f"--seed {seed0} must be in [0, 2**31 - realizations)")
@@ -99,8 +102,13 @@ def main(argv=None) -> int:
         n = len(cfgs[0].preparation.names)
         print(f"preset {base.name}: {cfgs[0].sample.n_particles} particles, samples {', '.join(cfgs[0].preparation.names)}, "
               f"{args.realizations} realization(s), seeds {seed0}..{seed0 + args.realizations - 1}, jobs {args.jobs}")
-        print(f"time step {c['timestep_s']:.3g} s; {c['triaxial_steps']:.3g} steps per triaxial; "
-              f"{c['n_snapshots']} snapshots per realization")
+        if cfgs[0].triaxial_by_sample:  # samples with triaxial keys of their own
+            per = [(s, estimate_cost(cfgs[0].for_sample(s))) for s in cfgs[0].preparation.names]
+            steps = "; ".join(f"{s}: time step {cs['timestep_s']:.3g} s, {cs['triaxial_steps']:.3g} steps" for s, cs in per)
+            print(f"triaxial {steps}; {c['n_snapshots']} snapshots per realization")
+        else:
+            print(f"time step {c['timestep_s']:.3g} s; {c['triaxial_steps']:.3g} steps per triaxial; "
+                  f"{c['n_snapshots']} snapshots per realization")
         total = 0.0
         for d, cfg in zip(dirs, cfgs):
             if args.skip_dem:  # the analyses of the snapshots there, whatever their config (a run checks none)
@@ -119,7 +127,8 @@ def main(argv=None) -> int:
 
                 t_tri = triaxial_seconds(cfg, [s for s in cfg.preparation.names if s not in done], args.cores)
             else:
-                t_tri = c["triaxial_s_per_sample"] * (n - len(done)) / min(args.jobs, n)
+                t_tri = sum(estimate_cost(cfg.for_sample(s), ranks=max(n_ranks, args.cores))["triaxial_s_per_sample"]
+                            for s in cfg.preparation.names if s not in done) / min(args.jobs, n)
             t_dem = (0 if prep else c["preparation_s"]) + t_tri
             share = 1.0 if ana_left is None else ana_left["snapshots"] / max(ana_left["of_snapshots"], 1)
             t_ana = c["analysis_s"] / max(args.jobs, args.cores) * share
@@ -198,7 +207,7 @@ def _run_study(args, out, dirs, cfgs, progress, logfile, client, n_ranks) -> int
     from mesoscales.dem.engine import DEMError
     from mesoscales.dem.jobs import run_dem_jobs
     from mesoscales.dem.study import run_dem
-    from mesoscales.study import analyse_share, analyse_study, figures, realization_report, report
+    from mesoscales.study import EarlyAnalyses, analyse_share, analyse_study, figures, realization_report, report
 
     jobs = max(args.jobs, args.cores)
     try:
@@ -206,7 +215,14 @@ def _run_study(args, out, dirs, cfgs, progress, logfile, client, n_ranks) -> int
             d.mkdir(parents=True, exist_ok=True)
             if len(dirs) > 1:
                 progress(f"{d.name}: seed {cfg.sample.seed}")
-            if not args.skip_dem and args.cores > 1:
+            if not args.skip_dem and args.cores > 1 and client is None:
+                # a core left idle by tests that ended analyses their snapshots meanwhile
+                early = EarlyAnalyses(d, progress=progress)
+                try:
+                    run_dem_jobs(cfg, d, cores=args.cores, progress=progress, on_test_end=early.offer)
+                finally:
+                    early.stop()
+            elif not args.skip_dem and args.cores > 1:
                 run_dem_jobs(cfg, d, cores=args.cores, progress=progress)
             elif not args.skip_dem:
                 run_dem(cfg, d, progress=progress, jobs=args.jobs)

@@ -28,10 +28,22 @@ below e ~ 0.4 (solid fraction ~ 0.72), so a smaller target cannot be reached by 
 BOUNDARIES = ("walls", "periodic")
 RATE_CONTROLS = ("constant", "kinetic", "schedule")
 TOP_LEVEL = ("name", "boundary")
+# the triaxial keys a sample may set for itself ([triaxial_by_sample.<name>]): how fast and with
+# which time step its test runs, not what is measured (the confining stress, the strain reached
+# and the snapshot and log grids stay the study's, which the analyses stack over the samples)
+PER_SAMPLE_TRIAXIAL = ("strain_rate", "rate_control", "rate_schedule", "kinetic_target", "max_strain_rate",
+                       "timestep_factor", "mass_scaling", "chunk_steps", "servo_gain", "servo_integral_chunks",
+                       "neighbor_skin", "max_wall_rate", "periodic_gain")
 
 
 class ConfigError(ValueError):
     """A configuration value is missing, unknown or out of range."""
+
+
+def _check_per_sample_key(name: str, key: str) -> None:
+    if key not in PER_SAMPLE_TRIAXIAL:
+        raise ConfigError(f"triaxial_by_sample.{name}.{key}: a sample may set only {', '.join(PER_SAMPLE_TRIAXIAL)} "
+                          "(the strain, confining stress and snapshot grid are the study's)")
 
 
 def _check(name: str, value: float, lo: float, hi: float, *, lo_open: bool = False, hi_open: bool = False) -> None:
@@ -294,6 +306,11 @@ class Config:
     # "walls": six frictionless servo walls (the paper's set-up, the default); "periodic": a fully
     # periodic cell without walls, stresses from the pair virial, strains from the box
     boundary: str = "walls"
+    # per-sample triaxial keys (TOML: [triaxial_by_sample.<name>], keys of PER_SAMPLE_TRIAXIAL):
+    # ((name, ((key, value), ...)), ...), each sample's test run with the study's [triaxial]
+    # section and these keys replaced (:meth:`for_sample`), e.g. a dense sample that converges in
+    # rate at a faster rate than a loose one
+    triaxial_by_sample: tuple = ()
 
     def validate(self) -> "Config":
         if self.boundary not in BOUNDARIES:
@@ -302,10 +319,35 @@ class Config:
         self.material.validate()
         self.preparation.validate()
         self.triaxial.validate()
+        for name, items in self.triaxial_by_sample:
+            if name not in self.preparation.names:
+                raise ConfigError(f"[triaxial_by_sample.{name}]: {name!r} is not a sample of preparation.names "
+                                  f"({', '.join(self.preparation.names)})")
+            for key, _ in items:
+                _check_per_sample_key(name, key)
+            try:
+                self._triaxial_of(name).validate()
+            except ConfigError as exc:
+                raise ConfigError(f"[triaxial_by_sample.{name}]: {exc}") from None
         return self
 
+    def _triaxial_of(self, name: str) -> "TriaxialConfig":
+        items = dict(self.triaxial_by_sample).get(name, ())
+        return dataclasses.replace(self.triaxial, **dict(items)) if items else self.triaxial
+
+    def for_sample(self, name: str) -> "Config":
+        """The config that sample ``name``'s triaxial test runs with: the [triaxial] section with
+        that sample's ``triaxial_by_sample`` keys replaced, and no per-sample table (what the
+        test's products store). The same config when no sample has keys of its own."""
+        if not self.triaxial_by_sample:
+            return self
+        return dataclasses.replace(self, triaxial=self._triaxial_of(name), triaxial_by_sample=())
+
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        # the TOML layout: {name: {key: value}}, which from_dict reads back
+        d["triaxial_by_sample"] = {name: dict(items) for name, items in self.triaxial_by_sample}
+        return d
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
@@ -364,13 +406,39 @@ def from_dict(data: dict[str, Any], *, name: str = "custom") -> Config:
                 raise ConfigError(f"boundary = {value!r} must be a string: one of {', '.join(map(repr, BOUNDARIES))}")
             kwargs["boundary"] = value
             continue
+        if section == "triaxial_by_sample":
+            kwargs[section] = _per_sample(value)
+            continue
         if section not in _SECTIONS:
-            raise ConfigError(f"unknown section [{section}]; allowed: {', '.join(_SECTIONS)}")
+            raise ConfigError(f"unknown section [{section}]; allowed: {', '.join([*_SECTIONS, 'triaxial_by_sample'])}")
         if not isinstance(value, dict):
             raise ConfigError(f"[{section}] must be a table")
         cls = _SECTIONS[section]
         kwargs[section] = cls(**{k: _coerce(cls, section, k, v) for k, v in value.items()})
     return Config(name=name, **kwargs).validate()
+
+
+def _per_sample(value: Any) -> tuple:
+    """``[triaxial_by_sample]`` ({name: {key: value}}; a key may also come as ``"name.key"``,
+    from ``--set triaxial_by_sample.dense.strain_rate=...``) as Config.triaxial_by_sample."""
+    if not isinstance(value, dict):
+        raise ConfigError("[triaxial_by_sample] must be a table of tables: [triaxial_by_sample.<sample>]")
+    table: dict[str, dict[str, Any]] = {}
+    for name, items in value.items():
+        if "." in name:  # a dotted override
+            name, _, key = name.partition(".")
+            items = {key: items}
+        if not isinstance(items, dict):
+            raise ConfigError(f"triaxial_by_sample.{name} must be a table of triaxial keys")
+        table.setdefault(name, {}).update(items)
+    out = []
+    for name, items in sorted(table.items()):
+        for key in items:
+            _check_per_sample_key(name, key)
+        coerced = tuple(sorted((k, _coerce(TriaxialConfig, f"triaxial_by_sample.{name}", k, v)) for k, v in items.items()))
+        if coerced:
+            out.append((name, coerced))
+    return tuple(out)
 
 
 def inputs_dir() -> Path:
@@ -431,7 +499,7 @@ def load(path_or_preset: str | os.PathLike[str], *, overrides: dict[str, Any] | 
     data = _read_toml(_preset_path(path_or_preset))
     for dotted, value in (overrides or {}).items():
         section, _, key = dotted.partition(".")
-        if not key and section in TOP_LEVEL:
+        if not key and section in (*TOP_LEVEL, "triaxial_by_sample"):  # (the latter: the whole table)
             data[section] = value
             continue
         if not key:

@@ -137,13 +137,13 @@ class _Plan:
     """What the analyses of a results directory read and share: the snapshots, the parameters,
     the provenance attributes, the radius grid of the paths and the per-snapshot job arguments."""
 
-    def __init__(self, out: Path, params: dict | None, *, create: bool = True):
-        from .dem.study import open_snapshots
+    def __init__(self, out: Path, params: dict | None, *, create: bool = True, samples: list[str] | None = None):
+        from .dem.study import _ordered, open_snapshots
         from .snapshots import select
 
         self.out = out
         self.params = {**DEFAULT_PARAMS, **(params or {})}
-        self.snaps = snaps = open_snapshots(out)
+        self.snaps = snaps = open_snapshots(out, samples)
         self.boundary = snaps.attrs.get("boundary", "walls")
         self.params["periodic"] = self.boundary == "periodic"
         # analyses carry the LAMMPS version of the snapshots they were computed from
@@ -154,7 +154,15 @@ class _Plan:
         self.ndir = out / "network"
         if create:
             self.ndir.mkdir(exist_ok=True)
-        self.rm0 = float(select(snaps, sample=self.samples[0], strain=float(self.strains[0]))["radius"].values.mean())
+        # the study's first sample (the preparation's order) sets the radius grid, also for a plan
+        # of some samples only (EarlyAnalyses), so that both make the same products
+        first = _ordered(out, "snapshots")[0]
+        if samples is not None and first.stem != f"snapshots_{_first_sample(out)}":
+            raise ValueError(f"{out}: the snapshots of the study's first sample ({_first_sample(out)}), which set the "
+                             "radius grid, are not written yet")
+        one = snaps if samples is None else xr.load_dataset(first)
+        self.rm0 = float(select(one, sample=str(one["sample"].values[0]),
+                                strain=float(one["strain"].values[0]))["radius"].values.mean())
         self.radii_grid = np.round(np.arange(0, 0.605, 0.01), 10) * self.rm0  # one grid for the whole study
 
     def job_args(self, s: str, e: float) -> tuple:
@@ -187,6 +195,71 @@ class _Plan:
     def autocorr_digest(self, chains_digest: str) -> str:
         """Input digest of the study's autocorrelation: its chains' and its core fraction."""
         return _digest("autocorr", chains_digest, self.params["core_autocorr"])
+
+
+def _first_sample(out: Path) -> str | None:
+    """The first sample of the preparation's order (None without a ``preparation.nc``)."""
+    if not (out / "preparation.nc").exists():
+        return None
+    with xr.open_dataset(out / "preparation.nc") as prep:
+        return str(prep["sample"].values[0])
+
+
+def analyse_snapshots(out: str | Path, samples: list[str], *, params: dict | None = None, stop=None) -> int:
+    """The per-snapshot network, flow and paths products of ``samples`` only, where missing, the
+    same files that :func:`analyse_study` makes (the radius grid is the whole study's: the first
+    sample's snapshots must exist). ``stop``, an event (``threading.Event``,
+    ``multiprocessing.Event``), ends it between two snapshots. Returns how many were computed."""
+    plan = _Plan(Path(out), params, samples=samples)
+    n = 0
+    for s, e in plan.todo():
+        if stop is not None and stop.is_set():
+            break
+        _snapshot_products(*plan.job_args(s, e))
+        n += 1
+    return n
+
+
+class EarlyAnalyses:
+    """The snapshots of samples whose triaxial test has ended, analysed on a core that the tests
+    still running leave free (``run_all.py --cores N``: a sample with a slower test of its own
+    runs on alone), in one background process; :meth:`stop` ends it after its current snapshot.
+    :func:`analyse_study` afterwards finds those products and computes only the rest. Nothing
+    starts before the study's first sample is done (it sets the radius grid)."""
+
+    def __init__(self, out: str | Path, *, params: dict | None = None, progress=None):
+        self.out, self.params, self.progress = Path(out), params, progress
+        self.proc = None
+        self.started: list[str] = []
+
+    def offer(self, done: list[str], free_cores: int) -> None:
+        """The tests of ``done`` have ended and ``free_cores`` cores are idle: start on their
+        snapshots if nothing runs yet (one process)."""
+        import multiprocessing as mp
+
+        if self.proc is not None and not self.proc.is_alive():  # done with its samples: may take the new ones
+            self.proc.join()
+            self.proc = None
+        if free_cores < 1 or self.proc is not None or _first_sample(self.out) not in done or set(done) <= set(self.started):
+            return
+        ctx = mp.get_context("spawn")
+        self._stop = ctx.Event()
+        self.started = list(done)
+        self.proc = ctx.Process(target=analyse_snapshots, args=(self.out, self.started),
+                                kwargs={"params": self.params, "stop": self._stop}, daemon=True)
+        self.proc.start()
+        if self.progress:
+            self.progress(f"analysing the snapshots of {', '.join(done)} on the free core while the other tests run")
+
+    def stop(self) -> None:
+        """End the background process after its current snapshot (its files are whole)."""
+        if self.proc is None:
+            return
+        self._stop.set()
+        self.proc.join()
+        if self.progress:
+            self.progress(f"early analyses of {', '.join(self.started)} stopped (exit {self.proc.exitcode})")
+        self.proc = None
 
 
 def analyses_left(out: str | Path, *, params: dict | None = None) -> dict[str, int]:

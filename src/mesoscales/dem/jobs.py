@@ -56,16 +56,26 @@ def schedule(names: list[str], cores: int) -> list[list[tuple[str, int]]]:
 
 def round_seconds(jobs: list[tuple[float, int]], cores: int) -> float:
     """Wall time [s] of a round of jobs started at once, each ``(seconds, ranks)`` (its time on
-    those ranks alone): they share the ``cores``, so the round lasts as long as its longest job
-    or as its core-seconds over the cores, whichever is longer (3 one-core tests on 2 cores: 1.5x
-    one test; measured 17.2 min against 11.4 alone, benchmarks/README.md).
+    those ranks alone), sharing the ``cores`` fairly: while the running jobs hold more ranks
+    than cores each runs at cores / ranks held of its own speed, and a job that ends leaves its
+    share to the others (3 one-core tests on 2 cores: 1.5x one test; measured 17.2 min against
+    11.4 alone, benchmarks/README.md; two of 600 s and one of 800 s: 900 s for the first two,
+    then 200 s alone).
 
     >>> round_seconds([(600.0, 1)] * 3, 2)
     900.0
+    >>> round_seconds([(600.0, 1), (800.0, 1), (600.0, 1)], 2)
+    1100.0
     """
-    if not jobs:
-        return 0.0
-    return max(max(t for t, _ in jobs), sum(t * r for t, r in jobs) / cores)
+    left = {k: float(t) for k, (t, _) in enumerate(jobs) if t > 0}
+    ranks = {k: r for k, (_, r) in enumerate(jobs)}
+    clock = 0.0
+    while left:
+        speed = min(1.0, cores / sum(ranks[k] for k in left))
+        step = min(left.values()) / speed
+        clock += step
+        left = {k: t - step * speed for k, t in left.items() if t - step * speed > 1e-9 * max(1.0, t)}
+    return clock
 
 
 def triaxial_seconds(cfg: Config, names: list[str], cores: int) -> float:
@@ -74,8 +84,8 @@ def triaxial_seconds(cfg: Config, names: list[str], cores: int) -> float:
     per round): what ``run_all.py --cores N --dry-run`` reports."""
     from .study import estimate_cost
 
-    return sum(round_seconds([(estimate_cost(cfg, ranks=r)["triaxial_s_per_sample"], r) for _, r in rnd], cores)
-               for rnd in schedule(names, cores))
+    return sum(round_seconds([(estimate_cost(cfg.for_sample(n), ranks=r)["triaxial_s_per_sample"], r) for n, r in rnd],
+                             cores) for rnd in schedule(names, cores))
 
 
 def _command(ranks: int, *args: str) -> list[str]:
@@ -88,9 +98,13 @@ def _command(ranks: int, *args: str) -> list[str]:
     return [mpiexec, "-n", str(ranks), *py]
 
 
-def _run_round(jobs: list[tuple[str, list[str]]], out: Path, progress: Callable[[str], None] | None) -> None:
+def _run_round(jobs: list[tuple[str, list[str]]], out: Path, progress: Callable[[str], None] | None, *,
+               cores: int = 1, ranks: dict[str, int] | None = None,
+               on_end: Callable[[list[str], int], None] | None = None) -> None:
     """Start every ``(label, command)`` at once and wait for all; each one's output goes to
-    ``out/dem_<label>.log`` (and its lines to ``progress``). Raises DEMError if any failed."""
+    ``out/dem_<label>.log`` (and its lines to ``progress``). Raises DEMError if any failed.
+    Whenever a job ends well while others run, ``on_end(labels ended well so far, cores left
+    idle)`` is called, each job holding ``ranks[label]`` (default 1) of the ``cores``."""
     lock = threading.Lock()
     procs, threads = [], []
     for label, cmd in jobs:
@@ -111,7 +125,19 @@ def _run_round(jobs: list[tuple[str, list[str]]], out: Path, progress: Callable[
         procs.append((label, p))
         threads.append(t)
     try:
-        codes = [(label, p.wait()) for label, p in procs]
+        if on_end is None:
+            codes = [(label, p.wait()) for label, p in procs]
+        else:
+            codes, running = [], dict(procs)
+            while running:
+                ended = [(label, p.returncode) for label, p in running.items() if p.poll() is not None]
+                for label, rc in ended:
+                    codes.append((label, rc))
+                    del running[label]
+                if ended and running:
+                    held = sum((ranks or {}).get(label, 1) for label in running)
+                    on_end([label for label, rc in codes if rc == 0], cores - held)
+                time.sleep(0.5)
     except BaseException:  # the driver is stopped: stop the jobs too (their checkpoints stay)
         for _, p in procs:
             p.terminate()
@@ -123,12 +149,15 @@ def _run_round(jobs: list[tuple[str, list[str]]], out: Path, progress: Callable[
         raise DEMError("DEM job(s) failed: " + ", ".join(bad))
 
 
-def run_dem_jobs(cfg: Config, out: str | Path, *, cores: int, progress: Callable[[str], None] | None = None) -> list[str]:
+def run_dem_jobs(cfg: Config, out: str | Path, *, cores: int, progress: Callable[[str], None] | None = None,
+                 on_test_end: Callable[[list[str], int], None] | None = None) -> list[str]:
     """Preparation and triaxial tests of every sample on ``cores`` cores (the module docstring);
     the same files as :func:`~mesoscales.dem.study.run_dem`. Call it outside ``mpiexec``.
-    Returns the sample names."""
+    ``on_test_end(samples whose test has ended, idle cores)`` is called whenever a test ends
+    while others still run (e.g. :class:`mesoscales.study.EarlyAnalyses`). Returns the sample
+    names."""
     from . import _lammps
-    from .study import _config_matches, preparation_inputs
+    from .study import _config_matches, _triaxial_current, preparation_inputs
 
     if _lammps.world()[1] > 1:
         raise DEMError("run_dem_jobs starts its own MPI jobs: run it outside mpiexec")
@@ -145,14 +174,20 @@ def run_dem_jobs(cfg: Config, out: str | Path, *, cores: int, progress: Callable
             progress(f"preparation on {cores} MPI rank(s)")
         _run_round([("prepare", _command(cores, "prepare", str(cfg_path), str(out)))], out, progress)
     for rnd in schedule(names, cores):
-        todo = [(n, r) for n, r in rnd if not ((out / f"snapshots_{n}.nc").exists() and (out / f"macro_{n}.nc").exists()
-                                               and _config_matches(out / f"macro_{n}.nc", cfg))]
+        todo = [(n, r) for n, r in rnd if not _triaxial_current(cfg, out, n)]
         if not todo:
             continue
         if progress:
             progress("triaxial " + ", ".join(f"{n} on {r} {'core' if r == 1 else 'MPI ranks'}" for n, r in todo)
                      + f" [{time.perf_counter() - t0:.0f} s]")
-        _run_round([(f"triaxial_{n}", _command(r, "triaxial", str(cfg_path), str(out), n)) for n, r in todo], out, progress)
+        hook = None
+        if on_test_end is not None:
+            done = [n for n, r in rnd if (n, r) not in todo]  # (products of an earlier run)
+
+            def hook(labels, free):
+                on_test_end(done + [lb[len("triaxial_"):] for lb in labels], free)
+        _run_round([(f"triaxial_{n}", _command(r, "triaxial", str(cfg_path), str(out), n)) for n, r in todo], out, progress,
+                   cores=cores, ranks={f"triaxial_{n}": r for n, r in todo}, on_end=hook)
     return names
 
 

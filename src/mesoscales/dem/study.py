@@ -38,7 +38,7 @@ def _attrs(cfg: Config, **extra) -> dict[str, str]:
 def preparation_inputs(cfg: Config) -> Config:
     """The part of ``cfg`` that the preparation reads: the sample, material and preparation
     sections, the boundary, and of the triaxial section only the servo chunk (which the growth
-    servo shares); the other triaxial knobs at their defaults (the preparation has its own time
+    servo shares); the other triaxial knobs at their defaults and no per-sample ones (the preparation has its own time
     step factor, ``preparation.timestep_factor``). A preparation made with a config whose inputs
     are these is reused: changing the strain rate, the triaxial time step or the confining stress
     reruns the triaxial tests only."""
@@ -46,7 +46,7 @@ def preparation_inputs(cfg: Config) -> Config:
 
     from ..config import TriaxialConfig
 
-    return dataclasses.replace(cfg, triaxial=TriaxialConfig(chunk_steps=cfg.triaxial.chunk_steps))
+    return dataclasses.replace(cfg, triaxial=TriaxialConfig(chunk_steps=cfg.triaxial.chunk_steps), triaxial_by_sample=())
 
 
 def _config_matches(path: Path, cfg: Config, *, inputs: Callable[[Config], Config] = lambda c: c) -> bool:
@@ -105,9 +105,10 @@ def _preparation_current(cfg: Config, out: Path) -> bool:
 
 
 def _triaxial_current(cfg: Config, out: Path, name: str) -> bool:
-    """Whether ``out`` holds the triaxial test of sample ``name`` made with ``cfg``."""
+    """Whether ``out`` holds the triaxial test of sample ``name`` made with ``cfg`` (with its
+    config for that sample: :meth:`~mesoscales.config.Config.for_sample`)."""
     macro_p = out / f"macro_{name}.nc"
-    return (out / f"snapshots_{name}.nc").exists() and macro_p.exists() and _config_matches(macro_p, cfg)
+    return (out / f"snapshots_{name}.nc").exists() and macro_p.exists() and _config_matches(macro_p, cfg.for_sample(name))
 
 
 def dem_done(cfg: Config, out: str | Path) -> tuple[bool, list[str]]:
@@ -173,8 +174,12 @@ def _write_preparation(cfg: Config, res, paths: dict[str, Path], prep_nc: Path, 
 
 def run_triaxial(packing: Packing, cfg: Config, out: str | Path, name: str, *,
                  progress: Callable[[float], None] | None = None, force: bool = False) -> tuple[Path, Path]:
-    """Consolidate and shear one packing; write ``snapshots_<name>.nc`` and ``macro_<name>.nc``."""
+    """Consolidate and shear one packing; write ``snapshots_<name>.nc`` and ``macro_<name>.nc``.
+
+    The test runs with ``cfg.for_sample(name)`` (the sample's own ``triaxial_by_sample`` keys),
+    which its products store."""
     out = Path(out)
+    cfg = cfg.for_sample(name)
     _lammps.version()  # see _prepared
     snap_p, macro_p = out / f"snapshots_{name}.nc", out / f"macro_{name}.nc"
     if not force and _triaxial_current(cfg, out, name):
