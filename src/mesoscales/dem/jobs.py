@@ -180,12 +180,9 @@ def run_dem_jobs(cfg: Config, out: str | Path, *, cores: int, progress: Callable
         if progress:
             progress("triaxial " + ", ".join(f"{n} on {r} {'core' if r == 1 else 'MPI ranks'}" for n, r in todo)
                      + f" [{time.perf_counter() - t0:.0f} s]")
-        hook = None
-        if on_test_end is not None:
-            done = [n for n, r in rnd if (n, r) not in todo]  # (products of an earlier run)
-
-            def hook(labels, free):
-                on_test_end(done + [lb[len("triaxial_"):] for lb in labels], free)
+        done = [n for n, r in rnd if (n, r) not in todo]  # (products of an earlier run)
+        hook = None if on_test_end is None else (
+            lambda labels, free: on_test_end(done + [lb[len("triaxial_"):] for lb in labels], free))
         _run_round([(f"triaxial_{n}", _command(r, "triaxial", str(cfg_path), str(out), n)) for n, r in todo], out, progress,
                    cores=cores, ranks={f"triaxial_{n}": r for n, r in todo}, on_end=hook)
     return names
