@@ -11,7 +11,8 @@ as stored, the same way: the excess of their mean over the pool's mean, its stan
 pool's sd of one realization, sd sqrt(1/n + 1/K)) and the chance that the true excess is beyond
 +-2 % (a normal, flat prior). Windows a member does not reach count without it; with no member
 there they are NaN. A member that is a whole ``run_all.py`` study (its ``run_all.log``) also gives
-its stage times (``studies``: what ``tests/test_dem_study.py`` sets the cost estimate against).
+its stage times (``studies``: what ``tests/test_dem_study.py`` sets the cost estimate against)
+and its config (``study_configs``, from its ``dem_config.json``).
 Writes ``results/against_pool.json`` (one entry per LABEL, others kept).
 """
 from __future__ import annotations
@@ -55,8 +56,12 @@ def main() -> None:
     row = against(pool, members, a.sample)
     knobs = members[0][a.sample]["config"]
     studies = {d: st for d in a.dirs if (st := ps.stage_times(Path(d)))}
+    # the whole study's config (run_all --cores writes it): its samples may have triaxial keys of
+    # their own, which the member's config (that of its sample's test) does not show
+    study_configs = {d: json.loads((Path(d) / "dem_config.json").read_text()) for d in studies
+                     if (Path(d) / "dem_config.json").exists()}
     row.update(label=a.label, sample=a.sample, dirs=a.dirs, note=a.note, config=knobs, studies=studies,
-               pool_members=[m["label"] for m in pool["members"]])
+               study_configs=study_configs, pool_members=[m["label"] for m in pool["members"]])
     path = OUT / "against_pool.json"
     allr = json.loads(path.read_text()) if path.exists() else {}
     allr[a.label] = row

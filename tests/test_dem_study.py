@@ -425,24 +425,28 @@ def test_cost_estimate_follows_the_knobs():
 
 
 def _timed_studies(cfg) -> list[dict]:
-    """Stage times [s] of the timed `run_all.py --cores 2` studies with ``cfg``'s triaxial knobs:
-    the runs of benchmarks/results/paper_speed.json, then the studies among the ensemble members
-    of against_pool.json (those are `--cores 2` runs too: benchmarks/README.md)."""
+    """Stage times [s] of the timed `run_all.py --cores 2` studies with ``cfg``'s triaxial knobs
+    (and its samples' own keys): the runs of benchmarks/results/paper_speed.json, then the
+    studies among the ensemble members of against_pool.json (those are `--cores 2` runs too:
+    benchmarks/README.md)."""
     from pathlib import Path
 
     res = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
     t = cfg.triaxial
-    want = (t.strain_rate, t.mass_scaling, t.rate_control, t.timestep_factor, [list(p) for p in t.rate_schedule])
+    table = json.loads(json.dumps(cfg.to_dict()["triaxial_by_sample"]))  # (samples' own keys, as JSON)
+    want = (t.strain_rate, t.mass_scaling, t.rate_control, t.timestep_factor, [list(p) for p in t.rate_schedule], table)
     runs = json.loads((res / "paper_speed.json").read_text())["runs"]
     out = [r["stages_s"] for r in runs if "--cores 2" in r["label"] and (
         r["knobs"]["strain_rate"], r["knobs"]["triaxial.mass_scaling"], r["knobs"]["rate_control"],
-        r["knobs"].get("timestep_factor", 0.3), r["knobs"].get("rate_schedule", [])) == want]
+        r["knobs"].get("timestep_factor", 0.3), r["knobs"].get("rate_schedule", []), {}) == want]
     pool = json.loads((res / "against_pool.json").read_text()) if (res / "against_pool.json").exists() else {}
     for row in pool.values():
-        c = row["config"]["triaxial"]
-        if (c["strain_rate"], c["mass_scaling"], c["rate_control"], c["timestep_factor"],
-                [list(p) for p in c.get("rate_schedule", [])]) == want:
-            out += list(row.get("studies", {}).values())
+        for d, stages in row.get("studies", {}).items():
+            study = row.get("study_configs", {}).get(d)  # the whole study's, where stored
+            c = (study or row["config"])["triaxial"]
+            if (c["strain_rate"], c["mass_scaling"], c["rate_control"], c["timestep_factor"],
+                    [list(p) for p in c.get("rate_schedule", [])], (study or {}).get("triaxial_by_sample", {})) == want:
+                out.append(stages)
     return out
 
 

@@ -326,7 +326,7 @@ def test_a_round_of_jobs_shares_the_cores():
     2 cores, or one on 2 ranks, take one job's time; of three on 2 cores, a longer one runs on
     alone after the two shorter end (600 + 600 + 800 s: the three at 2/3 speed until 900 s, then
     the 200 s left at full speed; the core-seconds over the cores would say 1000 s)."""
-    from mesoscales.dem.jobs import round_seconds
+    from mesoscales.dem.jobs import _share, round_seconds
 
     assert round_seconds([(600.0, 1)] * 3, 2) == 900.0
     assert round_seconds([(600.0, 1), (400.0, 1)], 2) == 600.0
@@ -335,3 +335,6 @@ def test_a_round_of_jobs_shares_the_cores():
     assert round_seconds([], 2) == 0.0
     assert round_seconds([(600.0, 1), (800.0, 1), (600.0, 1)], 2) == pytest.approx(1100.0, rel=1e-12)
     assert round_seconds([(600.0, 1), (900.0, 2)], 2) == pytest.approx(1200.0, rel=1e-12)  # 3 ranks on 2 cores
+    # the core the two shorter leave idle while the longer runs on alone: 200 core-seconds
+    assert _share([(600.0, 1), (800.0, 1), (600.0, 1)], 2) == pytest.approx((1100.0, 200.0), rel=1e-12)
+    assert _share([(600.0, 1)] * 3, 2) == (900.0, 0.0)

@@ -16,7 +16,8 @@ per-snapshot networks, flows and paths, and rank 0 does the rest of the analyses
 (without mpiexec) is the fastest on a small machine: the preparation on N MPI ranks, then the
 triaxial tests all at once on one core each, then the analyses in N processes
 (``mesoscales.dem.jobs``; the tests run on one core differ from those of ``mpiexec -n N`` by
-round-off: other realizations of the same tests).
+round-off: other realizations of the same tests); a core that the tests still running leave
+idle analyses the snapshots of those that have ended (``mesoscales.study.EarlyAnalyses``).
 """
 from __future__ import annotations
 
@@ -120,18 +121,23 @@ def main(argv=None) -> int:
                     return fail(str(exc))
             # a DEM still to run makes new snapshots, and every analysis of them
             ana_left = analyses_left(d) if done and (len(done) == n or args.skip_dem) else None
+            t_idle = 0.0
             if args.skip_dem:
                 t_tri = 0.0
             elif args.cores > 1:  # rounds of jobs (mesoscales.dem.jobs.schedule) sharing the cores
                 from mesoscales.dem.jobs import triaxial_seconds
 
-                t_tri = triaxial_seconds(cfg, [s for s in cfg.preparation.names if s not in done], args.cores)
+                t_tri, t_idle = triaxial_seconds(cfg, [s for s in cfg.preparation.names if s not in done], args.cores,
+                                                 idle=True)
             else:
                 t_tri = sum(estimate_cost(cfg.for_sample(s), ranks=max(n_ranks, args.cores))["triaxial_s_per_sample"]
                             for s in cfg.preparation.names if s not in done) / min(args.jobs, n)
             t_dem = (0 if prep else c["preparation_s"]) + t_tri
             share = 1.0 if ana_left is None else ana_left["snapshots"] / max(ana_left["of_snapshots"], 1)
-            t_ana = c["analysis_s"] / max(args.jobs, args.cores) * share
+            t_ana = c["analysis_s"] * share
+            if args.cores > 1 and not args.skip_dem:  # the idle cores of the tests analyse the ended ones (not the last)
+                t_ana -= min(t_idle, t_ana * (n - 1) / n)
+            t_ana /= max(args.jobs, args.cores)
             total += t_dem + t_ana
             print(f"  {d}: preparation {'done' if prep else 'to run'}; triaxial done for {done or 'none'}; "
                   f"analyses {_analyses_words(ana_left)} -> about {_fmt(t_dem)} DEM + {_fmt(t_ana)} analyses")

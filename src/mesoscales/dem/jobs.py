@@ -67,25 +67,37 @@ def round_seconds(jobs: list[tuple[float, int]], cores: int) -> float:
     >>> round_seconds([(600.0, 1), (800.0, 1), (600.0, 1)], 2)
     1100.0
     """
+    return _share(jobs, cores)[0]
+
+
+def _share(jobs: list[tuple[float, int]], cores: int) -> tuple[float, float]:
+    """(wall time, idle core-seconds) of :func:`round_seconds`' round: the idle ones are those
+    that ended jobs leave while others run on fewer ranks than cores."""
     left = {k: float(t) for k, (t, _) in enumerate(jobs) if t > 0}
     ranks = {k: r for k, (_, r) in enumerate(jobs)}
-    clock = 0.0
+    clock = idle = 0.0
     while left:
-        speed = min(1.0, cores / sum(ranks[k] for k in left))
+        held = sum(ranks[k] for k in left)
+        speed = min(1.0, cores / held)
         step = min(left.values()) / speed
         clock += step
+        idle += max(0, cores - held) * step
         left = {k: t - step * speed for k, t in left.items() if t - step * speed > 1e-9 * max(1.0, t)}
-    return clock
+    return clock, idle
 
 
-def triaxial_seconds(cfg: Config, names: list[str], cores: int) -> float:
+def triaxial_seconds(cfg: Config, names: list[str], cores: int, *, idle: bool = False) -> float | tuple[float, float]:
     """Estimated wall time [s] of the triaxial tests of ``names`` run as :func:`schedule` says on
-    ``cores`` cores (:func:`~mesoscales.dem.study.estimate_cost` per job, :func:`round_seconds`
-    per round): what ``run_all.py --cores N --dry-run`` reports."""
+    ``cores`` cores (:func:`~mesoscales.dem.study.estimate_cost` of each sample's config per
+    job, :func:`round_seconds` per round): what ``run_all.py --cores N --dry-run`` reports. With
+    ``idle``, also the core-seconds the rounds leave idle after their first tests end (where
+    :class:`mesoscales.study.EarlyAnalyses` works)."""
     from .study import estimate_cost
 
-    return sum(round_seconds([(estimate_cost(cfg.for_sample(n), ranks=r)["triaxial_s_per_sample"], r) for n, r in rnd],
-                             cores) for rnd in schedule(names, cores))
+    rounds = [_share([(estimate_cost(cfg.for_sample(n), ranks=r)["triaxial_s_per_sample"], r) for n, r in rnd], cores)
+              for rnd in schedule(names, cores)]
+    wall, spare = sum(w for w, _ in rounds), sum(i for _, i in rounds)
+    return (wall, spare) if idle else wall
 
 
 def _command(ranks: int, *args: str) -> list[str]:
