@@ -453,14 +453,15 @@ def _timed_studies(cfg) -> list[dict]:
 @pytest.mark.parametrize("preset", ["paper", "paper_peak"])
 def test_cost_estimate_matches_the_timed_paper_study(preset):
     """The --dry-run estimate of `run_all.py --preset P --cores 2` (the preparation on 2 ranks,
-    the three tests at once on one core each: jobs.triaxial_seconds, the analyses in 2 processes)
+    the three tests at once on one core each: jobs.triaxial_seconds, the analyses in 2 processes,
+    less what a core the tests leave idle analyses meanwhile)
     against the timed run of that command (benchmarks/results), stage by stage: the rates it uses
     were measured on the `paper` preset, so each DEM stage must come within 10 % (the machine's
     own run-to-run spread is ~5 %; `paper_peak` only differs in its shear time) and the analyses
     within 15 % (the same 63 snapshots took 139-168 s in the timed studies); a preset changed
     without a new timed run fails here."""
     from mesoscales.config import load
-    from mesoscales.dem.jobs import triaxial_seconds
+    from mesoscales.dem.jobs import analyses_left_after_tests, triaxial_seconds
     from mesoscales.dem.study import estimate_cost
 
     cfg = load(preset)
@@ -469,10 +470,11 @@ def test_cost_estimate_matches_the_timed_paper_study(preset):
     st = timed[-1]
     est = estimate_cost(cfg, ranks=2)
     prep = sum(v for k, v in st.items() if k.startswith("preparation "))
-    tri = triaxial_seconds(cfg, list(cfg.preparation.names), 2)
+    tri, idle = triaxial_seconds(cfg, list(cfg.preparation.names), 2, idle=True)
     assert est["preparation_s"] == pytest.approx(prep, rel=0.1)
     assert tri == pytest.approx(st["triaxial tests (wall time)"], rel=0.1)
-    assert est["analysis_s"] / 2 == pytest.approx(st["analyses"], rel=0.15)
+    ana = analyses_left_after_tests(est["analysis_s"], idle, len(cfg.preparation.names)) / 2
+    assert ana == pytest.approx(st["analyses"], rel=0.15)
 
 
 def test_adaptive_rate_in_a_triaxial_test(ci_study):

@@ -272,6 +272,8 @@ def test_run_all_on_two_cores(tmp_path, lammps_available):
     assert len(early) == 9 and early[-1] < medium_end  # network, flow, paths x 3 strains
     with xr.open_dataset(out / "macro_medium.nc") as m, xr.open_dataset(out / "macro_loose.nc") as lo:
         assert float(m["axial_strain_rate"].max()) == pytest.approx(1.25) and float(lo["axial_strain_rate"].max()) == 5.0
+    rep = (out / "report.md").read_text()  # the report says how each test ran
+    assert "| medium | constant | 1.25 | 1.0 |" in rep and "| loose | constant | 5 | 1.0 |" in rep
     assert (out / "report.md").exists()
     assert not list(out.glob("**/.*.tmp*"))
     serial = tmp_path / "serial"

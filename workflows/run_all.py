@@ -135,8 +135,10 @@ def main(argv=None) -> int:
             t_dem = (0 if prep else c["preparation_s"]) + t_tri
             share = 1.0 if ana_left is None else ana_left["snapshots"] / max(ana_left["of_snapshots"], 1)
             t_ana = c["analysis_s"] * share
-            if args.cores > 1 and not args.skip_dem:  # the idle cores of the tests analyse the ended ones (not the last)
-                t_ana -= min(t_idle, t_ana * (n - 1) / n)
+            if args.cores > 1 and not args.skip_dem:  # the idle cores of the tests analyse the ended ones
+                from mesoscales.dem.jobs import analyses_left_after_tests
+
+                t_ana = analyses_left_after_tests(t_ana, t_idle, n)
             t_ana /= max(args.jobs, args.cores)
             total += t_dem + t_ana
             print(f"  {d}: preparation {'done' if prep else 'to run'}; triaxial done for {done or 'none'}; "

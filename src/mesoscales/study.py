@@ -548,6 +548,31 @@ def _radius_words(r: float, grid_max: float) -> str:
     return f"> {grid_max:.2f}" if r == np.inf else f"{r:.2f}"
 
 
+def _triaxial_lines(out: Path) -> list[str]:
+    """The report's table of how each sample's test ran (its own config: samples may have keys of
+    their own, ``triaxial_by_sample``), from its ``macro_<name>.nc``."""
+    from .dem.study import _ordered
+
+    rows = []
+    for f in _ordered(out, "macro"):
+        with xr.open_dataset(f) as m:
+            t = json.loads(m.attrs.get("config", "{}")).get("triaxial", {})
+            rate = m["axial_strain_rate"].values[0] if "axial_strain_rate" in m else np.array([np.nan])
+            rate = rate[np.isfinite(rate) & (rate > 0)]
+            wall, steps = m.attrs.get("dem_wall_time_s"), m.attrs.get("dem_steps")
+            name = str(m["sample"].values[0])
+        span = "-" if not rate.size else (f"{rate.min():.4g}" if np.isclose(rate.min(), rate.max(), rtol=1e-6)
+                                          else f"{rate.min():.4g}-{rate.max():.4g}")
+        wall = "-" if wall is None else f"{float(wall) / 60:.1f} min"
+        rows.append(f"| {name} | {t.get('rate_control', '-')} | {span} | {t.get('mass_scaling', '-')} | "
+                    f"{'-' if steps is None else steps} | {wall} |")
+    if not rows:
+        return []
+    return ["## Triaxial tests", "", "Each sample's test as it ran (the axial strain rate over its records).", "",
+            "| sample | rate control | axial strain rate [1/s] | density scaling | steps | DEM wall time |",
+            "|---|---|---|---|---|---|", *rows, ""]
+
+
 def report(out: str | Path) -> Path:
     """``report.md``: the figures and a table of our numbers next to the paper's."""
     out = Path(out)
@@ -601,6 +626,7 @@ def report(out: str | Path) -> Path:
                              f"{float(prep['core_void_ratio'][k]):.4f} | {float(prep['friction_at_target'][k]):.3g} | "
                              f"{'yes' if ok else 'NO: out of reach, nearest state kept'} |")
             lines.append("")
+    lines += _triaxial_lines(out)
     lines += ["## Figures", ""]
     lines += [f"![{f.stem}](figures/{f.name})" for f in figs]
     from .io import atomic_write_text

@@ -100,6 +100,14 @@ def triaxial_seconds(cfg: Config, names: list[str], cores: int, *, idle: bool = 
     return (wall, spare) if idle else wall
 
 
+def analyses_left_after_tests(analysis_s: float, idle_s: float, n_samples: int) -> float:
+    """Core-seconds of the analyses (``analysis_s`` in all) left when the tests end, the
+    :class:`mesoscales.study.EarlyAnalyses` having used the ``idle_s`` core-seconds that the
+    rounds of tests left idle (:func:`triaxial_seconds` with ``idle``) on the snapshots of the
+    tests that ended first: at most the share of all but the last sample."""
+    return analysis_s - min(idle_s, analysis_s * (n_samples - 1) / n_samples) if n_samples else analysis_s
+
+
 def _command(ranks: int, *args: str) -> list[str]:
     py = [sys.executable, "-m", "mesoscales.dem.jobs", *args]
     if ranks == 1:
