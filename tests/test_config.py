@@ -4,7 +4,7 @@ import pytest
 from mesoscales.config import ConfigError, from_dict, inputs_dir, load, parse_override
 
 
-@pytest.mark.parametrize("preset", ["ci", "quick", "paper", "paper_peak"])
+@pytest.mark.parametrize("preset", ["ci", "quick", "paper", "paper_peak", "paper_medium_peak"])
 def test_presets_load(preset):
     cfg = load(preset)
     assert cfg.name == preset
