@@ -223,15 +223,15 @@ def _run_study(args, out, dirs, cfgs, progress, logfile, client, n_ranks) -> int
             d.mkdir(parents=True, exist_ok=True)
             if len(dirs) > 1:
                 progress(f"{d.name}: seed {cfg.sample.seed}")
-            if not args.skip_dem and args.cores > 1 and client is None:
-                # a core left idle by tests that ended analyses their snapshots meanwhile
-                early = EarlyAnalyses(d, progress=progress)
+            if not args.skip_dem and args.cores > 1:
+                # a core left idle by tests that ended analyses their snapshots meanwhile (not with
+                # dask, whose workers do the analyses)
+                early = EarlyAnalyses(d, progress=progress) if client is None else None
                 try:
-                    run_dem_jobs(cfg, d, cores=args.cores, progress=progress, on_test_end=early.offer)
+                    run_dem_jobs(cfg, d, cores=args.cores, progress=progress, on_test_end=early and early.offer)
                 finally:
-                    early.stop()
-            elif not args.skip_dem and args.cores > 1:
-                run_dem_jobs(cfg, d, cores=args.cores, progress=progress)
+                    if early:
+                        early.stop()
             elif not args.skip_dem:
                 run_dem(cfg, d, progress=progress, jobs=args.jobs)
             progress("DEM done; analysing" + (f" on the dask cluster at {args.dask}" if args.dask else "")

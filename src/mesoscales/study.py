@@ -138,7 +138,7 @@ class _Plan:
     the provenance attributes, the radius grid of the paths and the per-snapshot job arguments."""
 
     def __init__(self, out: Path, params: dict | None, *, create: bool = True, samples: list[str] | None = None):
-        from .dem.study import _ordered, open_snapshots
+        from .dem.study import open_snapshots
         from .snapshots import select
 
         self.out = out
@@ -156,11 +156,13 @@ class _Plan:
             self.ndir.mkdir(exist_ok=True)
         # the study's first sample (the preparation's order) sets the radius grid, also for a plan
         # of some samples only (EarlyAnalyses), so that both make the same products
-        first = _ordered(out, "snapshots")[0]
-        if samples is not None and first.stem != f"snapshots_{_first_sample(out)}":
-            raise ValueError(f"{out}: the snapshots of the study's first sample ({_first_sample(out)}), which set the "
-                             "radius grid, are not written yet")
-        one = snaps if samples is None else xr.load_dataset(first)
+        one = snaps
+        if samples is not None:
+            first = out / f"snapshots_{_first_sample(out)}.nc"
+            if not first.exists():
+                raise ValueError(f"{out}: {first.name}, the study's first sample, which sets the radius grid, "
+                                 "is not written yet")
+            one = xr.load_dataset(first)
         self.rm0 = float(select(one, sample=str(one["sample"].values[0]),
                                 strain=float(one["strain"].values[0]))["radius"].values.mean())
         self.radii_grid = np.round(np.arange(0, 0.605, 0.01), 10) * self.rm0  # one grid for the whole study
