@@ -199,12 +199,17 @@ class _Plan:
         return _digest("autocorr", chains_digest, self.params["core_autocorr"])
 
 
+def _sample_order(out: Path) -> list[str]:
+    """The samples in the preparation's order (none without a ``preparation.nc``)."""
+    if not (out / "preparation.nc").exists():
+        return []
+    with xr.open_dataset(out / "preparation.nc") as prep:
+        return [str(s) for s in prep["sample"].values]
+
+
 def _first_sample(out: Path) -> str | None:
     """The first sample of the preparation's order (None without a ``preparation.nc``)."""
-    if not (out / "preparation.nc").exists():
-        return None
-    with xr.open_dataset(out / "preparation.nc") as prep:
-        return str(prep["sample"].values[0])
+    return (_sample_order(out) or [None])[0]
 
 
 def analyse_snapshots(out: str | Path, samples: list[str], *, params: dict | None = None, stop=None) -> int:
@@ -242,16 +247,17 @@ class EarlyAnalyses:
         if self.proc is not None and not self.proc.is_alive():  # done with its samples: may take the new ones
             self.proc.join()
             self.proc = None
-        if free_cores < 1 or self.proc is not None or _first_sample(self.out) not in done or set(done) <= set(self.started):
+        order = _sample_order(self.out)
+        if free_cores < 1 or self.proc is not None or not order or order[0] not in done or set(done) <= set(self.started):
             return
         ctx = mp.get_context("spawn")
         self._stop = ctx.Event()
-        self.started = list(done)
+        self.started = sorted(done, key=lambda s: order.index(s) if s in order else len(order))  # whichever ended first
         self.proc = ctx.Process(target=analyse_snapshots, args=(self.out, self.started),
                                 kwargs={"params": self.params, "stop": self._stop}, daemon=True)
         self.proc.start()
         if self.progress:
-            self.progress(f"analysing the snapshots of {', '.join(done)} on the free core while the other tests run")
+            self.progress(f"analysing the snapshots of {', '.join(self.started)} on the free core while the other tests run")
 
     def stop(self) -> None:
         """End the background process after its current snapshot (its files are whole)."""
