@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._portable import cube, sphere_volumes
 from .io import Packing
 
 
@@ -20,7 +21,7 @@ def radii_uniform(n: int, r_min: float, r_max: float, *, seed: int) -> np.ndarra
 def uniformity_coefficient(radii: np.ndarray) -> float:
     """c_u = D60 / D10 of the grading curve by mass (passing mass fraction vs diameter)."""
     r = np.sort(np.asarray(radii, float))
-    m = r**3
+    m = cube(r)
     passing = np.cumsum(m) / m.sum()
     d60 = np.interp(0.6, passing, 2 * r)
     d10 = np.interp(0.1, passing, 2 * r)
@@ -49,8 +50,8 @@ def cloud(radii: np.ndarray, *, seed: int, solid_fraction: float = 0.12) -> Pack
     """
     rng = np.random.default_rng(seed)
     n = radii.shape[0]
-    v_solid = (4.0 / 3.0 * np.pi * radii**3).sum()
-    side_target = (v_solid / solid_fraction) ** (1 / 3)
+    v_solid = float(sphere_volumes(radii).sum())
+    side_target = (v_solid / solid_fraction) ** (1 / 3)  # Python float: the C library's pow
     m = int(np.ceil(n ** (1 / 3)))
     spacing = max(2.0 * radii.max() * 1.0001, side_target / m)
     cells = rng.permutation(m**3)[:n]
@@ -67,7 +68,7 @@ def cloud(radii: np.ndarray, *, seed: int, solid_fraction: float = 0.12) -> Pack
 def void_ratio(radii: np.ndarray, box: np.ndarray) -> float:
     """Box void ratio e = V_box / V_solid - 1 (overlaps neglected)."""
     v_box = float(np.prod(box[:, 1] - box[:, 0]))
-    v_s = float((4.0 / 3.0 * np.pi * radii**3).sum())
+    v_s = float(sphere_volumes(radii).sum())
     return v_box / v_s - 1.0
 
 
@@ -102,7 +103,7 @@ def sphere_volume_in_box(positions: np.ndarray, radii: np.ndarray, lo: np.ndarra
     volume (error of one such fraction: 0.3 % rms, 1.5 % at most against a 200^3-point
     reference, tests/test_generate.py; 7x faster and 2.5x closer than a 32^3-point ball grid).
     """
-    v = 4.0 / 3.0 * np.pi * radii**3
+    v = sphere_volumes(radii)
     r = radii[:, None]
     below = (lo - positions) / r  # > -1: the lo face cuts (or the sphere is beyond it)
     above = (positions - hi) / r

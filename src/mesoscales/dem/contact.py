@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._portable import geomspace
+
 
 def bin_edges(r_lo: float, r_hi: float, n_types: int) -> np.ndarray:
     """Log-spaced bin edges of shape (n_types + 1,) spanning [r_lo, r_hi] (slightly widened)."""
-    return np.geomspace(r_lo * (1 - 1e-9), r_hi * (1 + 1e-9), n_types + 1)
+    return geomspace(r_lo * (1 - 1e-9), r_hi * (1 + 1e-9), n_types + 1)
 
 
 def assign_types(radii: np.ndarray, edges: np.ndarray) -> np.ndarray:

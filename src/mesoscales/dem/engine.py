@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._portable import sphere_volumes
 from ..cell import minimum_image, wrap
 from ..config import MaterialConfig
 from ..io import Packing
@@ -274,7 +275,7 @@ class Engine:
 
     def masses(self, radii: np.ndarray) -> np.ndarray:
         """Particle masses [kg]: density x volume, with the :attr:`mass_floor` density scaling."""
-        return self.density * 4.0 / 3.0 * math.pi * np.maximum(radii, self.mass_floor * self.scale) ** 3
+        return self.density * sphere_volumes(np.maximum(radii, self.mass_floor * self.scale))
 
     def _timestep(self, radii: np.ndarray, factor: float) -> float:
         """factor x min_i sqrt(m_i / (2 E r_i)): the stiffest spring a sphere meets (a wall, or a much
@@ -581,10 +582,10 @@ class Engine:
 
     def solid_volume(self) -> float:
         if self.nprocs > 1:
-            return float((4.0 / 3.0 * math.pi * self.radii() ** 3).sum())
+            return float(sphere_volumes(self.radii()).sum())
         nl = self.nlocal()
         r = self.lmp.numpy.extract_atom("radius")[:nl]
-        return float((4.0 / 3.0 * math.pi * r**3).sum())
+        return float(sphere_volumes(r).sum())
 
     def kinetic_energy(self) -> float:
         return float(self.lmp.numpy.extract_compute("ke", self.K.STYLE_GLOBAL, self.K.TYPE_SCALAR))
