@@ -11,11 +11,14 @@ amplifies an ulp into another packing. Two checks that do not need a second mach
   host this failed with ``x**3`` in the masses; on a host without AVX-512 both processes already
   ran the C library's kernels, and the first check is the one that can fail there.
 """
+import hashlib
 import json
 import math
 import os
+import platform
 import subprocess
 import sys
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -137,3 +140,29 @@ def test_a_lammps_run_does_not_depend_on_numpys_cpu_dispatch(lammps_available):
     assert not any(base["features"][f] for f in off), "NPY_DISABLE_CPU_FEATURES did not switch the kernels off"
     assert base["dt"] == plain["dt"]
     assert base["digest"] == plain["digest"], f"the run changed with numpy's kernels for {off} switched off"
+
+
+RECORDED = Path(__file__).with_name("data") / "ci_preparation_bits.json"
+
+
+def preparation_bits(out: Path) -> dict[str, str]:
+    """sha1 of each prepared state's text file (positions and radii written with 17 digits)."""
+    return {p.stem.replace("prepared_", ""): hashlib.sha1(p.read_bytes()).hexdigest()
+            for p in sorted(out.glob("prepared_*.txt"))}
+
+
+@pytest.mark.slow
+def test_the_ci_preparation_is_the_recorded_one(tmp_path, lammps_available):
+    """The check across machines the tests above cannot make alone: the `ci` preset's preparation
+    (one process, ~1 min) gives, bit for bit, the states recorded on the machine named in
+    tests/data/ci_preparation_bits.json. Run it on a CPU of another vendor or with the other
+    instruction sets (AVX-512 or not): a failure there means some input of the DEM still depends
+    on the CPU (or that numpy, LAMMPS or the C library changed what they compute)."""
+    from mesoscales.config import load
+    from mesoscales.dem.study import run_preparation
+
+    rec = json.loads(RECORDED.read_text())
+    run_preparation(load("ci"), tmp_path)
+    got = preparation_bits(tmp_path)
+    assert got == rec["sha1"], (f"the ci preparation differs from the one recorded on {rec['machine']} "
+                                f"(this machine: {platform.processor() or platform.machine()})")
