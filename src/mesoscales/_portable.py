@@ -49,4 +49,4 @@ def geomspace(start: float, stop: float, num: int) -> np.ndarray:
 
 def sphere_volumes(radii: np.ndarray) -> np.ndarray:
     """4/3 pi r^3 of each sphere [m3], shape of ``radii``."""
-    return 4.0 / 3.0 * math.pi * cube(np.asarray(radii, float))
+    return 4.0 / 3.0 * math.pi * cube(np.asanyarray(radii, float))
