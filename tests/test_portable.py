@@ -2,14 +2,19 @@
 
 numpy computes float64 ``power`` (``x**3``), ``exp``, ``log``... with Intel SVML kernels on AVX-512
 hosts and with the C library elsewhere; the two differ by an ulp on some inputs, and a packing
-amplifies an ulp into another packing. Two checks that do not need a second machine:
+amplifies an ulp into another packing. Two checks that do not need a second machine, and one that
+does:
 
 - every numpy ufunc the radii meet on their way into LAMMPS (the cloud, the masses, the time step,
-  the radius bins and the void ratios the preparation steers by) is one IEEE 754 rounds exactly;
+  the radius bins and the void ratios the preparation steers by) is one IEEE 754 rounds exactly
+  (it fails on the code before mesoscales._portable, and on ``x**3`` inside ``cube``);
 - a short LAMMPS run (cloud, growth, compression) gives the same bits with numpy's run-time
-  dispatch switched off (``NPY_DISABLE_CPU_FEATURES``: baseline kernels, no SVML). On an AVX-512
-  host this failed with ``x**3`` in the masses; on a host without AVX-512 both processes already
-  ran the C library's kernels, and the first check is the one that can fail there.
+  dispatch switched off (``NPY_DISABLE_CPU_FEATURES``: baseline kernels). On an AVX-512 host the
+  two processes run different kernels (SVML against baseline code), so a dispatched ufunc on the
+  DEM's inputs shows there; on a host without AVX-512 both already run the C library's, and the
+  first check is the one that can fail;
+- slow: the ``ci`` preparation gives the sha1s recorded on another machine (run it on a CPU of the
+  other vendor or instruction sets).
 """
 import hashlib
 import json
