@@ -225,9 +225,14 @@ FOOTER: str | None = None
 
 def _save(fig, path):
     if path is not None:
+        extra = {}
         if FOOTER:
-            fig.text(0.995, 0.005, FOOTER, ha="right", va="bottom", fontsize=7, color="0.35")
-        fig.savefig(path, dpi=110)
+            # hung below everything drawn (the canvas' edge, or a label that runs past it), and the
+            # saved image's tight box grown to take it: the footer never sits on an axis label
+            low = fig.get_tightbbox(fig.canvas.get_renderer()).y0 / fig.get_figheight()
+            fig.text(0.995, min(0.0, low), FOOTER, ha="right", va="top", fontsize=7, color="0.35")
+            extra = {"bbox_inches": "tight", "pad_inches": 0.06}
+        fig.savefig(path, dpi=110, **extra)
         plt.close(fig)
     return fig
 

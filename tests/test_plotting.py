@@ -1,0 +1,48 @@
+"""Figure helpers of mesoscales.plotting."""
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+
+from mesoscales import plotting  # noqa: E402
+
+
+@pytest.fixture
+def footer():
+    plotting.FOOTER = "mesoscales: six servo walls (analyses in the core boxes)"
+    yield plotting.FOOTER
+    plotting.FOOTER = None
+
+
+def test_the_footer_never_sits_on_an_axis_label(tmp_path, footer):
+    """A figure whose x label reaches the canvas' bottom edge (the case of chain_definitions.png,
+    where the old footer, drawn inside the canvas, covered the label): the footer must lie wholly
+    below every Axes' tight box, labels included, and still be in the saved image (its grey, 0.35
+    -> 89 of 255, in the image's bottom rows)."""
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    ax.plot(np.arange(10), np.arange(10))
+    ax.set_xlabel(r"$|\varepsilon_{zz}|$ [%]" + " long label " * 6)
+    fig.subplots_adjust(bottom=0.06)  # the label now runs to the canvas' edge
+    path = tmp_path / "f.png"
+    plotting._save(fig, path)
+    r = FigureCanvasAgg(fig).get_renderer()  # plt.close left the figure a bare canvas
+    foot = [t for t in fig.texts if t.get_text() == footer]
+    assert len(foot) == 1
+    fb = foot[0].get_window_extent(r)
+    assert fb.y1 <= ax.get_tightbbox(r).y0 + 1e-9
+    img = plt.imread(path)[..., :3]
+    grey = np.all(np.abs(img - 0.35) < 0.03, axis=-1)
+    rows = np.nonzero(grey.any(axis=1))[0]
+    assert rows.size and rows.max() > 0.9 * img.shape[0]
+
+
+def test_no_footer_no_cropping(tmp_path):
+    """Without a footer the figure is saved at its own size (6 x 4.5 in at 110 dpi)."""
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    ax.plot([0, 1], [0, 1])
+    path = tmp_path / "g.png"
+    plotting._save(fig, path)
+    assert plt.imread(path).shape[:2] == (495, 660)
