@@ -235,7 +235,8 @@ for path in sorted(res.glob("sample_reference_*.json")):  # another sample again
 for path in sorted(res.glob("rate_ladder_*.json")):  # q against the rate per model setting
     d = json.loads(path.read_text())
     wn = " / ".join(f"{100 * a:g}-{100 * b:g}" for a, b in d["windows"]) + " %"
-    lines += [f"## How the {d['sample']} sample converges in rate (`rate_ladder.py`)", "", f"{d['note']}", "",
+    title = f": {d['title']}" if d.get("title") else ""
+    lines += [f"## How the {d['sample']} sample converges in rate{title} (`rate_ladder.py`)", "", f"{d['note']}", "",
               f"| ladder | rate [1/s] | members | DEM wall time [s] | mean q {wn} [kPa] (+- se) | against the rung 4x "
               "slower | chance beyond +-2 % |", "|---|---|---|---|---|---|---|"]
     for lad in d["ladders"]:

@@ -22,7 +22,9 @@ gives, per ladder and window:
 - each rung's difference to the rung 4x slower in the same ladder, where there is one, +- its
   standard error (sd sqrt(1/K + 1/K_slow)), and the chance that it is truly beyond +-2 %.
 
-Writes ``results/rate_ladder_<SAMPLE>.json`` and a chart (``.png``).
+Writes ``results/rate_ladder_<SAMPLE>.json`` and a chart (``.png``); with ``--tag T``
+``results/rate_ladder_<SAMPLE>_<T>.json`` (another packing, other settings: a section of its own,
+headed by ``--title``).
 """
 from __future__ import annotations
 
@@ -158,17 +160,22 @@ def main() -> None:
     ap.add_argument("--rung", action="append", default=[], metavar="LADDER@RATE=DIR", required=True)
     ap.add_argument("--note", default="", help="how the runs were made (benchmarks/README.md shows it)")
     ap.add_argument("--reading", default="", help="what the numbers say (stored with them; benchmarks/README.md shows it)")
+    ap.add_argument("--tag", default="", help="file suffix: results/rate_ladder_SAMPLE_TAG.json (letters, digits, _)")
+    ap.add_argument("--title", default="", help="what the section's heading adds, e.g. the packing")
     a = ap.parse_args()
+    if a.tag and not a.tag.replace("_", "").isalnum():
+        ap.error(f"--tag {a.tag!r}: letters, digits and _ only")
     rungs = []
     for spec in a.rung:
         lad, rate, dirs = parse_rung(spec)
         name = f"{lad}, {rate:g} /s, {a.sample}"
         rungs.append((lad, rate, load_sample(a.sample, dirs, lambda k, n: f"{name}, realization {k}")))
-    res = {"sample": a.sample, **ladders(rungs), "note": a.note, "reading": a.reading}
+    res = {"sample": a.sample, **ladders(rungs), "note": a.note, "reading": a.reading, "title": a.title}
     from mesoscales.io import atomic_write_text
 
-    atomic_write_text(OUT / f"rate_ladder_{a.sample}.json", json.dumps(res, indent=1))
-    chart(res, OUT / f"rate_ladder_{a.sample}.png")
+    stem = f"rate_ladder_{a.sample}" + (f"_{a.tag}" if a.tag else "")
+    atomic_write_text(OUT / f"{stem}.json", json.dumps(res, indent=1))
+    chart(res, OUT / f"{stem}.png")
     for lad in res["ladders"]:
         f = lad["fit"]
         print(lad["label"], "per halving [%]:", f and [f"{x:+.1f} +- {e:.1f}" for x, e in zip(f["per_halving_pct"], f["per_halving_se_pct"])])
