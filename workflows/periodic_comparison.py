@@ -47,6 +47,28 @@ def _attr_float(ds: xr.Dataset, key: str) -> float:
         return float("nan")
 
 
+def run_all_log(path: Path) -> tuple[str | None, float]:
+    """The command and the elapsed seconds at the last line of a ``run_all.py`` log (lines
+    ``DATE TIME [  123.4 s] message``, the first message the command); (None, nan) where the
+    file is missing or has no such lines."""
+    import re
+
+    pat = re.compile(r"^\S+ \S+ \[\s*([0-9.]+) s\] (.*)$")
+    try:
+        rows = [m.groups() for m in map(pat.match, path.read_text().splitlines()) if m]
+    except OSError:
+        return None, float("nan")
+    if not rows:
+        return None, float("nan")
+    cmd = rows[0][1].strip()
+    return (cmd if cmd.startswith("run_all") else None), float(rows[-1][0])
+
+
+def _minutes(seconds: float) -> str:
+    """``seconds`` in minutes for a table cell; '-' where it is not known."""
+    return f"{seconds / 60:.1f}" if np.isfinite(seconds) else "-"
+
+
 def load_study(d: Path) -> dict:
     """The products of one study and its per-sample key numbers."""
     from mesoscales.dem.study import open_macro
@@ -60,6 +82,7 @@ def load_study(d: Path) -> dict:
     x = stats["bin_centre"].values
     out = {"dir": str(d), "boundary": chains.attrs.get("boundary", "walls"), "n": int(chains.sizes["particle"]),
            "prep_s": _attr_float(prep, "dem_wall_time_s"), "samples": {}}
+    out["command"], out["total_s"] = run_all_log(d / "run_all.log")
     timings = json.loads((d / "analysis_timings.json").read_text()) if (d / "analysis_timings.json").exists() else {}
     out["analysis_s"] = float(sum(timings.values())) if timings else float("nan")
     for s in [str(v) for v in chains["sample"].values]:
@@ -265,19 +288,22 @@ def report(walled: dict, periodic: list[dict], out: Path, times: dict) -> Path:
               "the periodic cell has no walls and was not affected). What remains is not explained here; candidates: the "
               "walled box's wall layers (its stress is the whole box's, its analyses the core's), the walled preset's "
               "density scaling (4) against none in the periodic one.", "",
-              "## Run times (this 2-core machine)", "",
-              "Periodic studies: one process (the other core busy with another job for most of the time); the walled "
-              "study: the DEM on 2 MPI ranks (serial about 1.86x longer). Analyses: summed over worker processes.", "",
+              "## Run times (2 cores)", "",
+              "The studies may have run on different machines (the machines lent to sessions differ by up to 2x in "
+              "speed). Periodic studies: one process (the other core busy with another job for most of the time). The walled "
+              "study: " + (f"`{walled['command']}`" if walled.get("command") else "as its report says") + ". Totals from "
+              "`--times` or the study's run_all.log ('-': neither has one). Analyses: summed over worker processes.", "",
               "| study | N | preparation [min] | triaxial per sample [min] | analyses [min] | total [min] |",
               "|---|---|---|---|---|---|"]
     for st in [*periodic, walled]:
         tri = [r["triaxial_s"] for r in st["samples"].values()]
         t = times.get(st["dir"], {})
-        tot = float(t.get("total", float("nan")))
+        tot = float(t.get("total", st.get("total_s", float("nan"))))
         prep = st["prep_s"] if np.isfinite(st["prep_s"]) else float(t.get("preparation", float("nan")))
         ana = float(t.get("analyses", st["analysis_s"]))  # (the timings file of an MPI run lacks the networks)
-        lines.append(f"| {st['boundary']} | {st['n']} | {prep / 60:.1f} | {np.nanmean(tri) / 60:.1f} | "
-                     f"{ana / 60:.1f} | {tot / 60:.1f} |")
+        tri_s = float(np.mean(tri)) if tri and np.all(np.isfinite(tri)) else float("nan")
+        lines.append(f"| {st['boundary']} | {st['n']} | {_minutes(prep)} | {_minutes(tri_s)} | "
+                     f"{_minutes(ana)} | {_minutes(tot)} |")
     lines += ["", "![comparison](periodic_vs_walled.png)", ""]
     p = out / "report.md"
     from mesoscales.io import atomic_write_text
