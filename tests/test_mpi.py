@@ -244,9 +244,11 @@ def test_run_all_on_two_cores(tmp_path, lammps_available):
     is the in-process run_triaxial of the prepared packing, in its own process); every product is
     written once and complete; a second run finds everything done. The medium sample runs at a
     quarter of the others' rate (triaxial_by_sample), so it runs on alone after they end, and
-    the snapshots of those two are analysed on the core it leaves idle (EarlyAnalyses): their
-    network files are older than medium's test products, so the analyses that follow kept them
-    (they would have been remade from other inputs)."""
+    the snapshots of those two are analysed on the core it leaves idle (EarlyAnalyses), and the
+    analyses after the DEM keep what those made: the early files are older than the first product
+    of the later stage (chains.nc), and that stage makes only the networks still missing. (How
+    many snapshots the early process gets through before medium ends depends on the machine; it
+    stops after its current one: at least one.)"""
     from mesoscales.config import load
     from mesoscales.dem.study import run_triaxial
     from mesoscales.io import read_packing_text
@@ -267,9 +269,12 @@ def test_run_all_on_two_cores(tmp_path, lammps_available):
     assert len(list((out / "network").glob("network_*.nc"))) == 9
     assert "analysing the snapshots of loose, dense on the free core" in log
     assert "early analyses of loose, dense stopped (exit 0)" in log
-    medium_end = (out / "macro_medium.nc").stat().st_mtime
-    early = sorted(f.stat().st_mtime for f in (out / "network").glob("*_loose_*.nc"))
-    assert len(early) == 9 and early[-1] < medium_end  # network, flow, paths x 3 strains
+    later = (out / "chains.nc").stat().st_mtime  # the analyses after the DEM begin with the chains
+    nets = list((out / "network").glob("network_*.nc"))
+    early = [f.name for f in nets if f.stat().st_mtime < later]
+    assert early and all(n.split("_")[1] in ("loose", "dense") for n in early), early
+    made = {int(n) for n in re.findall(r"networks \d+/(\d+)", log)}
+    assert made == {len(nets) - len(early)}, (made, early)  # nothing the early process made was remade
     with xr.open_dataset(out / "macro_medium.nc") as m, xr.open_dataset(out / "macro_loose.nc") as lo:
         assert float(m["axial_strain_rate"].max()) == pytest.approx(1.25) and float(lo["axial_strain_rate"].max()) == 5.0
     rep = (out / "report.md").read_text()  # the report says how each test ran
