@@ -46,3 +46,20 @@ def test_no_footer_no_cropping(tmp_path):
     path = tmp_path / "g.png"
     plotting._save(fig, path)
     assert plt.imread(path).shape[:2] == (495, 660)
+
+
+def test_fig3_carries_the_footer(tmp_path, footer):
+    """Fig. 3 is saved through the same helper as the other figures, so it too says which boundary
+    mode made it (it used to be saved on its own, without the footer)."""
+    import xarray as xr
+
+    e = np.linspace(0, 0.2, 21)
+    macro = xr.Dataset(
+        {"axial_strain": (("sample", "step"), np.tile(e, (2, 1))),
+         "deviatoric_stress": (("sample", "step"), np.vstack([1e5 * e, 2e5 * e])),
+         "volumetric_strain": (("sample", "step"), np.vstack([-0.1 * e, 0.1 * e]))},
+        coords={"sample": ["loose", "dense"]})
+    path = tmp_path / "fig3.png"
+    fig = plotting.fig3(macro, path)
+    assert [t.get_text() for t in fig.texts] == [footer]
+    assert path.stat().st_size > 0

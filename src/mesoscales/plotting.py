@@ -62,10 +62,7 @@ def fig3(macro: xr.Dataset, path=None):
     conf = _confining(macro)
     a1.set_title(f"drained triaxial, {conf}" if conf else "drained triaxial")
     fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-    return fig
+    return _save(fig, path)
 
 
 def _confining(ds: xr.Dataset) -> str:
