@@ -39,6 +39,13 @@ r = 1e-3 * rng.uniform(0.985, 1.0, len(pos))
 h = m / 2 * 1.97e-3
 '''
 
+# how both scripts end, as run_all and the CLI do: every rank finalizes MPI and exits together
+# (a plain interpreter exit lets MPICH's Hydra SIGKILL the slower rank: status 9, seen in CI)
+END = r'''
+from mesoscales.dem._lammps import end_ranks
+sys.exit(end_ranks(0))
+'''
+
 ENGINE_SCRIPT = LATTICE + r'''
 periodic = len(sys.argv) > 2 and sys.argv[2] == "periodic"
 if periodic:  # a cell a little smaller than the lattice: contacts across every face
@@ -66,8 +73,7 @@ out.update(n_contacts=int(pp.sum()), pairs=np.c_[i, j][o].tolist(), force=f[o].t
 eng.close()
 if out["rank"] == 0 or out["nprocs"] == 1:
     with open(sys.argv[1], "w") as fh:
-        json.dump(out, fh)
-'''
+        json.dump(out, fh)''' + END
 
 
 def _mpiexec() -> str:
@@ -126,8 +132,7 @@ eng.close()
 out["removed"] = d is None or not os.path.exists(d)
 if eng.rank == 0:
     with open(sys.argv[1], "w") as fh:
-        json.dump(out, fh)
-'''
+        json.dump(out, fh)''' + END
 
 
 @pytest.mark.parametrize("shared", [True, False])
