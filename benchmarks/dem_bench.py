@@ -125,7 +125,8 @@ def main(ns, packing=None):
 
             lines += pair_coeff_commands(representative_radii(eng.edges) * eng.scale, young_modulus=cfg.material.young_modulus,
                                          stiffness_ratio=cfg.material.stiffness_ratio, friction=eng.friction,
-                                         restitution=cfg.material.restitution)
+                                         restitution=cfg.material.restitution,
+                                         tangential_damping=cfg.material.tangential_damping)
             lines += [f"neighbor {0.2 * eng.radii().min():.6g} bin", "neigh_modify delay 0 every 1 check yes",
                       "fix integrate all nve/sphere"]
             per = eng.n_types // eng.n_wall

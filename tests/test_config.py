@@ -27,6 +27,7 @@ def test_presets_load(preset):
         ({"triaxial": {"strain_rate": 2.0, "max_strain_rate": 1.0}}, ["triaxial.max_strain_rate", "[2, 1000]"]),
         ({"triaxial": {"kinetic_target": 0.0}}, ["triaxial.kinetic_target", "(0, 1]"]),
         ({"triaxial": {"neighbor_skin": 0.0}}, ["triaxial.neighbor_skin", "[0.01, 5]"]),
+        ({"material": {"tangential_damping": 1.5}}, ["material.tangential_damping", "[0, 1]"]),
     ],
 )
 def test_bad_config_one_line(data, words):

@@ -321,3 +321,70 @@ def test_neighbor_skin_changes_the_cost_not_the_contacts(lammps_available):
     finally:
         thin.close()
         thick.close()
+
+
+
+def _frozen_pair(engine_factory, velocity, steps=10, **mat):
+    """Two r = 1 mm spheres overlapping by 0.1 mm under fix freeze (no force moves them), the top
+    one moving at ``velocity``: its contact after ``steps`` steps and the overlap then."""
+    r, delta = 1e-3, 1e-4
+    eng = engine_factory([[0, 0, 0], [0, 0, 2 * r - delta]], [r, r], **mat)
+    eng.lmp.commands_list(["fix hold all freeze", "group top id 2", "velocity top set {} {} {}".format(*velocity)])
+    eng.run(steps)
+    p = eng.per_atom("x")
+    return eng.contacts(), 2 * r - (p[1, 2] - p[0, 2]), p[1] - [0, 0, 2 * r - delta]
+
+
+def test_normal_damping_coefficient(engine_factory):
+    """The top sphere pressed in at v: F_n = k_n delta + eta_n v with LAMMPS' hooke + coeff_restitution
+    eta_n = 2 sqrt(m_eff k_n) (-ln e) / sqrt(pi^2 + ln^2 e); a sphere in a fix freeze group counts as
+    infinitely heavy (pair granular), so m_eff is the other sphere's mass m, not m/2. 1e-6: round-off."""
+    r, e, v = 1e-3, 0.5, 0.05
+    c, delta, _ = _frozen_pair(engine_factory, (0, 0, -v), restitution=e)
+    m = 3000.0 * 4 / 3 * np.pi * r**3
+    eta_n = 2 * math.sqrt(m * E * r) * -math.log(e) / math.sqrt(math.pi**2 + math.log(e) ** 2)
+    assert -c.normal_force[0][2] - E * r * delta == pytest.approx(eta_n * v, rel=1e-6)
+
+
+def test_tangential_damping_ratio(engine_factory):
+    """A sticking contact sheared at a constant tangential velocity v: F_t = k_t xi + x eta_n v, with
+    x = material.tangential_damping, xi the top sphere's displacement and eta_n the normal damping
+    coefficient measured the same way (test above). 1e-6: round-off of forces ~0.1 N."""
+    r, e, v = 1e-3, 0.5, 0.05
+    c, delta, _ = _frozen_pair(engine_factory, (0, 0, -v), restitution=e)
+    eta_n = (-c.normal_force[0][2] - E * r * delta) / v
+    for x in (0.0, 0.5, 1.0):
+        c, _, xi = _frozen_pair(engine_factory, (v, 0, 0), restitution=e, tangential_damping=x)
+        ft = c.tangential_force[0]
+        assert np.linalg.norm(ft) < math.tan(math.radians(35)) * np.linalg.norm(c.normal_force[0])  # sticking
+        # on the bottom sphere, along +x (the top one drags it)
+        assert ft[0] == pytest.approx(0.42 * E * r * xi[0] + x * eta_n * v, rel=1e-6)
+
+
+@pytest.mark.parametrize("e", [0.1, 0.5, 0.9])
+@pytest.mark.parametrize("timestep_factor, tol", [(0.3, 0.01), (0.03, 0.003)])
+def test_restitution_of_a_head_on_collision(lammps_available, e, timestep_factor, tol):
+    """Two equal spheres colliding head on rebound at the restitution of a linear spring-dashpot whose
+    force is cut at zero (limit_damping: no attraction), which is above the nominal e: the force
+    k delta + eta delta' vanishes at omega_d t* = atan2(-2 zeta sqrt(1 - zeta^2), 1 - 2 zeta^2) (mod pi),
+    before the overlap does, and the spheres leave at delta'(t*) (0.55 for e = 0.5, 0.25 for 0.1).
+    At the runs' time step (factor 0.3) a contact lasts ~10 steps and the rebound is up to 0.008
+    off (velocity Verlet's half-step velocities in the damping force, the cut found a step late);
+    the error falls ~linearly with the step (0.002 at 0.03), so the tolerance is set per step."""
+    from mesoscales.dem.engine import Engine
+
+    r, v = 1e-3, 0.1
+    mat = MaterialConfig(cundall_damping=0.0, n_types=4, wall_types=1, restitution=e)
+    with Engine(Packing(np.array([[0, 0, -1.01 * r], [0, 0, 1.01 * r]]), np.array([r, r]), BOX), mat, 3000.0,
+                timestep_factor=timestep_factor) as eng:
+        eng.lmp.commands_list(["group a id 1", "group b id 2", f"velocity a set 0 0 {v}", f"velocity b set 0 0 {-v}"])
+        eng.run(round(900 / timestep_factor))
+        vz = eng.per_atom("v")[:, 2]
+        assert eng.contacts().n == 0
+    zeta = -math.log(e) / math.sqrt(math.pi**2 + math.log(e) ** 2)
+    s = math.sqrt(1 - zeta**2)
+    phase = math.atan2(-2 * zeta * s, 1 - 2 * zeta**2) % math.pi  # omega_d t*, in (pi/2, pi)
+    want = -math.exp(-zeta / s * phase) * (math.cos(phase) - zeta / s * math.sin(phase))
+    assert (vz[1] - vz[0]) / (2 * v) == pytest.approx(want, abs=tol)
+    if e < 0.5:
+        assert abs((vz[1] - vz[0]) / (2 * v) - e) > 10 * tol  # the nominal e is not what comes out

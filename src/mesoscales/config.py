@@ -93,8 +93,10 @@ class SampleConfig:
 @dataclass(frozen=True)
 class MaterialConfig:
     """Linear Cundall-Strack contact: k_n = 2 E r1 r2 / (r1 + r2), k_t = stiffness_ratio * k_n,
-    Coulomb friction ``friction_deg``; viscous normal damping given as a restitution coefficient;
-    Cundall local damping coefficient (0 disables); ``n_types`` log-spaced radius bins that carry
+    Coulomb friction ``friction_deg``; viscous normal damping given as a restitution coefficient,
+    and a tangential one ``tangential_damping`` times the normal damping coefficient (LAMMPS'
+    ``linear_history`` x_gamma_t: 1 couples them, 0 damps the normal direction only, as YADE's
+    contact law does); Cundall local damping coefficient (0 disables); ``n_types`` log-spaced radius bins that carry
     the per-pair stiffness (see :mod:`mesoscales.dem.contact`); the wall stiffness 2 E r uses
     ``wall_types`` coarser groups of those bins (each wall group costs one wall fix per axis)."""
 
@@ -103,6 +105,7 @@ class MaterialConfig:
     friction_deg: float = 35.0
     wall_friction_deg: float = 0.0
     restitution: float = 0.5
+    tangential_damping: float = 1.0
     cundall_damping: float = 0.2
     n_types: int = 16
     wall_types: int = 2
@@ -113,6 +116,7 @@ class MaterialConfig:
         _check("material.friction_deg", self.friction_deg, 0.0, 89.0)
         _check("material.wall_friction_deg", self.wall_friction_deg, 0.0, 0.0)
         _check("material.restitution", self.restitution, 0.0, 1.0, lo_open=True)
+        _check("material.tangential_damping", self.tangential_damping, 0.0, 1.0)
         _check("material.cundall_damping", self.cundall_damping, 0.0, 0.9)
         _check("material.n_types", self.n_types, 1, 64)
         _check("material.wall_types", self.wall_types, 1, self.n_types)

@@ -50,8 +50,9 @@ def binning_error(r_i: np.ndarray, r_j: np.ndarray, edges: np.ndarray, young_mod
 
 
 def pair_coeff_commands(rep: np.ndarray, *, young_modulus: float, stiffness_ratio: float, friction: float,
-                        restitution: float) -> list[str]:
-    """``pair_coeff`` lines for every type pair (I <= J)."""
+                        restitution: float, tangential_damping: float = 1.0) -> list[str]:
+    """``pair_coeff`` lines for every type pair (I <= J); ``tangential_damping`` is the ratio of the
+    tangential to the normal viscous damping coefficient (``linear_history``'s x_gamma_t)."""
     out = []
     n = rep.shape[0]
     for a in range(n):
@@ -60,6 +61,6 @@ def pair_coeff_commands(rep: np.ndarray, *, young_modulus: float, stiffness_rati
             kt = stiffness_ratio * kn
             out.append(
                 f"pair_coeff {a + 1} {b + 1} hooke {kn:.10g} {restitution:.6g} tangential linear_history "
-                f"{kt:.10g} 1.0 {friction:.10g} damping coeff_restitution limit_damping"
+                f"{kt:.10g} {tangential_damping:.6g} {friction:.10g} damping coeff_restitution limit_damping"
             )
     return out

@@ -297,7 +297,8 @@ class Engine:
         self._coeff_scale = self.scale
         self._needs_setup = True
         return pair_coeff_commands(rep, young_modulus=self.mat.young_modulus, stiffness_ratio=self.mat.stiffness_ratio,
-                                   friction=self.friction, restitution=self.mat.restitution)
+                                   friction=self.friction, restitution=self.mat.restitution,
+                                   tangential_damping=self.mat.tangential_damping)
 
     def wall_stiffness(self) -> np.ndarray:
         """Wall stiffness 2 E r_g of each wall group (geometric centre of its radius range), shape (wall_types,) [N/m]."""
