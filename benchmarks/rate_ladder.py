@@ -117,7 +117,11 @@ def ladders(rungs: list[tuple[str, float, list[dict]]], *, min_dof: int = 4) -> 
 
 
 def chart(res: dict, path: Path) -> None:
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10.4, 5.6))
+    n_lab = len(res["ladders"]) * len(res["windows"])
+    longest = max(len(f"{lad['label']}, 0.4-1 %") for lad in res["ladders"])
+    ncol = 2 if longest <= 90 else 1  # 7-point labels: two columns of ~90 characters fit 10.4 in
+    legend_in = 0.17 * -(-n_lab // ncol) + 0.15  # the legend's height [in] below both panels
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10.4, 5.0 + legend_in))
     mk = ("o", "s", "^", "D")
     for li, lad in enumerate(res["ladders"]):
         r = np.array([x["rate"] for x in lad["rungs"]])
@@ -148,8 +152,8 @@ def chart(res: dict, path: Path) -> None:
     bx.set_ylabel("against the rung 4x slower [%]")
     bx.set_title("issue 8's bar (grey, +-2 %), colours as left", fontsize=9)
     h, lab = ax.get_legend_handles_labels()
-    fig.legend(h, lab, loc="lower center", ncol=2, fontsize=7)  # below both panels: clear of the points
-    fig.tight_layout(rect=(0, 0.035 * -(-len(lab) // 2) + 0.02, 1, 1))
+    fig.legend(h, lab, loc="lower center", ncol=ncol, fontsize=7)  # below both panels: clear of the points
+    fig.tight_layout(rect=(0, legend_in / (5.0 + legend_in), 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
