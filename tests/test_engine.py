@@ -323,7 +323,6 @@ def test_neighbor_skin_changes_the_cost_not_the_contacts(lammps_available):
         thick.close()
 
 
-
 def _frozen_pair(engine_factory, velocity, steps=10, **mat):
     """Two r = 1 mm spheres overlapping by 0.1 mm under fix freeze (no force moves them), the top
     one moving at ``velocity``: its contact after ``steps`` steps and the overlap then."""

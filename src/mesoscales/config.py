@@ -95,9 +95,9 @@ class MaterialConfig:
     """Linear Cundall-Strack contact: k_n = 2 E r1 r2 / (r1 + r2), k_t = stiffness_ratio * k_n,
     Coulomb friction ``friction_deg``; viscous normal damping given as a restitution coefficient,
     and a tangential one ``tangential_damping`` times the normal damping coefficient (LAMMPS'
-    ``linear_history`` x_gamma_t: 1 couples them, 0 damps the normal direction only, as YADE's
-    contact law does); Cundall local damping coefficient (0 disables); ``n_types`` log-spaced radius bins that carry
-    the per-pair stiffness (see :mod:`mesoscales.dem.contact`); the wall stiffness 2 E r uses
+    ``linear_history`` x_gamma_t: 1 couples them, 0 damps the normal direction only); Cundall
+    local damping coefficient (0 disables); ``n_types`` log-spaced radius bins that carry the
+    per-pair stiffness (see :mod:`mesoscales.dem.contact`); the wall stiffness 2 E r uses
     ``wall_types`` coarser groups of those bins (each wall group costs one wall fix per axis)."""
 
     young_modulus: float = 356e6
