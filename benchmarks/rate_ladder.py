@@ -117,19 +117,18 @@ def ladders(rungs: list[tuple[str, float, list[dict]]], *, min_dof: int = 4) -> 
 
 
 def chart(res: dict, path: Path) -> None:
-    n_lab = len(res["ladders"]) * len(res["windows"])
-    longest = max(len(f"{lad['label']}, 0.4-1 %") for lad in res["ladders"])
-    ncol = 2 if longest <= 90 else 1  # 7-point labels: two columns of ~90 characters fit 10.4 in
-    legend_in = 0.17 * -(-n_lab // ncol) + 0.15  # the legend's height [in] below both panels
+    labels = [[f"{lad['label']}, {100 * a:g}-{100 * b:g} %" for a, b in res["windows"]] for lad in res["ladders"]]
+    ncol = 2 if max(len(t) for row in labels for t in row) <= 90 else 1  # two columns of ~90 7-point characters fit
+    legend_in = 0.17 * -(-sum(map(len, labels)) // ncol) + 0.15  # the legend's height [in] below both panels
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(10.4, 5.0 + legend_in))
     mk = ("o", "s", "^", "D")
     for li, lad in enumerate(res["ladders"]):
         r = np.array([x["rate"] for x in lad["rungs"]])
         q = np.array([x["window_mean_q_kpa"] for x in lad["rungs"]])
         se = np.array([x["se_kpa"] for x in lad["rungs"]])
-        for w, (a, b) in enumerate(res["windows"]):
+        for w in range(len(res["windows"])):
             ax.errorbar(r, q[:, w], yerr=se[:, w], fmt=mk[w % 4] + "-", ms=4, capsize=2, color=f"C{li}",
-                        mfc="white" if w == 0 else f"C{li}", label=f"{lad['label']}, {100 * a:g}-{100 * b:g} %")
+                        mfc="white" if w == 0 else f"C{li}", label=labels[li][w])
         for row in lad["rungs"]:
             s = row.get("against_4x_slower")
             if s:

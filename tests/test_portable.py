@@ -88,7 +88,7 @@ def test_the_radii_reach_lammps_through_exact_operations_only():
     edges = bin_edges(np.asarray(r.min()).view(_Traced), np.asarray(r.max()).view(_Traced), 8)
     types = assign_types(r, edges)
     lines = pair_coeff_commands(representative_radii(edges), young_modulus=3.56e8, stiffness_ratio=0.42,
-                                friction=0.7, restitution=0.5)
+                                friction=0.7, restitution=0.5, tangential_damping=1.0)
     e = void_ratio(r, pk.box), core_void_ratio(pk.positions.view(_Traced), r, pk.box)
     uniformity_coefficient(r)
     assert _Traced.seen, "the tracer saw nothing: the test no longer follows the radii"

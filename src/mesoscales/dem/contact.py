@@ -50,7 +50,7 @@ def binning_error(r_i: np.ndarray, r_j: np.ndarray, edges: np.ndarray, young_mod
 
 
 def pair_coeff_commands(rep: np.ndarray, *, young_modulus: float, stiffness_ratio: float, friction: float,
-                        restitution: float, tangential_damping: float = 1.0) -> list[str]:
+                        restitution: float, tangential_damping: float) -> list[str]:
     """``pair_coeff`` lines for every type pair (I <= J); ``tangential_damping`` is the ratio of the
     tangential to the normal viscous damping coefficient (``linear_history``'s x_gamma_t)."""
     out = []
