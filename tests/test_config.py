@@ -28,6 +28,7 @@ def test_presets_load(preset):
         ({"triaxial": {"kinetic_target": 0.0}}, ["triaxial.kinetic_target", "(0, 1]"]),
         ({"triaxial": {"neighbor_skin": 0.0}}, ["triaxial.neighbor_skin", "[0.01, 5]"]),
         ({"material": {"tangential_damping": 1.5}}, ["material.tangential_damping", "[0, 1]"]),
+        ({"triaxial": {"damping_frame": "relative"}}, ["triaxial.damping_frame", "'absolute'", "'affine'"]),
     ],
 )
 def test_bad_config_one_line(data, words):

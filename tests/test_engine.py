@@ -387,3 +387,61 @@ def test_restitution_of_a_head_on_collision(lammps_available, e, timestep_factor
     assert (vz[1] - vz[0]) / (2 * v) == pytest.approx(want, abs=tol)
     if e < 0.5:
         assert abs((vz[1] - vz[0]) / (2 * v) - e) > 10 * tol  # the nominal e is not what comes out
+
+
+@pytest.mark.parametrize("frame, factor", [("absolute", 1 - 0.2), ("affine", 1 + 0.2)])
+def test_cundall_damping_frames(engine_factory, frame, factor):
+    """One free sphere under a constant force -F z (fix addforce, before the damping), moving down at
+    1 m/s between z walls that move at u_lo = 0 and u_hi = -4 m/s: the affine velocity at mid-height
+    is -2 m/s. Absolute frame (fix damping/cundall): f v > 0, so the force is cut to (1 - g) F;
+    affine frame: f (v - v_a) < 0, so it is raised to (1 + g) F. After one velocity-Verlet step
+    the velocity has changed by dt (1 -+ g) F / m exactly (1e-9: round-off on 1 m/s)."""
+    r, g, F = 1e-3, 0.2, 1e-3
+    box = np.array([[-5e-3, 5e-3], [-5e-3, 5e-3], [0.0, 1e-2]])
+    eng = engine_factory([[0, 0, 5e-3]], [r], box=box, cundall_damping=g)
+    eng.lmp.commands_list(["fix push all addforce 0 0 %.17g" % -F, "velocity all set 0 0 -1"])
+    eng._define_damping()  # again after the push: the damping sees the whole force
+    eng.set_damping_frame(frame)
+    dt = eng.dt
+    eng.set_walls(eng.walls.lo, eng.walls.hi + [0, 0, -4.0 * dt])
+    eng.run(1)
+    m = 3000.0 * 4 / 3 * np.pi * r**3
+    assert eng.per_atom("v")[0] == pytest.approx([0, 0, -1 - dt * factor * F / m], rel=1e-9, abs=1e-12)
+
+
+def test_affine_damping_formula(lammps_available):
+    """The affine frame's damping force, read from LAMMPS' atom-style variables after walls moved
+    inwards at six different speeds, against the same formula in numpy on the state LAMMPS holds
+    (forces, velocities, positions; the walls' planes and speeds): -g f s, s = sign of f (v - v_a)
+    with v_a linear between each pair of walls. Exact up to round-off; with the walls at rest the
+    affine frame is the absolute one (fix damping/cundall), to round-off over 200 steps."""
+    from mesoscales.dem.engine import Engine
+
+    eng = _cloud_engine(Engine, growth=40.0)
+    ref = _cloud_engine(Engine, growth=40.0)
+    try:
+        eng.set_damping_frame("affine")
+        for e in (eng, ref):
+            e.run(200)  # walls at rest, radii growing
+        assert eng.per_atom("x") == pytest.approx(ref.per_atom("x"), rel=0, abs=1e-12)
+        assert eng.per_atom("v") == pytest.approx(ref.per_atom("v"), rel=1e-6, abs=1e-9)
+        d = np.array([1.0, 2.0, 3.0, 1.5, 2.5, 0.5]) * 1e-3 * eng.walls.lengths.repeat(2)
+        eng.set_walls(eng.walls.lo + d[0::2], eng.walls.hi - d[1::2])
+        eng.run(100)
+        L = eng.lmp
+        x, v, f = (eng.per_atom(k) for k in ("x", "v", "f"))
+        g = eng.mat.cundall_damping
+        flipped = 0
+        for a, k in enumerate("xyz"):
+            plo, phi = eng.walls.lo[a], eng.walls.hi[a]  # the planes now (the chunk's end)
+            ulo, uhi = L.extract_variable(f"u_{k}lo"), L.extract_variable(f"u_{k}hi")
+            assert (ulo, uhi) == pytest.approx((d[2 * a] / (100 * eng.dt), -d[2 * a + 1] / (100 * eng.dt)))
+            va = ulo + (uhi - ulo) * (x[:, a] - plo) / (phi - plo)
+            s = np.where(f[:, a] * (v[:, a] - va) >= 0, 1.0, -1.0)
+            flipped += int((s != np.where(f[:, a] * v[:, a] >= 0, 1.0, -1.0)).sum())
+            got = L.numpy.extract_variable(f"md{k}", vartype=1)[np.argsort(eng.ids())]
+            assert got == pytest.approx(-g * f[:, a] * s, rel=1e-9, abs=1e-15 * np.abs(f).max())
+        assert flipped > 0  # the frames differ somewhere in this state: the check is not of the absolute one
+    finally:
+        eng.close()
+        ref.close()

@@ -27,6 +27,7 @@ below e ~ 0.4 (solid fraction ~ 0.72), so a smaller target cannot be reached by 
 
 BOUNDARIES = ("walls", "periodic")
 RATE_CONTROLS = ("constant", "kinetic", "schedule")
+DAMPING_FRAMES = ("absolute", "affine")
 TOP_LEVEL = ("name", "boundary")
 # the triaxial keys a sample may set for itself ([triaxial_by_sample.<name>]): how fast and with
 # which time step its test runs, not what is measured (the confining stress, the strain reached
@@ -224,6 +225,13 @@ class TriaxialConfig:
     kinetic_target: float = 1e-3
     max_strain_rate: float = 0.0  # 0: 4 x strain_rate
     rate_schedule: tuple = ()
+    # the velocity Cundall's local damping opposes during consolidation and shear (walled
+    # samples; issue 8): "absolute", each sphere's velocity (YADE's walled NewtonIntegrator, the
+    # presets'), or "affine", its velocity relative to the homogeneous deformation the six walls
+    # impose (v - v_affine(x), linear between each pair of walls), as in a periodic cell, whose
+    # damping always acts on the velocities relative to the cell's deformation (fix deform
+    # remap x). The preparation keeps "absolute"
+    damping_frame: str = "absolute"
 
     @property
     def rate_bounds(self) -> tuple[float, float]:
@@ -259,6 +267,9 @@ class TriaxialConfig:
         if self.rate_control not in RATE_CONTROLS:
             raise ConfigError(f"triaxial.rate_control = {self.rate_control!r} must be one of "
                               f"{', '.join(map(repr, RATE_CONTROLS))}")
+        if self.damping_frame not in DAMPING_FRAMES:
+            raise ConfigError(f"triaxial.damping_frame = {self.damping_frame!r} must be one of "
+                              f"{', '.join(map(repr, DAMPING_FRAMES))}")
         _check("triaxial.kinetic_target", self.kinetic_target, 0.0, 1.0, lo_open=True)
         if self.max_strain_rate != 0.0:
             _check("triaxial.max_strain_rate", self.max_strain_rate, self.strain_rate, 1e3)

@@ -111,6 +111,7 @@ class Engine:
     wall_shells = True  # wall fixes on the near-wall groups (``_define_shells``)
     reuse_shells = True  # ... kept over chunks while the travel since their assignment allows it
     use_face_groups = True  # ... on each face's part of them, where LAMMPS has groups enough
+    damping_frame = "absolute"  # the velocity the Cundall damping opposes (set_damping_frame)
 
     def __init__(self, packing: Packing, material: MaterialConfig, density: float, *, timestep_factor: float = 0.3,
                  edges: np.ndarray | None = None, friction: float | None = None, mass_floor: float = 0.0,
@@ -248,7 +249,7 @@ class Engine:
         ])
         self.growth_rate = 0.0
         self._grow_fix = False  # fix adapt exists only while radii grow (it costs ~30 % at N = 1000)
-        self._damping_fix = False
+        self._damping_fix: list[str] = []  # the commands that remove the damping fixes
         self.n_wall = self.mat.wall_types
         # all, mesotmp, and per wall group wg, ws and six face groups: LAMMPS holds 32 groups
         self.face_groups = self.wall_shells and self.use_face_groups and 2 + 8 * self.n_wall <= 32
@@ -494,10 +495,31 @@ class Engine:
         if self.mat.cundall_damping <= 0:
             return
         if self._damping_fix:
-            self.lmp.command("unfix cundall")
+            self.lmp.commands_list(self._damping_fix)
         g = self.mat.cundall_damping
-        self.lmp.command(f"fix cundall all damping/cundall {g:g} {g:g}")
-        self._damping_fix = True
+        if self.damping_frame == "absolute" or self.periodic:
+            self.lmp.command(f"fix cundall all damping/cundall {g:g} {g:g}")
+            self._damping_fix = ["unfix cundall"]
+        else:
+            self.lmp.commands_list(affine_damping_commands(g))
+            self._damping_fix = ["unfix cundall", "unfix cundallr"]
+
+    def set_damping_frame(self, frame: str) -> None:
+        """The velocity the Cundall damping opposes from the next run on: "absolute" (each
+        sphere's own velocity, ``fix damping/cundall``) or "affine" (its velocity relative to
+        the homogeneous deformation of the wall box, v - v_affine(x), with v_affine linear along
+        each axis between the two walls' current velocities; :func:`affine_damping_commands`).
+        Each force component f is damped by -g f s, s = +1 where f (v - v_affine) >= 0 and -1
+        otherwise, as ``fix damping/cundall`` does with v; the torques as there. In a periodic
+        cell the velocities are already relative to the cell's deformation (``remap x``): both
+        frames are the same there."""
+        if frame not in ("absolute", "affine"):
+            raise ValueError(f"damping frame {frame!r} must be 'absolute' or 'affine'")
+        if frame == self.damping_frame:
+            return
+        self.damping_frame = frame
+        self._define_damping()
+        self._needs_setup = True
 
     # ------------------------------------------------------------------ controls
     def set_friction(self, mu: float) -> None:
@@ -938,6 +960,27 @@ def wall_region_command(face: int, position: float, displacement_var: str) -> st
     move = ["NULL", "NULL", "NULL"]
     move[a] = f"v_{displacement_var}"
     return f"region R{WALL_NAMES[face]} plane {' '.join(point)} {' '.join(normal)} move {' '.join(move)} units box"
+
+
+def affine_damping_commands(gamma: float) -> list[str]:
+    """Cundall's local damping on the velocity relative to the wall box's affine deformation.
+
+    Per axis k, the walls' planes p_lo, p_hi move at u_lo, u_hi (the internal variables of
+    :meth:`Engine._define_walls`: p = p0 + u (time - t0)), so the affine velocity at x_k is
+    v_a = u_lo + (u_hi - u_lo) (x_k - p_lo) / (p_hi - p_lo), exact at every step of a chunk. The
+    damping force -gamma f_k s_k (s_k = +1 where f_k (v_k - v_a) >= 0, else -1: ``fix
+    damping/cundall``'s sign with v - v_a for v) is added by ``fix addforce`` on each sphere's
+    whole force (the last force fix); the torques are damped by ``fix damping/cundall 0 gamma``.
+    With the walls at rest it is ``fix damping/cundall gamma gamma`` to round-off."""
+    cmds = []
+    for k in "xyz":
+        plo, phi = (f"(v_p0_{k}{s}+v_u_{k}{s}*(time-v_wt0))" for s in ("lo", "hi"))
+        cmds += [
+            f"variable mb{k} equal (v_u_{k}hi-v_u_{k}lo)/({phi}-{plo})",
+            f"variable ma{k} equal v_u_{k}lo-v_mb{k}*{plo}",
+            f"variable md{k} atom -{gamma:.17g}*f{k}*(2*(f{k}*(v{k}-v_ma{k}-v_mb{k}*{k})>=0)-1)",
+        ]
+    return cmds + ["fix cundall all addforce v_mdx v_mdy v_mdz", f"fix cundallr all damping/cundall 0 {gamma:g}"]
 
 
 def wall_fix_command(fid: str, group: str, stiffness: float, restitution: float, region: str) -> str:

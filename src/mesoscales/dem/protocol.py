@@ -590,6 +590,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
         log.info("triaxial: resuming from %s", ck["restart"])
         eng = _engine_from_checkpoint(ck, cfg)
     try:
+        eng.set_damping_frame(tc.damping_frame)
         n_snap = int(round(tc.strain / tc.snapshot_every))
         snap_targets = [round(k * tc.snapshot_every, 10) for k in range(n_snap + 1)]
         n_log = int(round(tc.strain / tc.log_every))
