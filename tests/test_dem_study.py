@@ -316,21 +316,32 @@ def test_unreachable_loose_target_error_or_nearest(lammps_available, tmp_path):
     assert (tmp_path / "b" / "prepared_loose.txt").exists()
 
 
-def test_triaxial_resumes_from_its_checkpoint(ci_study, tmp_path, caplog):
+@pytest.mark.parametrize("frame", ["absolute", "affine"])
+def test_triaxial_resumes_from_its_checkpoint(ci_study, tmp_path, caplog, frame):
     """A triaxial interrupted after its 2 % checkpoint resumes from the LAMMPS restart file and
     the saved Python state and ends identical to an uninterrupted run with checkpoints (each run
     continues from its own restart file at every checkpoint). Without checkpoints the run differs
     at roundoff level, which this 300-sphere sample amplifies chaotically to ~20 % of q by 6 %
-    strain - as much as a 1e-13 perturbation of the positions does; hence the exact comparison."""
+    strain - as much as a 1e-13 perturbation of the positions does; hence the exact comparison.
+    With the damping in the walls' affine frame too (its fixes are re-made on the resumed engine)."""
     from conftest import check_resume
 
     from mesoscales.config import load
     from mesoscales.io import read_packing_text
 
     out, _ = ci_study
-    cfg = load("ci", overrides={"triaxial.strain": 0.06, "triaxial.snapshot_every": 0.02})
-    ref, _ = check_resume(read_packing_text(out / "prepared_dense.txt"), cfg, tmp_path, caplog)
+    cfg = load("ci", overrides={"triaxial.strain": 0.06, "triaxial.snapshot_every": 0.02,
+                                "triaxial.damping_frame": frame})
+    pk = read_packing_text(out / "prepared_dense.txt")
+    ref, _ = check_resume(pk, cfg, tmp_path, caplog)
     assert len(ref.snapshots) == 4
+    if frame == "affine":  # and the frame acts from the start: at 0.2 and 0.4 % strain q departs from
+        # the absolute frame's by 5e-4 and 4e-3 (measured), round-off (a restart at 0 % or not) by 1e-5
+        from mesoscales.dem.protocol import triaxial
+
+        other = triaxial(pk, load("ci", overrides={"triaxial.strain": 0.01, "triaxial.snapshot_every": 0.01}))
+        qa, qb = (np.asarray(r.records["deviatoric_stress"])[1:3] for r in (ref, other))
+        assert np.abs(qa / qb - 1).max() > 1e-4
 
 
 def test_a_foreign_or_incomplete_checkpoint_is_not_resumed_and_says_so(tmp_path, caplog):

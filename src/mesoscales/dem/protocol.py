@@ -91,8 +91,22 @@ def make_engine(packing: Packing, cfg: Config, *, edges: np.ndarray | None = Non
     s = _mass_scaling(cfg, stage)
     floor = s * float(packing.radii.min()) if s > 1 else 0.0
     skin = cfg.triaxial.neighbor_skin if stage == "triaxial" else DEFAULT_SKIN_FACTOR
-    return cls(packing, cfg.material, cfg.sample.density, timestep_factor=_stage(cfg, stage).timestep_factor, edges=edges,
-               friction=friction, mass_floor=floor, skin_factor=skin)
+    eng = cls(packing, cfg.material, cfg.sample.density, timestep_factor=_stage(cfg, stage).timestep_factor, edges=edges,
+              friction=friction, mass_floor=floor, skin_factor=skin)
+    if stage == "triaxial":
+        _triaxial_damping(eng, cfg)
+    return eng
+
+
+def _triaxial_damping(eng: Engine, cfg: Config) -> Engine:
+    """The triaxial stage's damping frame (``triaxial.damping_frame``) on ``eng``: every engine of
+    a consolidation and shear, the ones re-read from a checkpoint included, must get it."""
+    try:
+        eng.set_damping_frame(cfg.triaxial.damping_frame)
+    except Exception:
+        eng.close()
+        raise
+    return eng
 
 
 #: the time step factor at which ``triaxial.chunk_steps`` counts steps (the default's)
@@ -532,10 +546,11 @@ def _load_checkpoint(restart_dir: str | None, ident: str) -> dict | None:
 
 def _engine_from_checkpoint(ck: dict, cfg: Config) -> Engine:
     cls = PeriodicEngine if cfg.boundary == "periodic" else Engine
-    return cls.from_restart(ck["restart"], cfg.material, cfg.sample.density, edges=np.array(ck["edges"]),
-                               walls=WallState(np.array(ck["walls_lo"]), np.array(ck["walls_hi"])),
-                               friction=ck["friction"], scale=ck["scale"], dt=ck["dt"], skin=ck["skin"],
-                               wall_init=np.array(ck["wall_init"]), time=ck["time"], steps=ck["steps"])
+    eng = cls.from_restart(ck["restart"], cfg.material, cfg.sample.density, edges=np.array(ck["edges"]),
+                           walls=WallState(np.array(ck["walls_lo"]), np.array(ck["walls_hi"])),
+                           friction=ck["friction"], scale=ck["scale"], dt=ck["dt"], skin=ck["skin"],
+                           wall_init=np.array(ck["wall_init"]), time=ck["time"], steps=ck["steps"])
+    return _triaxial_damping(eng, cfg)
 
 
 KILL_SWITCH = "MESOSCALES_KILL_AFTER_CHECKPOINT"
@@ -590,7 +605,6 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
         log.info("triaxial: resuming from %s", ck["restart"])
         eng = _engine_from_checkpoint(ck, cfg)
     try:
-        eng.set_damping_frame(tc.damping_frame)
         n_snap = int(round(tc.strain / tc.snapshot_every))
         snap_targets = [round(k * tc.snapshot_every, 10) for k in range(n_snap + 1)]
         n_log = int(round(tc.strain / tc.log_every))
