@@ -232,7 +232,17 @@ for path in sorted(res.glob("sample_reference_*.json")):  # another sample again
               + " / ".join(f"{x:.1f}" for x in d["pooled_sd_kpa"]) + " kPa; a difference is given +- its standard "
               "error sd sqrt(1/K + 1/K_ref).", "",
               f"![{d['sample']} against its references](results/{path.stem}.png)", ""]
-for path in sorted(res.glob("rate_ladder_*.json")):  # q against the rate per model setting
+# q against the rate per model setting: per sample, its sections in the order they were made (each
+# reads the ones before it), any tag not listed here after them
+LADDER_TAGS = ("", "viscous", "damping", "frame")
+
+
+def _ladder_order(path):
+    sample, _, tag = path.stem.removeprefix("rate_ladder_").partition("_")
+    return sample, LADDER_TAGS.index(tag) if tag in LADDER_TAGS else len(LADDER_TAGS), tag
+
+
+for path in sorted(res.glob("rate_ladder_*.json"), key=_ladder_order):
     d = json.loads(path.read_text())
     wn = " / ".join(f"{100 * a:g}-{100 * b:g}" for a, b in d["windows"]) + " %"
     title = f": {d['title']}" if d.get("title") else ""
