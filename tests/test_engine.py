@@ -401,6 +401,8 @@ def test_cundall_damping_frames(engine_factory, frame, factor):
     eng = engine_factory([[0, 0, 5e-3]], [r], box=box, cundall_damping=g)
     eng.lmp.commands_list(["fix push all addforce 0 0 %.17g" % -F, "velocity all set 0 0 -1"])
     eng._define_damping()  # again after the push: the damping sees the whole force
+    with pytest.raises(ValueError, match="damping frame 'relative' must be one of 'absolute', 'affine'"):
+        eng.set_damping_frame("relative")
     eng.set_damping_frame(frame)
     dt = eng.dt
     eng.set_walls(eng.walls.lo, eng.walls.hi + [0, 0, -4.0 * dt])

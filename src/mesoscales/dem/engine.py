@@ -24,7 +24,7 @@ import numpy as np
 
 from .._portable import sphere_volumes
 from ..cell import minimum_image, wrap
-from ..config import MaterialConfig
+from ..config import DAMPING_FRAMES, MaterialConfig
 from ..io import Packing
 from ..schema import WALL_NAMES
 from ..snapshots import Contacts
@@ -513,8 +513,8 @@ class Engine:
         otherwise, as ``fix damping/cundall`` does with v; the torques as there. In a periodic
         cell the velocities are already relative to the cell's deformation (``remap x``): both
         frames are the same there."""
-        if frame not in ("absolute", "affine"):
-            raise ValueError(f"damping frame {frame!r} must be 'absolute' or 'affine'")
+        if frame not in DAMPING_FRAMES:
+            raise ValueError(f"damping frame {frame!r} must be one of {', '.join(map(repr, DAMPING_FRAMES))}")
         if frame == self.damping_frame:
             return
         self.damping_frame = frame
