@@ -8,6 +8,19 @@ from typing import Callable
 import numpy as np
 
 
+def cpu_model() -> str:
+    """The CPU's model name (Linux), or the architecture: these timings depend on the machine."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.machine()
+
+
 def prepared_from_argv():
     """(packing path, config, packing) from ``sys.argv``: RESULTS_DIR [SAMPLE] (default medium)."""
     from mesoscales.config import load

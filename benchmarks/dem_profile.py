@@ -2,9 +2,11 @@
 """Where the time of a triaxial step goes (issue 8): LAMMPS' own timer breakdown (Pair, Neigh,
 Comm, Modify, Output, Other) summed over the chunks of the `paper` preset's servo loop with the
 axial walls moving at the preset's strain rate, the neighbour-list builds, and the time spent in
-Python between the LAMMPS runs (servo, wall set-up), on a prepared packing, one core.
+Python between the LAMMPS runs (servo, wall set-up), on a prepared packing, one core; then what
+each group of fixes inside `Modify` costs (:func:`fix_costs`).
 
-    python benchmarks/dem_profile.py PACKING [--chunks 800] [--warmup 200] [--set SECTION.KEY=VALUE ...]
+    python benchmarks/dem_profile.py PACKING [--chunks 800] [--warmup 200] [--fix-chunks 2] \
+        [--set SECTION.KEY=VALUE ...]
 
 The engine's runs normally end with ``post no`` (no summary); here each chunk's run is issued
 with ``post yes`` and LAMMPS writes its breakdown to a log file, which is parsed and summed.
@@ -21,7 +23,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from _servo_loop import sheared_engine
+import numpy as np
+
+from _servo_loop import cpu_model, sheared_engine
 
 OUT = Path(__file__).parent / "results"
 SECTIONS = ("Pair", "Neigh", "Comm", "Modify", "Output", "Other")
@@ -44,6 +48,58 @@ def parse_log(text: str) -> dict:
     return out
 
 
+def fix_costs(eng, M: int, servo, vz: float, chunks: int, repeats: int = 40) -> dict:
+    """What each group of the triaxial loop's fixes costs [ms per step], found by running a second
+    copy of it: the 12 wall fixes again on the same groups and regions with their stiffness x 1e-30
+    (the same contact search and force evaluation, forces of no consequence), the Cundall damping
+    again with coefficients 1e-30, or two more ``fix store/force``. Removing the walls instead would
+    let the packing expand and lose contacts, which would make the pair forces cheaper too; with a
+    copy the state stays as it was. Blocks of ``chunks`` servo chunks, the copies' blocks each
+    between two without them, ``repeats`` times, in process CPU time; the cost is the median over
+    the repeats of a copy's block less the mean of the two blocks around it, with the quartiles of
+    those differences. On a shared virtual machine the speed drifts by +-20 % over seconds (other
+    guests), more than a fix costs: only short blocks paired with their neighbours cancel it."""
+    from mesoscales.dem.engine import WALL_NAMES, wall_fix_command
+    from mesoscales.dem.protocol import _advance_axial
+
+    L = eng.lmp
+    walls = []
+    for name in WALL_NAMES:  # as Engine._place_walls makes them
+        for g in range(1, eng.n_wall + 1):
+            group = (f"f{name}{g}" if eng.face_groups else f"ws{g}") if eng.wall_shells else f"wg{g}"
+            walls.append(wall_fix_command(f"Dup{name}{g}", group, 1e-30 * eng._wall_k[g - 1],
+                                          eng.mat.restitution, f"R{name}"))
+    copies = {"walls": walls, "damping": ["fix dupcundall all damping/cundall 1e-30 1e-30"],
+              "store_force": ["fix dupsfa all store/force", "fix dupsfb all store/force"]}
+
+    def block() -> float:
+        t = time.process_time()
+        for _ in range(chunks):
+            _advance_axial(eng, servo, M, vz)
+            eng.run(M)
+        return 1e3 * (time.process_time() - t) / (chunks * M)
+
+    times = {"none": [], **{k: [] for k in copies}}
+    times["none"].append(block())
+    for _ in range(repeats):
+        for key, cmds in copies.items():
+            L.commands_list(cmds)
+            eng._needs_setup = True  # a fix added or removed needs a set-up (pre no would crash)
+            times[key].append(block())
+            L.commands_list([f"unfix {c.split()[1]}" for c in cmds])
+            eng._needs_setup = True
+            times["none"].append(block())
+    none = np.array(times["none"])  # none[0], then after each copy's block one without
+    diffs = {}
+    for i, key in enumerate(copies):
+        idx = np.arange(repeats) * len(copies) + i  # the block without copies before this copy's block
+        diffs[key] = np.array(times[key]) - 0.5 * (none[idx] + none[idx + 1])
+    return {"chunks_per_block": chunks, "repeats": repeats, "ms_per_step_blocks": times,
+            "base_ms_per_step": float(np.median(none)),
+            "cost_ms_per_step": {k: float(np.median(v)) for k, v in diffs.items()},
+            "cost_quartiles_ms_per_step": {k: np.percentile(v, [25, 75]).tolist() for k, v in diffs.items()}}
+
+
 def main() -> None:
     from mesoscales import __version__
     from mesoscales.config import load, parse_override
@@ -54,11 +110,12 @@ def main() -> None:
     ap.add_argument("packing", help="a prepared packing, e.g. RESULTS/prepared_medium.txt")
     ap.add_argument("--chunks", type=int, default=800)
     ap.add_argument("--warmup", type=int, default=200, help="chunks of shear before the timed ones")
+    ap.add_argument("--fix-chunks", type=int, default=2, help="servo chunks per block of the fix breakdown (0: none; default 2)")
     ap.add_argument("--preset", default="paper")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     a = ap.parse_args()
-    if a.chunks < 1 or a.warmup < 0:
-        ap.error("--chunks must be >= 1 and --warmup >= 0")
+    if a.chunks < 1 or a.warmup < 0 or a.fix_chunks < 0:
+        ap.error("--chunks must be >= 1, --warmup and --fix-chunks >= 0")
     cfg = load(a.preset, overrides=dict(parse_override(s) for s in a.set))
     pk = read_packing_text(Path(a.packing))
     eng, M, servo, vz = sheared_engine(pk, cfg, a.warmup)
@@ -81,6 +138,7 @@ def main() -> None:
             command("log none")
             prof = parse_log(Path(log).read_text())
         steps = a.chunks * M
+        fixes = fix_costs(eng, M, servo, vz, a.fix_chunks) if a.fix_chunks else None
     finally:
         eng.close()
     if prof["runs"] != a.chunks:
@@ -92,7 +150,7 @@ def main() -> None:
            "steps": steps, "wall_s": wall, "ms_per_step": 1e3 * wall / steps, "section_ms_per_step": per_step,
            "python_ms_per_step": python_ms, "neighbor_builds": prof["neighbor_builds"],
            "steps_per_build": steps / max(prof["neighbor_builds"], 1), "dangerous_builds": prof["dangerous_builds"],
-           "strain_rate": cfg.triaxial.strain_rate}
+           "strain_rate": cfg.triaxial.strain_rate, "cpu": cpu_model(), "fix_costs": fixes}
     from mesoscales.io import atomic_write_text
 
     atomic_write_text(OUT / "dem_profile.json", json.dumps(res, indent=1))

@@ -23,22 +23,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _servo_loop import sheared_engine
+from _servo_loop import cpu_model, sheared_engine
 
 OUT = Path(__file__).parent / "results"
-
-
-def _cpu_model() -> str:
-    """The CPU's model name (Linux), or the architecture: these timings depend on the machine."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    import platform
-
-    return platform.machine()
 
 
 def main() -> None:
@@ -94,7 +81,7 @@ def main() -> None:
                          for k in ("ms_per_step", "cpu_ms_per_step", "groups_ms_per_chunk", "groups_share")}
         summary[mode]["assignments_per_chunk"] = float(np.mean([r["assignments_per_chunk"] for r in rs]))
     ratios = {k: [e[k] / c[k] for e, c in zip(rows["every chunk"], rows["kept"])] for k in ("wall_s", "cpu_s")}
-    res = {"cores": os.cpu_count(), "cpu": _cpu_model(), "mesoscales": __version__, "packing": a.packing, "n_particles": pk.n,
+    res = {"cores": os.cpu_count(), "cpu": cpu_model(), "mesoscales": __version__, "packing": a.packing, "n_particles": pk.n,
            "preset": a.preset, "overrides": a.set, "chunk_steps": M, "chunks_per_block": a.chunks,
            "blocks_per_mode": a.blocks, "warmup_chunks": a.warmup, "strain_rate": cfg.triaxial.strain_rate,
            "baseline": "every chunk", "blocks": rows, "summary": summary,

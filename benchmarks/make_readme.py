@@ -414,6 +414,31 @@ if (res / "dem_profile.json").exists():
               "store/force`, the Cundall damping). What is left to gain is in the pair style itself: LIGGGHTS "
               "runs a similar state 1.6x faster per core (`dem_bench.py`), and the neighbour lists and the "
               f"Python servo together take {100 * (sec['Neigh'] + d['python_ms_per_step']) / d['ms_per_step']:.0f} %.", ""]
+    if d.get("fix_costs"):
+        fc = d["fix_costs"]
+        names = {"walls": "the 12 wall fixes (six faces x two wall groups, on their face groups)",
+                 "damping": "the Cundall damping (`fix damping/cundall`)", "store_force": "the two `fix store/force`"}
+        base = fc["base_ms_per_step"]
+        cost = fc["cost_ms_per_step"]
+        quart = fc.get("cost_quartiles_ms_per_step", {})
+        lines += [f"What the fixes inside `Modify` cost{' (CPU: ' + d['cpu'] + ')' if d.get('cpu') else ''}: each "
+                  "group run a second time (a copy of the wall fixes with their stiffness x 1e-30, of the damping with "
+                  "coefficients 1e-30, two more `fix store/force`: the same work, no force of consequence, so the "
+                  "packing stays confined), in blocks of "
+                  f"{fc['chunks_per_block']} servo chunks timed in process CPU time, each copy's block between two "
+                  f"without copies, {fc['repeats']} times; a copy's cost is the median over the repeats of its block "
+                  f"less the mean of the two around it (the blocks without copies: median {base:.3f} ms per step).",
+                  "", "| fixes | ms per step (quartiles) | share of a step |", "|---|---|---|"]
+        lines += [f"| {names.get(k, k)} | {v:.3f}"
+                  + (f" ({quart[k][0]:.3f} to {quart[k][1]:.3f})" if k in quart else "")
+                  + f" | {100 * v / base:.1f} % |" for k, v in cost.items()]
+        rest = sec["Modify"] * base / d["ms_per_step"] - sum(cost.values())
+        lines += ["", f"The three add up to {sum(cost.values()):.2f} ms of `Modify`'s {sec['Modify']:.2f} ms per step "
+                  f"(scaled to the blocks' speed: {rest:.2f} ms left for the integration, `fix nve/sphere`). Walls at "
+                  f"no cost would save about {100 * cost.get('walls', 0) / base:.0f} % of a step. Removing the fixes "
+                  "instead (a first probe) put the walls at a third of a step, likely because the packing then expands "
+                  "and loses contacts (not checked). The blocks' speed drifts by +-20 % over seconds on this shared virtual machine "
+                  "(other guests), which only short blocks paired with their neighbours cancel.", ""]
 if (res / "dem_shells.json").exists():
     d = json.loads((res / "dem_shells.json").read_text())
     sm = d["summary"]
