@@ -66,8 +66,7 @@ def fix_costs(eng, M: int, servo, vz: float, chunks: int, repeats: int = 40) -> 
     walls = []
     for name in WALL_NAMES:  # as Engine._place_walls makes them
         for g in range(1, eng.n_wall + 1):
-            group = (f"f{name}{g}" if eng.face_groups else f"ws{g}") if eng.wall_shells else f"wg{g}"
-            walls.append(wall_fix_command(f"Dup{name}{g}", group, 1e-30 * eng._wall_k[g - 1],
+            walls.append(wall_fix_command(f"Dup{name}{g}", eng.wall_fix_group(name, g), 1e-30 * eng._wall_k[g - 1],
                                           eng.mat.restitution, f"R{name}"))
     copies = {"walls": walls, "damping": ["fix dupcundall all damping/cundall 1e-30 1e-30"],
               "store_force": ["fix dupsfa all store/force", "fix dupsfb all store/force"]}

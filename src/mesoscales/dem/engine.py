@@ -475,14 +475,21 @@ class Engine:
         for f, name in enumerate(WALL_NAMES):
             for g in range(1, self.n_wall + 1):
                 fid = f"W{name}{g}"
-                group = (f"f{name}{g}" if self.face_groups else f"ws{g}") if self.wall_shells else f"wg{g}"
-                L.command(wall_fix_command(fid, group, kw[g - 1], self.mat.restitution, f"R{name}"))
+                L.command(wall_fix_command(fid, self.wall_fix_group(name, g), kw[g - 1], self.mat.restitution,
+                                           f"R{name}"))
                 self._wall_fixes.append((fid, f))
         L.command("fix wfb all store/force")
         self._wall_store = True
         self._wall_scale = self.scale
         self._define_damping()
         self._needs_setup = True
+
+    def wall_fix_group(self, face: str, g: int) -> str:
+        """The group the wall fix of face ``face`` (``xlo`` ... ``zhi``) and wall group ``g`` acts on:
+        that face's part of the near-wall shell, the whole shell, or the whole wall group."""
+        if not self.wall_shells:
+            return f"wg{g}"
+        return f"f{face}{g}" if self.face_groups else f"ws{g}"
 
     def _define_damping(self) -> None:
         """(Re-)define Cundall's local damping as the last force fix, so that it sees each sphere's
