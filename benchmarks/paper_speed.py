@@ -82,6 +82,12 @@ def _stored(d: Path) -> dict | None:
     return json.loads(d.read_text()) if d.suffix == ".json" else None
 
 
+def _stored_precision(q: np.ndarray) -> np.ndarray:
+    """q [Pa] at the precision :func:`store` keeps (0.1 Pa), so that a comparison made from a
+    results directory and its rerun from the stored curves give the same numbers."""
+    return np.round(q, 1)
+
+
 def store(label: str, d: Path, c: dict[str, dict]) -> Path:
     """Write a run's curves, stage times and prepared states to ``results/paper_curves/``, so that
     later comparisons need not keep its results directory (pass the JSON file as its DIR)."""
@@ -92,7 +98,7 @@ def store(label: str, d: Path, c: dict[str, dict]) -> Path:
     if held != label:
         raise SystemExit(f"{path} holds the run {held!r}, not {label!r}: give the run another label")
     data = {"label": label, "dir": str(d), "stages_s": stage_times(d), "prepared": prepared(d),
-            "samples": {s: {**v, "q": np.round(v["q"], 1).tolist()} for s, v in c.items()}}
+            "samples": {s: {**v, "q": _stored_precision(v["q"]).tolist()} for s, v in c.items()}}
     path.write_text(json.dumps(data))
     return path
 
@@ -113,7 +119,7 @@ def curves(d: Path) -> dict[str, dict]:
                 g = GRID[GRID <= top + 1e-9]
                 out[str(s)] = {
                     "strain_max": top,
-                    "q": np.interp(g, e[ok], m["deviatoric_stress"].values[ok]),
+                    "q": _stored_precision(np.interp(g, e[ok], m["deviatoric_stress"].values[ok])),
                     "lateral_stress_error_rms": float(np.sqrt(np.nanmean(m["lateral_stress_error"].values ** 2))),
                     "dem_wall_time_s": float(ds.attrs.get("dem_wall_time_s", np.nan)),
                     "dem_steps": int(ds.attrs.get("dem_steps", -1)),
@@ -146,7 +152,7 @@ def _partial_curve(cp: Path, d: Path) -> dict:
     words = shlex.split(run["command"])
     sets = [words[k + 1] for k, w in enumerate(words) if w == "--set"]
     cfg = load(words[words.index("--preset") + 1], overrides=dict(parse_override(x) for x in sets))
-    return {"strain_max": top, "q": np.interp(g, e, q), "partial": True,
+    return {"strain_max": top, "q": _stored_precision(np.interp(g, e, q)), "partial": True,
             "lateral_stress_error_rms": float(np.sqrt(np.nanmean(np.asarray(r["lateral_stress_error"], float) ** 2))),
             "dem_wall_time_s": float(ck["wall_time"]), "dem_steps": int(ck["steps"]), "config": json.loads(cfg.to_json())}
 

@@ -74,3 +74,27 @@ def test_each_ladder_has_its_own_sd_and_a_ladder_with_too_few_members_borrows_th
     # by default a ladder's own sd needs 4 degrees of freedom: these have 2, so all borrow the pool
     by = {lad["label"]: lad for lad in rl.ladders(rungs)["ladders"]}
     assert by["calm"]["sd_kpa"] == pytest.approx([pool] * 2, rel=1e-9) and by["calm"]["sd_own"] == [False, False]
+
+
+def test_curves_from_a_results_directory_equal_their_stored_copy(tmp_path, monkeypatch):
+    """A comparison made from a results directory stores its curves (results/paper_curves/) and
+    later reruns read that copy: both must see the same q to the last digit, else a rerun moves
+    every derived number by round-off (it did: ~1e-6 relative, q was stored to 0.1 Pa)."""
+    import xarray as xr
+
+    monkeypatch.setattr(ps, "OUT", tmp_path / "results")
+    run = tmp_path / "run"
+    run.mkdir()
+    e = np.linspace(0.0, TOP, 97)
+    q = 6e4 * (1 - np.exp(-e / 0.004)) + np.pi * 1e-3 * np.arange(e.size)  # digits below 0.1 Pa
+    ds = xr.Dataset({"axial_strain": (("sample", "record"), e[None]),
+                     "deviatoric_stress": (("sample", "record"), q[None]),
+                     "lateral_stress_error": (("sample", "record"), np.full((1, e.size), 1e-3))},
+                    coords={"sample": ["loose"]}, attrs={"dem_wall_time_s": 1.0, "dem_steps": 10, "config": "{}"})
+    ds.to_netcdf(run / "macro_loose.nc")
+    direct = ps.curves(run)
+    stored = ps.curves(ps.store("a run", run, direct))
+    assert np.array_equal(direct["loose"]["q"], stored["loose"]["q"])
+    # and that precision is 0.1 Pa: the interpolated q is kept to within 0.05 Pa
+    g = ps.GRID[ps.GRID <= TOP + 1e-9]
+    assert np.max(np.abs(direct["loose"]["q"] - np.interp(g, e, q))) <= 0.05 + 1e-9
