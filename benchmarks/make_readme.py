@@ -273,6 +273,67 @@ for path in sorted(res.glob("rate_ladder_*.json"), key=_ladder_order):
     if d.get("reading"):
         lines += [f"Reading. {d['reading']}", ""]
     lines += [f"![{d['sample']} in rate](results/{path.stem}.png)", ""]
+if (res / "creep_hold.json").exists():  # the rate dependence as a relaxation at a held strain (creep_hold.py)
+    d = json.loads((res / "creep_hold.json").read_text())
+    AT_S = (0.003, 0.01, 0.1)
+
+    def _ms(v, nd=1):
+        """mean +- standard error (sd / sqrt K) of the members' values, or the one value."""
+        v = np.asarray(v, float)
+        if not np.isfinite(v).all():  # a time beyond the hold
+            return "-"
+        return f"{v[0]:+.{nd}f}" if v.size == 1 else f"{v.mean():+.{nd}f} +- {v.std(ddof=1) / np.sqrt(v.size):.{nd}f}"
+
+    def _at(run, key, t_s):
+        h = run["hold"]
+        t, y = np.asarray(h["time"]), np.asarray(h[key])
+        y = 100 * (y / y[0] - 1) if key == "q" else 100 * (y - y[0])
+        return float(np.interp(np.log10(t_s), np.log10(t[1:]), y[1:])) if t[-1] >= t_s else float("nan")
+
+    lines += ["## Relaxation at a held axial strain (`creep_hold.py`)", "",
+              "Each run: a prepared packing (seed 0) or the same with its centres jittered by 1e-9 r_mean (seed k), "
+              "consolidated and sheared at the rate of the row by the triaxial test's own loop (bit for bit "
+              "`protocol.triaxial`'s q: tests/test_benchmark_creep_hold.py), then the axial strain held and the lateral "
+              "stresses servo-held at 100 kPa for the hold time (simulated), one core each, two at once. A stress "
+              "that grows with the logarithm of the rate, q = q0 + A ln(rate), relaxes at a held strain as "
+              "q(0) - A ln(1 + t / t_c): by as much per decade of hold time as per decade of the rate. The rate "
+              "ladders' change per decade is their change per halving x log2(10) = 3.32, in the 1-4 % window.", ""]
+    for label, lab in d["labels"].items():
+        ov = " ".join(f"--set {s}" for s in lab["overrides"])
+        lines.append(f"- {label}: `{Path(lab['packing']).name}` (N = {lab['n_particles']:,}), --preset {lab['preset']} {ov}, "
+                     f"held at {100 * lab['hold_strain']:g} % for {lab['hold_time_s']:g} s. {lab.get('note', '')}".rstrip())
+    lines += ["", "| runs | shear rate [1/s] | members | DEM wall time [s] | q at the hold's start / end [kPa] | q change after "
+              + " / ".join(f"{t:g}" for t in AT_S) + " s / at the end [%] | q per decade of hold time from "
+              f"{d.get('fit_from_s', 0.01):g} s [%] | the rate ladder's q per decade of rate [%] | volumetric strain change after "
+              + " / ".join(f"{t:g}" for t in AT_S) + " s / at the end [%] (contraction < 0) | kinetic / elastic energy at the end |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for label, lab in d["labels"].items():
+        runs = list(lab["runs"].values())
+        if not runs:
+            continue
+        sm = [r["summary"] for r in runs]
+        w = [r["wall_s"] for r in runs]
+        qc = " / ".join(_ms([_at(r, "q", t) for r in runs]) for t in AT_S) + " / " + _ms([s["q_change_pct"] for s in sm])
+        vc = " / ".join(_ms([_at(r, "volumetric_strain", t) for r in runs], 3) for t in AT_S) + " / " + _ms(
+            [s["volumetric_strain_change_pct"] for s in sm], 3)
+        ladder = "-"
+        if lab.get("compare"):
+            f, _, name = lab["compare"].partition("=")
+            ld = json.loads((res / f).read_text())
+            k = [tuple(x) for x in ld["windows"]].index((0.01, 0.04))
+            fit = next(x["fit"] for x in ld["ladders"] if x["label"] == name)
+            per = float(np.log2(10))
+            ladder = (f"{per * fit['per_halving_pct'][k]:+.1f} +- {per * fit['per_halving_se_pct'][k]:.1f} "
+                      f"({fit['rates_span'][0]:g}-{fit['rates_span'][1]:g} /s)")
+        ke = [s["kinetic_elastic_ratio_end"] for s in sm]
+        ke = f"{min(ke):.1e}" + ("" if len(ke) == 1 else f" to {max(ke):.1e}")
+        lines.append(f"| {label} | {lab['strain_rate']:g} | {len(runs)} | {min(w):.0f}-{max(w):.0f} | "
+                     + _ms([s["q_start_kpa"] for s in sm]).lstrip("+") + " / " + _ms([s["q_end_kpa"] for s in sm]).lstrip("+")
+                     + f" | {qc} | {_ms([s['q_pct_per_decade'] for s in sm], 2)} | "
+                     f"{ladder} | {vc} | {ke} |")
+    if d.get("reading"):
+        lines += ["", f"Reading. {d['reading']}"]
+    lines += ["", "![relaxation at a held strain](results/creep_hold.png)", ""]
 for path in sorted(res.glob("paired_*.json")):  # settings compared on one packing (paired_settings.py)
     d = json.loads(path.read_text())
     name = path.stem.removeprefix("paired_")

@@ -36,6 +36,18 @@ def ci_study(tmp_path_factory, lammps_available):
     return out, cfg
 
 
+@pytest.fixture(scope="session")
+def periodic_study(tmp_path_factory, lammps_available):
+    """The DEM of ``ci_periodic`` (300 spheres, 3 samples) to 4 % strain, run once per session."""
+    from mesoscales.config import load
+    from mesoscales.dem.study import run_dem
+
+    out = tmp_path_factory.mktemp("periodic_study")
+    cfg = load("ci_periodic", overrides={"triaxial.strain": 0.04})
+    run_dem(cfg, out)
+    return out, cfg
+
+
 @pytest.fixture
 def engine_factory(lammps_available):
     """make(positions, radii, box=..., periodic=False, **material): a walled or periodic engine on a

@@ -60,17 +60,6 @@ def test_boundary_config():
         load("ci", overrides={"boundary": "torus"})
 
 
-@pytest.fixture(scope="session")
-def periodic_study(tmp_path_factory, lammps_available):
-    """The DEM of ``ci_periodic`` (300 spheres, 3 samples) to 4 % strain."""
-    from mesoscales.dem.study import run_dem
-
-    out = tmp_path_factory.mktemp("periodic_study")
-    cfg = load("ci_periodic", overrides={"triaxial.strain": 0.04})
-    run_dem(cfg, out)
-    return out, cfg
-
-
 def test_periodic_study_products(periodic_study):
     """Every product records its boundary mode; the targets are reached (or flagged)."""
     out, cfg = periodic_study

@@ -1,0 +1,292 @@
+#!/usr/bin/env python
+"""Stress relaxation at a held axial strain: is the rate dependence of q a creep of the packing? (issue 8)
+
+    python benchmarks/creep_hold.py PACKING --label LABEL --seeds 0 1 [--preset periodic] \
+        [--hold-strain 0.02] [--hold-time 0.5] [--jitter 1e-9] [--set SECTION.KEY=VALUE ...]
+
+The rate ladders (rate_ladder.py) find q in the peak window falling by 2-3 % per halving of the
+strain rate, with no plateau down to the paper's 0.01 /s for the loose sample. A material whose
+stress depends on the logarithm of the rate, q = q0 + A ln(rate), relaxes at a held strain as
+q(t) ~ q(0) - A ln(1 + t / t_c): its q falls by as much per decade of hold time as it falls per
+decade of the rate. This runs the test that tells the two readings apart. Each seed's packing
+(PACKING with centres jittered by ``jitter`` r_mean, as realizations.py does; seed 0 = PACKING)
+is consolidated and sheared at ``triaxial.strain_rate`` to ``--hold-strain`` with the triaxial
+test's own servo loop (chunks landing on every ``triaxial.snapshot_every`` of strain, as
+``protocol.triaxial``'s, whose q it then reproduces at each log point: a test checks it); then
+the axial strain is held (the z walls or the cell's z length fixed) and the lateral stresses stay
+servo-held at the confining stress for ``--hold-time`` seconds. It records q, p, the volumetric
+strain, the kinetic / elastic energy ratio and the coordination numbers every
+``triaxial.log_every`` of strain in the shear and at log-spaced times in the hold.
+
+Every invocation adds its seeds' runs under ``LABEL`` to ``results/creep_hold.json`` (under a
+lock: invocations for other seeds may run at once, one core each) and redraws
+``results/creep_hold.png``. A finished (label, seed) is skipped.
+"""
+from __future__ import annotations
+
+import argparse
+import fcntl
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+OUT = Path(__file__).parent / "results"
+JSON = OUT / "creep_hold.json"
+# a decade of hold time, fitted from here to the end (after the inertial transient of the stop)
+FIT_FROM_S = 0.01
+# what a later invocation for a label may add or change (the runs' settings it may not)
+DESCRIPTIVE = ("note", "compare")
+SETTINGS = ("packing", "preset", "overrides", "hold_strain", "hold_time_s", "jitter")
+
+
+def q_of(s: np.ndarray) -> float:
+    """Deviatoric stress q [Pa] of the principal stresses ``s`` (3,)."""
+    return float(np.sqrt(0.5 * ((s[0] - s[1]) ** 2 + (s[1] - s[2]) ** 2 + (s[2] - s[0]) ** 2)))
+
+
+def hold_times(t_end: float, *, first: float = 2e-4, per_decade: int = 8) -> np.ndarray:
+    """Log-spaced times [s] from ``first`` to ``t_end`` (included), ``per_decade`` per decade."""
+    n = max(1, int(math.ceil(per_decade * math.log10(t_end / first))))
+    return np.unique(np.r_[first * (t_end / first) ** (np.arange(n) / n), t_end])
+
+
+def one_run(packing, cfg, hold_strain: float, hold_time: float) -> dict:
+    """Consolidate ``packing``, shear it at the config's rate to ``hold_strain``, then hold the
+    axial strain for ``hold_time`` s; the shear and hold records (lists) and the wall time."""
+    from mesoscales.dem.protocol import _advance_axial, _servo, consolidate, make_engine, measure, servo_chunk
+
+    t_wall = time.perf_counter()
+    eng = make_engine(packing, cfg, stage="triaxial")
+    try:
+        consolidate(eng, cfg)
+        L0 = eng.walls.lengths.copy()
+        M = servo_chunk(cfg)
+        servo = _servo(cfg, (0, 1))
+        rate = cfg.triaxial.strain_rate
+        vz = rate * L0[2] / 2
+        keys = ("axial_strain", "time", "q", "p", "volumetric_strain", "kinetic_elastic_ratio",
+                "unbalanced_force_ratio", "coordination_number", "mechanical_coordination_number", "lateral_stress_error")
+        shear: dict[str, list] = {k: [] for k in keys}
+        hold: dict[str, list] = {k: [] for k in keys}
+
+        def record(into, t0):
+            m = measure(eng, cfg, full=True)
+            L = eng.walls.lengths
+            vals = (float((L0[2] - L[2]) / L0[2]), eng.time - t0, q_of(m.stress), float(m.stress.mean()),
+                    float(np.prod(L / L0) - 1), m.ke_ratio, m.unbalanced, m.z, m.zm,
+                    float(0.5 * (m.stress[0] + m.stress[1]) / cfg.triaxial.confining - 1))
+            for k, v in zip(keys, vals):
+                into[k].append(float(v))
+
+        t0 = eng.time
+        tc = cfg.triaxial
+        marks = np.round(np.arange(0, int(hold_strain / tc.snapshot_every + 1e-9) + 1) * tc.snapshot_every, 10)
+        marks = np.unique(np.r_[marks[marks < hold_strain - 1e-12], hold_strain])
+        logs = np.round(np.arange(0, int(hold_strain / tc.log_every + 1e-9) + 1) * tc.log_every, 10)
+        logs = np.unique(np.r_[logs, hold_strain])
+        k_log, k_mark = 0, 0
+        while True:
+            eps = (L0[2] - eng.walls.lengths[2]) / L0[2]
+            while k_log < len(logs) and eps >= logs[k_log] - 1e-12:
+                if k_log == len(logs) - 1 or eps < logs[k_log + 1] - 1e-12:
+                    record(shear, t0)
+                k_log += 1
+            while k_mark < len(marks) and eps >= marks[k_mark] - 1e-12:
+                if eng.nprocs > 1 or eng.periodic:  # as a snapshot of protocol.triaxial does: a set-up run
+                    eng.contacts(exact=True)
+                k_mark += 1
+            if k_mark >= len(marks):
+                break
+            remaining = marks[k_mark] - eps
+            steps = int(min(M, max(1, math.ceil(remaining * L0[2] / (2 * vz * eng.dt) - 1e-9))))
+            _advance_axial(eng, servo, steps, vz)
+            eng.run(steps)
+        t_hold = eng.time
+        record(hold, t_hold)
+        for t_next in hold_times(hold_time):
+            while eng.time - t_hold < t_next - 0.5 * eng.dt:
+                steps = int(min(M, max(1, math.ceil((t_next - (eng.time - t_hold)) / eng.dt - 1e-9))))
+                _advance_axial(eng, servo, steps, 0.0)
+                eng.run(steps)
+            record(hold, t_hold)
+        return {"shear": shear, "hold": hold, "wall_s": time.perf_counter() - t_wall, "steps": eng.steps,
+                "dt": eng.dt, "rate": rate}
+    finally:
+        eng.close()
+
+
+def relaxation_slope(t: np.ndarray, y: np.ndarray, *, t_from: float = FIT_FROM_S) -> float:
+    """Slope of ``y`` against log10(t) over t >= ``t_from`` (least squares): the change per decade
+    of hold time; NaN where fewer than 3 points lie in the fit range."""
+    sel = t >= t_from
+    if sel.sum() < 3:
+        return float("nan")
+    return float(np.polyfit(np.log10(t[sel]), y[sel], 1)[0])
+
+
+def summary(run: dict) -> dict:
+    """Per run: q and the volumetric strain when the hold starts and ends, their changes, and
+    their slopes per decade of hold time from FIT_FROM_S on."""
+    h = {k: np.asarray(v) for k, v in run["hold"].items()}
+    q0, ev0 = h["q"][0], h["volumetric_strain"][0]
+    t = h["time"]
+    return {"q_start_kpa": q0 / 1e3, "q_end_kpa": h["q"][-1] / 1e3, "q_change_pct": 100 * (h["q"][-1] / q0 - 1),
+            "q_pct_per_decade": relaxation_slope(t[1:], 100 * (h["q"][1:] / q0 - 1)),
+            "volumetric_strain_change_pct": 100 * (h["volumetric_strain"][-1] - ev0),
+            "volumetric_strain_pct_per_decade": relaxation_slope(t[1:], 100 * (h["volumetric_strain"][1:] - ev0)),
+            "kinetic_elastic_ratio_end": float(h["kinetic_elastic_ratio"][-1]), "hold_time_s": float(t[-1])}
+
+
+def _update(label: str, seed: int, entry: dict | None, meta: dict, *, reading: str = "") -> dict:
+    """Under a lock: re-read the results, set ``runs[seed]`` of ``label`` (where ``entry``), the
+    descriptive fields ``meta`` gives (note, compare) and the section's ``reading`` (where given),
+    write them atomically; returns them."""
+    OUT.mkdir(exist_ok=True)
+    with open(JSON.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        res = json.loads(JSON.read_text()) if JSON.exists() else {"cores": os.cpu_count(), "labels": {}}
+        res["fit_from_s"] = FIT_FROM_S
+        lab = res["labels"].setdefault(label, {**meta, "runs": {}})
+        other = {k: (lab.get(k), meta[k]) for k in SETTINGS if lab.get(k) != meta[k]}
+        if other:
+            raise SystemExit(f"--label {label!r} holds runs of other settings in {JSON} (theirs, these: {other}): "
+                             "give these runs a label of their own")
+        described = {k: meta[k] for k in DESCRIPTIVE if meta.get(k) and lab.get(k) != meta[k]}
+        lab.update(described)
+        if reading and res.get("reading") != reading:
+            res["reading"] = described["reading"] = reading
+        if entry is not None:
+            lab["runs"][str(seed)] = entry
+        if entry is not None or described:
+            tmp = JSON.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(res, indent=1))
+            tmp.replace(JSON)
+    return res
+
+
+def plot(res: dict, path: Path) -> None:
+    """Left and middle: q(t) / q(0) - 1 and the change of the volumetric strain against the hold
+    time, each run a thin line, each label's mean a thick one (dotted: the time a 1 % strain takes
+    at the ladders' rates). Right: q when the hold starts (in motion, open) and ends (at rest,
+    filled) against the rate of the shear before it, mean +- standard error over the members (labels
+    with two or more)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), gridspec_kw={"width_ratios": [1, 1, 0.8]})
+    rates: set[float] = set()
+    for k, (label, lab) in enumerate(res["labels"].items()):
+        col = f"C{k}"
+        curves, q_ends = [], []
+        for run in lab["runs"].values():
+            h = {n: np.asarray(v) for n, v in run["hold"].items()}
+            t = h["time"][1:]
+            dq = 100 * (h["q"][1:] / h["q"][0] - 1)
+            dv = 100 * (h["volumetric_strain"][1:] - h["volumetric_strain"][0])
+            axes[0].semilogx(t, dq, color=col, lw=0.6, alpha=0.4)
+            axes[1].semilogx(t, dv, color=col, lw=0.6, alpha=0.4)
+            curves.append((t, dq, dv))
+            q_ends.append((h["q"][0] / 1e3, h["q"][-1] / 1e3))
+        if not curves:
+            continue
+        n = min(len(c[0]) for c in curves)
+        t = curves[0][0][:n]
+        axes[0].semilogx(t, np.mean([c[1][:n] for c in curves], 0), color=col, lw=2, label=f"{label} ({len(curves)})")
+        axes[1].semilogx(t, np.mean([c[2][:n] for c in curves], 0), color=col, lw=2)
+        qe = np.array(q_ends)
+        if len(qe) < 2:  # single runs: no standard error (their values are in the table)
+            continue
+        se = qe.std(0, ddof=1) / np.sqrt(len(qe))
+        rates.add(lab["strain_rate"])
+        r = lab["strain_rate"] * (1 + 0.04 * (k % 3 - 1))  # labels at one rate side by side
+        axes[2].errorbar([r], [qe[:, 0].mean()], yerr=[se[0]], fmt="o", mfc="none", color=col, capsize=3)
+        axes[2].errorbar([r], [qe[:, 1].mean()], yerr=[se[1]], fmt="o", color=col, capsize=3)
+    for ax in axes[:2]:
+        for r in (0.625, 0.15625, 0.0390625, 0.009765625):
+            ax.axvline(0.01 / r, color="0.6", ls=":", lw=0.8)
+            ax.text(0.01 / r, 1.0, f"1 % at {r:.3g} /s", transform=ax.get_xaxis_transform(), rotation=90,
+                    va="top", ha="right", fontsize=7, color="0.4")
+        ax.set_xlabel("time since the axial strain was held [s]")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("q / q(hold start) - 1 [%]")
+    axes[1].set_ylabel("change of volumetric strain [%] (contraction < 0)")
+    axes[2].set_xscale("log")
+    axes[2].set_xticks(sorted(rates), [f"{r:.3g}" for r in sorted(rates)])
+    axes[2].minorticks_off()
+    axes[2].set_xlabel("strain rate of the shear before the hold [1/s]")
+    axes[2].set_ylabel("q [kPa]: open in motion (hold start), filled at rest (end)")
+    axes[2].grid(alpha=0.3)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=8, frameon=False)
+    fig.suptitle("Relaxation at a held axial strain, lateral stresses servo-held", fontsize=10)
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    tmp = path.with_suffix(f".{os.getpid()}.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def main() -> None:
+    from mesoscales import __version__
+    from mesoscales.config import load, parse_override
+    from mesoscales.io import read_packing_text
+    from realizations import jittered
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("packing", help="a prepared packing, e.g. RESULTS/prepared_loose.txt")
+    ap.add_argument("--label", required=True, help="the runs' setting, e.g. 'loose, periodic cell of 2,000'")
+    ap.add_argument("--seeds", type=int, nargs="+", required=True)
+    ap.add_argument("--preset", default="periodic")
+    ap.add_argument("--hold-strain", type=float, default=0.02)
+    ap.add_argument("--hold-time", type=float, default=0.5, help="seconds of simulated time")
+    ap.add_argument("--jitter", type=float, default=1e-9, help="of the mean radius (0 < jitter <= 1e-3)")
+    ap.add_argument("--note", default="", help="how the packing was made")
+    ap.add_argument("--compare", default="", metavar="LADDER_JSON=LADDER",
+                    help="the rate ladder of the same setting, e.g. 'rate_ladder_loose_periodic2000.json=A periodic "
+                         "cell of 2,000 spheres' (results/): its q per decade of the rate beside the hold's per decade of time")
+    ap.add_argument("--reading", default="", help="what the runs say (the benchmarks/README.md section's reading)")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    a = ap.parse_args()
+    if not 0 < a.hold_strain <= 0.2:
+        ap.error(f"--hold-strain {a.hold_strain}: must be in (0, 0.2]")
+    if not 1e-3 <= a.hold_time <= 100:
+        ap.error(f"--hold-time {a.hold_time}: must be in [1e-3, 100] s")
+    if not 0 < a.jitter <= 1e-3:
+        ap.error(f"--jitter {a.jitter}: must be in (0, 1e-3] (a fraction of the mean radius)")
+    if min(a.seeds) < 0:
+        ap.error("--seeds: must be >= 0")
+    if a.compare:
+        f, sep, lad = a.compare.partition("=")
+        if not sep or not (OUT / f).exists():
+            ap.error(f"--compare {a.compare!r}: expected LADDER_JSON=LADDER with LADDER_JSON a file in {OUT}")
+        if lad not in [x["label"] for x in json.loads((OUT / f).read_text())["ladders"]]:
+            ap.error(f"--compare {a.compare!r}: {f} has no ladder {lad!r}")
+    over = dict(parse_override(s) for s in a.set)
+    cfg = load(a.preset, overrides=over)
+    base = read_packing_text(Path(a.packing))
+    meta = {"packing": a.packing, "n_particles": base.n, "preset": a.preset, "overrides": a.set,
+            "hold_strain": a.hold_strain, "hold_time_s": a.hold_time, "strain_rate": cfg.triaxial.strain_rate,
+            "jitter": a.jitter, "note": a.note, "compare": a.compare, "mesoscales": __version__}
+    for seed in a.seeds:
+        done = _update(a.label, seed, None, meta, reading=a.reading)["labels"][a.label]["runs"]
+        if str(seed) in done:
+            print(f"{a.label}, seed {seed}: done before", flush=True)
+            continue
+        run = one_run(jittered(base, seed, a.jitter), cfg, a.hold_strain, a.hold_time)
+        run["summary"] = summary(run)
+        res = _update(a.label, seed, run, meta)
+        s = run["summary"]
+        print(f"{a.label}, seed {seed}: {run['wall_s']:.0f} s; q {s['q_start_kpa']:.1f} -> {s['q_end_kpa']:.1f} kPa "
+              f"({s['q_change_pct']:+.1f} %, {s['q_pct_per_decade']:+.2f} % per decade), volumetric strain "
+              f"{s['volumetric_strain_change_pct']:+.3f} % ({s['volumetric_strain_pct_per_decade']:+.3f} % per decade)",
+              flush=True)
+        plot(res, OUT / "creep_hold.png")
+
+
+if __name__ == "__main__":
+    main()
