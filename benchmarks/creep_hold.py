@@ -5,7 +5,7 @@
         [--hold-strain 0.02] [--hold-time 0.5] [--jitter 1e-9] [--set SECTION.KEY=VALUE ...]
 
 The rate ladders (rate_ladder.py) find q in the peak window falling by 2-3 % per halving of the
-strain rate, with no plateau down to the paper's 0.01 /s for the loose sample. A material whose
+strain rate, with no plateau within their noise down to the paper's 0.01 /s (loose). A material whose
 stress depends on the logarithm of the rate, q = q0 + A ln(rate), relaxes at a held strain as
 q(t) ~ q(0) - A ln(1 + t / t_c): its q falls by as much per decade of hold time as it falls per
 decade of the rate. This runs the test that tells the two readings apart. Each seed's packing
