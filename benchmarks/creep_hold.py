@@ -54,11 +54,14 @@ def hold_times(t_end: float, *, first: float = 2e-4, per_decade: int = 8) -> np.
     return np.unique(np.r_[first * (t_end / first) ** (np.arange(n) / n), t_end])
 
 
-def one_run(packing, cfg, hold_strain: float, hold_time: float) -> dict:
-    """Consolidate ``packing``, shear it at the config's rate to ``hold_strain``, then hold the
-    axial strain for ``hold_time`` s; the shear and hold records (lists) and the wall time."""
+def one_run(packing, cfg, hold_strain, hold_time: float) -> dict:
+    """Consolidate ``packing``, shear it at the config's rate to ``hold_strain`` (one strain, or
+    several in ascending order: the shear goes on after each hold), holding the axial strain for
+    ``hold_time`` s at each; the shear records, the first hold's (``hold``), the later ones'
+    (``later_holds``, where several) and the wall time."""
     from mesoscales.dem.protocol import _advance_axial, _servo, consolidate, make_engine, measure, servo_chunk
 
+    holds_at = sorted(np.atleast_1d(np.asarray(hold_strain, float)).tolist())
     t_wall = time.perf_counter()
     eng = make_engine(packing, cfg, stage="triaxial")
     try:
@@ -71,7 +74,7 @@ def one_run(packing, cfg, hold_strain: float, hold_time: float) -> dict:
         keys = ("axial_strain", "time", "q", "p", "volumetric_strain", "kinetic_elastic_ratio",
                 "unbalanced_force_ratio", "coordination_number", "mechanical_coordination_number", "lateral_stress_error")
         shear: dict[str, list] = {k: [] for k in keys}
-        hold: dict[str, list] = {k: [] for k in keys}
+        holds: list[dict[str, list]] = []
 
         def record(into, t0):
             m = measure(eng, cfg, full=True)
@@ -82,13 +85,26 @@ def one_run(packing, cfg, hold_strain: float, hold_time: float) -> dict:
             for k, v in zip(keys, vals):
                 into[k].append(float(v))
 
+        def hold():
+            h: dict[str, list] = {k: [] for k in keys}
+            t_hold = eng.time
+            record(h, t_hold)
+            for t_next in hold_times(hold_time):
+                while eng.time - t_hold < t_next - 0.5 * eng.dt:
+                    steps = int(min(M, max(1, math.ceil((t_next - (eng.time - t_hold)) / eng.dt - 1e-9))))
+                    _advance_axial(eng, servo, steps, 0.0)
+                    eng.run(steps)
+                record(h, t_hold)
+            holds.append(h)
+
         t0 = eng.time
         tc = cfg.triaxial
-        marks = np.round(np.arange(0, int(hold_strain / tc.snapshot_every + 1e-9) + 1) * tc.snapshot_every, 10)
-        marks = np.unique(np.r_[marks[marks < hold_strain - 1e-12], hold_strain])
-        logs = np.round(np.arange(0, int(hold_strain / tc.log_every + 1e-9) + 1) * tc.log_every, 10)
-        logs = np.unique(np.r_[logs, hold_strain])
-        k_log, k_mark = 0, 0
+        top = holds_at[-1]
+        marks = np.round(np.arange(0, int(top / tc.snapshot_every + 1e-9) + 1) * tc.snapshot_every, 10)
+        marks = np.unique(np.r_[marks[marks < top - 1e-12], holds_at])
+        logs = np.round(np.arange(0, int(top / tc.log_every + 1e-9) + 1) * tc.log_every, 10)
+        logs = np.unique(np.r_[logs, holds_at])
+        k_log, k_mark, k_hold = 0, 0, 0
         while True:
             eps = (L0[2] - eng.walls.lengths[2]) / L0[2]
             while k_log < len(logs) and eps >= logs[k_log] - 1e-12:
@@ -99,22 +115,20 @@ def one_run(packing, cfg, hold_strain: float, hold_time: float) -> dict:
                 if eng.nprocs > 1 or eng.periodic:  # as a snapshot of protocol.triaxial does: a set-up run
                     eng.contacts(exact=True)
                 k_mark += 1
+            if k_hold < len(holds_at) and eps >= holds_at[k_hold] - 1e-12:
+                hold()
+                k_hold += 1
             if k_mark >= len(marks):
                 break
             remaining = marks[k_mark] - eps
             steps = int(min(M, max(1, math.ceil(remaining * L0[2] / (2 * vz * eng.dt) - 1e-9))))
             _advance_axial(eng, servo, steps, vz)
             eng.run(steps)
-        t_hold = eng.time
-        record(hold, t_hold)
-        for t_next in hold_times(hold_time):
-            while eng.time - t_hold < t_next - 0.5 * eng.dt:
-                steps = int(min(M, max(1, math.ceil((t_next - (eng.time - t_hold)) / eng.dt - 1e-9))))
-                _advance_axial(eng, servo, steps, 0.0)
-                eng.run(steps)
-            record(hold, t_hold)
-        return {"shear": shear, "hold": hold, "wall_s": time.perf_counter() - t_wall, "steps": eng.steps,
-                "dt": eng.dt, "rate": rate}
+        out = {"shear": shear, "hold": holds[0], "wall_s": time.perf_counter() - t_wall, "steps": eng.steps,
+               "dt": eng.dt, "rate": rate}
+        if len(holds) > 1:
+            out["later_holds"] = holds[1:]
+        return out
     finally:
         eng.close()
 
@@ -129,8 +143,10 @@ def relaxation_slope(t: np.ndarray, y: np.ndarray, *, t_from: float = FIT_FROM_S
 
 
 def summary(run: dict) -> dict:
-    """Per run: q and the volumetric strain when the hold starts and ends, their changes, and
-    their slopes per decade of hold time from FIT_FROM_S on."""
+    """Per run: q and the volumetric strain when the (first) hold starts and ends, their changes,
+    and their slopes per decade of hold time from FIT_FROM_S on; q at the start and end of every
+    hold."""
+    every = [run["hold"], *run.get("later_holds", [])]
     h = {k: np.asarray(v) for k, v in run["hold"].items()}
     q0, ev0 = h["q"][0], h["volumetric_strain"][0]
     t = h["time"]
@@ -138,7 +154,10 @@ def summary(run: dict) -> dict:
             "q_pct_per_decade": relaxation_slope(t[1:], 100 * (h["q"][1:] / q0 - 1)),
             "volumetric_strain_change_pct": 100 * (h["volumetric_strain"][-1] - ev0),
             "volumetric_strain_pct_per_decade": relaxation_slope(t[1:], 100 * (h["volumetric_strain"][1:] - ev0)),
-            "kinetic_elastic_ratio_end": float(h["kinetic_elastic_ratio"][-1]), "hold_time_s": float(t[-1])}
+            "kinetic_elastic_ratio_end": float(h["kinetic_elastic_ratio"][-1]), "hold_time_s": float(t[-1]),
+            # every hold (the first and any later ones): where, q in motion when it starts and at rest when it ends
+            "holds_at_strain": [float(x["axial_strain"][0]) for x in every],
+            "holds_q_start_kpa": [x["q"][0] / 1e3 for x in every], "holds_q_end_kpa": [x["q"][-1] / 1e3 for x in every]}
 
 
 def _update(label: str, seed: int, entry: dict | None, meta: dict, *, reading: str = "") -> dict:
@@ -173,16 +192,18 @@ def plot(res: dict, path: Path) -> None:
     time, each run a thin line, each label's mean a thick one (dotted: the time a 1 % strain takes
     at the ladders' rates). Right: q when the hold starts (in motion, open) and ends (at rest,
     filled) against the rate of the shear before it, mean +- standard error over the members (labels
-    with two or more)."""
+    with two or more). Labels held at one strain only (those held at several are in the table)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), gridspec_kw={"width_ratios": [1, 1, 0.8]})
+    fig, axes = plt.subplots(1, 3, figsize=(15, 5.6), gridspec_kw={"width_ratios": [1, 1, 0.8]})
     rates: set[float] = set()
-    for k, (label, lab) in enumerate(res["labels"].items()):
-        col = f"C{k}"
+    single = [(label, lab) for label, lab in res["labels"].items() if not isinstance(lab["hold_strain"], list)]
+    cmap = plt.get_cmap("tab10" if len(single) <= 10 else "tab20")
+    for k, (label, lab) in enumerate(single):
+        col = cmap(k)
         curves, q_ends = [], []
         for run in lab["runs"].values():
             h = {n: np.asarray(v) for n, v in run["hold"].items()}
@@ -224,7 +245,7 @@ def plot(res: dict, path: Path) -> None:
     axes[2].grid(alpha=0.3)
     fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=8, frameon=False)
     fig.suptitle("Relaxation at a held axial strain, lateral stresses servo-held", fontsize=10)
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    fig.tight_layout(rect=(0, 0.05 + 0.03 * math.ceil(len(single) / 3), 1, 1))
     tmp = path.with_suffix(f".{os.getpid()}.png")
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
@@ -242,7 +263,8 @@ def main() -> None:
     ap.add_argument("--label", required=True, help="the runs' setting, e.g. 'loose, periodic cell of 2,000'")
     ap.add_argument("--seeds", type=int, nargs="+", required=True)
     ap.add_argument("--preset", default="periodic")
-    ap.add_argument("--hold-strain", type=float, default=0.02)
+    ap.add_argument("--hold-strain", type=float, nargs="+", default=[0.02],
+                    help="the axial strain(s) to hold at; several: a hold at each, the shear going on in between")
     ap.add_argument("--hold-time", type=float, default=0.5, help="seconds of simulated time")
     ap.add_argument("--jitter", type=float, default=1e-9, help="of the mean radius (0 < jitter <= 1e-3)")
     ap.add_argument("--note", default="", help="how the packing was made")
@@ -252,8 +274,8 @@ def main() -> None:
     ap.add_argument("--reading", default="", help="what the runs say (the benchmarks/README.md section's reading)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     a = ap.parse_args()
-    if not 0 < a.hold_strain <= 0.2:
-        ap.error(f"--hold-strain {a.hold_strain}: must be in (0, 0.2]")
+    if not all(0 < h <= 0.2 for h in a.hold_strain) or len(set(a.hold_strain)) < len(a.hold_strain):
+        ap.error(f"--hold-strain {a.hold_strain}: each must be in (0, 0.2], none twice")
     if not 1e-3 <= a.hold_time <= 100:
         ap.error(f"--hold-time {a.hold_time}: must be in [1e-3, 100] s")
     if not 0 < a.jitter <= 1e-3:
@@ -270,7 +292,7 @@ def main() -> None:
     cfg = load(a.preset, overrides=over)
     base = read_packing_text(Path(a.packing))
     meta = {"packing": a.packing, "n_particles": base.n, "preset": a.preset, "overrides": a.set,
-            "hold_strain": a.hold_strain, "hold_time_s": a.hold_time, "strain_rate": cfg.triaxial.strain_rate,
+            "hold_strain": a.hold_strain[0] if len(a.hold_strain) == 1 else sorted(a.hold_strain), "hold_time_s": a.hold_time, "strain_rate": cfg.triaxial.strain_rate,
             "jitter": a.jitter, "note": a.note, "compare": a.compare, "mesoscales": __version__}
     for seed in a.seeds:
         done = _update(a.label, seed, None, meta, reading=a.reading)["labels"][a.label]["runs"]

@@ -300,16 +300,18 @@ if (res / "creep_hold.json").exists():  # the rate dependence as a relaxation at
               "ladders' change per decade is their change per halving x log2(10) = 3.32, in the 1-4 % window.", ""]
     for label, lab in d["labels"].items():
         ov = " ".join(f"--set {s}" for s in lab["overrides"])
+        at = ", ".join(f"{100 * x:g}" for x in np.atleast_1d(lab["hold_strain"]))
         lines.append(f"- {label}: `{Path(lab['packing']).name}` (N = {lab['n_particles']:,}), --preset {lab['preset']} {ov}, "
-                     f"held at {100 * lab['hold_strain']:g} % for {lab['hold_time_s']:g} s. {lab.get('note', '')}".rstrip())
+                     f"held at {at} % for {lab['hold_time_s']:g} s. {lab.get('note', '')}".rstrip())
     lines += ["", "| runs | shear rate [1/s] | members | DEM wall time [s] | q at the hold's start / end [kPa] | q change after "
               + " / ".join(f"{t:g}" for t in AT_S) + " s / at the end [%] | q per decade of hold time from "
               f"{d.get('fit_from_s', 0.01):g} s [%] | the rate ladder's q per decade of rate [%] | volumetric strain change after "
               + " / ".join(f"{t:g}" for t in AT_S) + " s / at the end [%] (contraction < 0) | kinetic / elastic energy at the end |",
               "|---|---|---|---|---|---|---|---|---|---|"]
+    multi = {k: v for k, v in d["labels"].items() if any("later_holds" in r for r in v["runs"].values())}
     for label, lab in d["labels"].items():
         runs = list(lab["runs"].values())
-        if not runs:
+        if not runs or label in multi:  # held at several strains: the table after this one
             continue
         sm = [r["summary"] for r in runs]
         w = [r["wall_s"] for r in runs]
@@ -331,6 +333,21 @@ if (res / "creep_hold.json").exists():  # the rate dependence as a relaxation at
                      + _ms([s["q_start_kpa"] for s in sm]).lstrip("+") + " / " + _ms([s["q_end_kpa"] for s in sm]).lstrip("+")
                      + f" | {qc} | {_ms([s['q_pct_per_decade'] for s in sm], 2)} | "
                      f"{ladder} | {vc} | {ke} |")
+    if multi:
+        lines += ["", "Runs held at several strains (the shear going on after each hold): per run the mean over its holds "
+                  "within 1-4 % strain of q in motion (at each hold's start) and at rest (its end), then mean +- standard "
+                  "error over the members; the excess is each hold's q in motion less its q at rest, in % of the former.", "",
+                  "| runs | shear rate [1/s] | members | holds at [%] | q in motion / at rest, holds within 1-4 % [kPa] | "
+                  "excess [% of q in motion] |", "|---|---|---|---|---|---|"]
+        for label, lab in multi.items():
+            sm = [r["summary"] for r in lab["runs"].values()]
+            at = np.asarray(sm[0]["holds_at_strain"])
+            win = (at >= 0.01 - 1e-9) & (at <= 0.04 + 1e-9)
+            q_in = [np.mean(np.asarray(s["holds_q_start_kpa"])[win]) for s in sm]
+            q_rest = [np.mean(np.asarray(s["holds_q_end_kpa"])[win]) for s in sm]
+            exc = [np.mean(100 * (1 - np.asarray(s["holds_q_end_kpa"])[win] / np.asarray(s["holds_q_start_kpa"])[win])) for s in sm]
+            lines.append(f"| {label} | {lab['strain_rate']:g} | {len(sm)} | " + ", ".join(f"{100 * x:.3g}" for x in at)
+                         + f" | {_ms(q_in).lstrip('+')} / {_ms(q_rest).lstrip('+')} | {_ms(exc)} |")
     if d.get("reading"):
         lines += ["", f"Reading. {d['reading']}"]
     lines += ["", "![relaxation at a held strain](results/creep_hold.png)", ""]

@@ -79,3 +79,24 @@ def test_a_label_keeps_one_setting(tmp_path, monkeypatch):
     res = ch._update("L", 0, None, {**meta, "note": "prepared so"})
     assert res["labels"]["L"]["note"] == "prepared so" and list(res["labels"]["L"]["runs"]) == ["0"]
     assert ch._update("L", 0, None, meta)["labels"]["L"]["note"] == "prepared so"  # an empty note keeps it
+
+
+def test_several_holds_resume_the_shear_between_them(periodic_study):
+    """Holds at 0.3 % and 0.6 %: the first is the single hold at 0.3 % (same trajectory up to it,
+    same q at its start and end), the shear goes on after it to 0.6 %, and each hold keeps its
+    own axial strain fixed."""
+    from mesoscales.config import load
+    from mesoscales.io import read_packing_text
+
+    out, _ = periodic_study
+    pk = read_packing_text(out / "prepared_loose.txt")
+    cfg = load("ci_periodic", overrides={"triaxial.snapshot_every": 0.003})
+    one = ch.one_run(pk, cfg, 0.003, 0.001)
+    two = ch.one_run(pk, cfg, [0.006, 0.003], 0.001)
+    assert two["hold"]["q"] == one["hold"]["q"]
+    (later,) = two["later_holds"]
+    assert np.ptp(later["axial_strain"]) == 0.0 and later["axial_strain"][0] == pytest.approx(0.006, abs=1e-4)
+    assert max(two["shear"]["axial_strain"]) == later["axial_strain"][0] > one["hold"]["axial_strain"][0]
+    s = ch.summary(two)
+    assert s["holds_at_strain"] == [two["hold"]["axial_strain"][0], later["axial_strain"][0]]
+    assert s["holds_q_end_kpa"] == [two["hold"]["q"][-1] / 1e3, later["q"][-1] / 1e3]
