@@ -54,11 +54,23 @@ def hold_times(t_end: float, *, first: float = 2e-4, per_decade: int = 8) -> np.
     return np.unique(np.r_[first * (t_end / first) ** (np.arange(n) / n), t_end])
 
 
-def one_run(packing, cfg, hold_strain, hold_time: float) -> dict:
+def chain_stats(eng) -> dict[str, float]:
+    """Force chains of the engine's present state (:func:`mesoscales.chains.find_chains`, the
+    defaults of the analyses): chained fraction, chain count, mean chain length."""
+    from mesoscales.chains import chain_statistics, find_chains
+
+    c = eng.contacts(exact=True)
+    res = find_chains(eng.n, c.i, c.j, c.force, c.point, eng.per_atom("x"), eng.radii(), branch=c.branch)
+    return chain_statistics(res["chain_id"])
+
+
+def one_run(packing, cfg, hold_strain, hold_time: float, *, chains: bool = False) -> dict:
     """Consolidate ``packing``, shear it at the config's rate to ``hold_strain`` (one strain, or
     several in ascending order: the shear goes on after each hold), holding the axial strain for
     ``hold_time`` s at each; the shear records, the first hold's (``hold``), the later ones'
-    (``later_holds``, where several) and the wall time."""
+    (``later_holds``, where several) and the wall time. With ``chains`` (periodic cells: their
+    contact table has no walls) each hold also records the force chains at its start (in motion)
+    and end (at rest), ``chains_start`` / ``chains_end``."""
     from mesoscales.dem.protocol import _advance_axial, _servo, consolidate, make_engine, measure, servo_chunk
 
     holds_at = sorted(np.atleast_1d(np.asarray(hold_strain, float)).tolist())
@@ -89,12 +101,16 @@ def one_run(packing, cfg, hold_strain, hold_time: float) -> dict:
             h: dict[str, list] = {k: [] for k in keys}
             t_hold = eng.time
             record(h, t_hold)
+            if chains:
+                h["chains_start"] = chain_stats(eng)
             for t_next in hold_times(hold_time):
                 while eng.time - t_hold < t_next - 0.5 * eng.dt:
                     steps = int(min(M, max(1, math.ceil((t_next - (eng.time - t_hold)) / eng.dt - 1e-9))))
                     _advance_axial(eng, servo, steps, 0.0)
                     eng.run(steps)
                 record(h, t_hold)
+            if chains:
+                h["chains_end"] = chain_stats(eng)
             holds.append(h)
 
         t0 = eng.time
@@ -157,7 +173,9 @@ def summary(run: dict) -> dict:
             "kinetic_elastic_ratio_end": float(h["kinetic_elastic_ratio"][-1]), "hold_time_s": float(t[-1]),
             # every hold (the first and any later ones): where, q in motion when it starts and at rest when it ends
             "holds_at_strain": [float(x["axial_strain"][0]) for x in every],
-            "holds_q_start_kpa": [x["q"][0] / 1e3 for x in every], "holds_q_end_kpa": [x["q"][-1] / 1e3 for x in every]}
+            "holds_q_start_kpa": [x["q"][0] / 1e3 for x in every], "holds_q_end_kpa": [x["q"][-1] / 1e3 for x in every],
+            **({f"holds_{k}_{when}": [x[f"chains_{when}"][k] for x in every] for k in ("chained_fraction", "mean_chain_length")
+                for when in ("start", "end")} if "chains_start" in run["hold"] else {})}
 
 
 def _update(label: str, seed: int, entry: dict | None, meta: dict, *, reading: str = "") -> dict:
@@ -271,6 +289,7 @@ def main() -> None:
     ap.add_argument("--compare", default="", metavar="LADDER_JSON=LADDER",
                     help="the rate ladder of the same setting, e.g. 'rate_ladder_loose_periodic2000.json=A periodic "
                          "cell of 2,000 spheres' (results/): its q per decade of the rate beside the hold's per decade of time")
+    ap.add_argument("--chains", action="store_true", help="force chains at the start and end of each hold (periodic cells)")
     ap.add_argument("--reading", default="", help="what the runs say (the benchmarks/README.md section's reading)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     a = ap.parse_args()
@@ -290,16 +309,19 @@ def main() -> None:
             ap.error(f"--compare {a.compare!r}: {f} has no ladder {lad!r}")
     over = dict(parse_override(s) for s in a.set)
     cfg = load(a.preset, overrides=over)
+    if a.chains and cfg.boundary != "periodic":
+        ap.error(f"--chains: only for a periodic cell (the preset's boundary is {cfg.boundary!r}; a walled sample's "
+                 "contact table here has no wall contacts)")
     base = read_packing_text(Path(a.packing))
     meta = {"packing": a.packing, "n_particles": base.n, "preset": a.preset, "overrides": a.set,
             "hold_strain": a.hold_strain[0] if len(a.hold_strain) == 1 else sorted(a.hold_strain), "hold_time_s": a.hold_time, "strain_rate": cfg.triaxial.strain_rate,
-            "jitter": a.jitter, "note": a.note, "compare": a.compare, "mesoscales": __version__}
+            "jitter": a.jitter, "chains": a.chains, "note": a.note, "compare": a.compare, "mesoscales": __version__}
     for seed in a.seeds:
         done = _update(a.label, seed, None, meta, reading=a.reading)["labels"][a.label]["runs"]
         if str(seed) in done:
             print(f"{a.label}, seed {seed}: done before", flush=True)
             continue
-        run = one_run(jittered(base, seed, a.jitter), cfg, a.hold_strain, a.hold_time)
+        run = one_run(jittered(base, seed, a.jitter), cfg, a.hold_strain, a.hold_time, chains=a.chains)
         run["summary"] = summary(run)
         res = _update(a.label, seed, run, meta)
         s = run["summary"]

@@ -338,7 +338,8 @@ if (res / "creep_hold.json").exists():  # the rate dependence as a relaxation at
                   "within 1-4 % strain of q in motion (at each hold's start) and at rest (its end), then mean +- standard "
                   "error over the members; the excess is each hold's q in motion less its q at rest, in % of the former.", "",
                   "| runs | shear rate [1/s] | members | holds at [%] | q in motion / at rest, holds within 1-4 % [kPa] | "
-                  "excess [% of q in motion] |", "|---|---|---|---|---|---|"]
+                  "excess [% of q in motion] | chained fraction; mean chain length [particles], in motion / at rest |",
+                  "|---|---|---|---|---|---|---|"]
         for label, lab in multi.items():
             sm = [r["summary"] for r in lab["runs"].values()]
             at = np.asarray(sm[0]["holds_at_strain"])
@@ -346,8 +347,14 @@ if (res / "creep_hold.json").exists():  # the rate dependence as a relaxation at
             q_in = [np.mean(np.asarray(s["holds_q_start_kpa"])[win]) for s in sm]
             q_rest = [np.mean(np.asarray(s["holds_q_end_kpa"])[win]) for s in sm]
             exc = [np.mean(100 * (1 - np.asarray(s["holds_q_end_kpa"])[win] / np.asarray(s["holds_q_start_kpa"])[win])) for s in sm]
+            chains = "-"
+            if "holds_chained_fraction_start" in sm[0]:  # force chains in motion / at rest (creep_hold.py --chains)
+                fr = [[100 * np.mean(np.asarray(s[f"holds_chained_fraction_{w}"])[win]) for s in sm] for w in ("start", "end")]
+                ln = [[np.mean(np.asarray(s[f"holds_mean_chain_length_{w}"])[win]) for s in sm] for w in ("start", "end")]
+                chains = (f"{_ms(fr[0]).lstrip('+')} / {_ms(fr[1]).lstrip('+')} %; {_ms(ln[0], 2).lstrip('+')} / "
+                          f"{_ms(ln[1], 2).lstrip('+')}")
             lines.append(f"| {label} | {lab['strain_rate']:g} | {len(sm)} | " + ", ".join(f"{100 * x:.3g}" for x in at)
-                         + f" | {_ms(q_in).lstrip('+')} / {_ms(q_rest).lstrip('+')} | {_ms(exc)} |")
+                         + f" | {_ms(q_in).lstrip('+')} / {_ms(q_rest).lstrip('+')} | {_ms(exc)} | {chains} |")
     if d.get("reading"):
         lines += ["", f"Reading. {d['reading']}"]
     lines += ["", "![relaxation at a held strain](results/creep_hold.png)", ""]

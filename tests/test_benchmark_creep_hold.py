@@ -100,3 +100,21 @@ def test_several_holds_resume_the_shear_between_them(periodic_study):
     s = ch.summary(two)
     assert s["holds_at_strain"] == [two["hold"]["axial_strain"][0], later["axial_strain"][0]]
     assert s["holds_q_end_kpa"] == [two["hold"]["q"][-1] / 1e3, later["q"][-1] / 1e3]
+
+
+def test_chains_at_the_start_and_end_of_a_hold(periodic_study):
+    """With chains=True each hold carries the force-chain statistics of its start and end
+    (mesoscales.chains on the engine's own contact table): fractions within [0, 1], the chained
+    particles at least 3 per chain, and the summary lists them per hold."""
+    from mesoscales.config import load
+    from mesoscales.io import read_packing_text
+
+    out, _ = periodic_study
+    pk = read_packing_text(out / "prepared_dense.txt")
+    cfg = load("ci_periodic", overrides={"triaxial.snapshot_every": 0.003})
+    run = ch.one_run(pk, cfg, 0.003, 0.001, chains=True)
+    for when in ("start", "end"):
+        c = run["hold"][f"chains_{when}"]
+        assert 0.0 < c["chained_fraction"] < 1.0 and c["mean_chain_length"] >= 3
+    s = ch.summary(run)
+    assert s["holds_chained_fraction_end"] == [run["hold"]["chains_end"]["chained_fraction"]]
