@@ -2,7 +2,8 @@
 """Stress relaxation at a held axial strain: is the rate dependence of q a creep of the packing? (issue 8)
 
     python benchmarks/creep_hold.py PACKING --label LABEL --seeds 0 1 [--preset periodic] \
-        [--hold-strain 0.02] [--hold-time 0.5] [--jitter 1e-9] [--set SECTION.KEY=VALUE ...]
+        [--hold-strain 0.02 [0.025 ...]] [--hold-time 0.5] [--chains] [--jitter 1e-9] \
+        [--note TEXT] [--compare LADDER_JSON=LADDER] [--reading TEXT] [--set SECTION.KEY=VALUE ...]
 
 The rate ladders (rate_ladder.py) find q in the peak window falling by 2-3 % per halving of the
 strain rate, with no plateau within their noise down to the paper's 0.01 /s (loose). A material whose
@@ -16,7 +17,9 @@ test's own servo loop (chunks landing on every ``triaxial.snapshot_every`` of st
 the axial strain is held (the z walls or the cell's z length fixed) and the lateral stresses stay
 servo-held at the confining stress for ``--hold-time`` seconds. It records q, p, the volumetric
 strain, the kinetic / elastic energy ratio and the coordination numbers every
-``triaxial.log_every`` of strain in the shear and at log-spaced times in the hold.
+``triaxial.log_every`` of strain in the shear and at log-spaced times in the hold. Several
+``--hold-strain`` values hold at each, the shear going on in between; ``--chains`` (periodic
+cells) adds the force chains (mesoscales.chains) at each hold's start, in motion, and end, at rest.
 
 Every invocation adds its seeds' runs under ``LABEL`` to ``results/creep_hold.json`` (under a
 lock: invocations for other seeds may run at once, one core each) and redraws
