@@ -28,7 +28,6 @@ lock: invocations for other seeds may run at once, one core each) and redraws
 from __future__ import annotations
 
 import argparse
-import fcntl
 import json
 import math
 import os
@@ -36,6 +35,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from mesoscales.dem.protocol import deviatoric_stress as q_of  # q [Pa] of principal stresses (3,)
+from realizations import jittered, update_json
 
 OUT = Path(__file__).parent / "results"
 JSON = OUT / "creep_hold.json"
@@ -44,11 +45,6 @@ FIT_FROM_S = 0.01
 # what a later invocation for a label may add or change (the runs' settings it may not)
 DESCRIPTIVE = ("note", "compare")
 SETTINGS = ("packing", "preset", "overrides", "hold_strain", "hold_time_s", "jitter")
-
-
-def q_of(s: np.ndarray) -> float:
-    """Deviatoric stress q [Pa] of the principal stresses ``s`` (3,)."""
-    return float(np.sqrt(0.5 * ((s[0] - s[1]) ** 2 + (s[1] - s[2]) ** 2 + (s[2] - s[0]) ** 2)))
 
 
 def hold_times(t_end: float, *, first: float = 2e-4, per_decade: int = 8) -> np.ndarray:
@@ -186,9 +182,8 @@ def _update(label: str, seed: int, entry: dict | None, meta: dict, *, reading: s
     descriptive fields ``meta`` gives (note, compare) and the section's ``reading`` (where given),
     write them atomically; returns them."""
     OUT.mkdir(exist_ok=True)
-    with open(JSON.with_suffix(".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        res = json.loads(JSON.read_text()) if JSON.exists() else {"cores": os.cpu_count(), "labels": {}}
+
+    def change(res: dict) -> bool:
         res["fit_from_s"] = FIT_FROM_S
         lab = res["labels"].setdefault(label, {**meta, "runs": {}})
         other = {k: (lab.get(k), meta[k]) for k in SETTINGS if lab.get(k) != meta[k]}
@@ -201,11 +196,9 @@ def _update(label: str, seed: int, entry: dict | None, meta: dict, *, reading: s
             res["reading"] = described["reading"] = reading
         if entry is not None:
             lab["runs"][str(seed)] = entry
-        if entry is not None or described:
-            tmp = JSON.with_suffix(f".{os.getpid()}.tmp")
-            tmp.write_text(json.dumps(res, indent=1))
-            tmp.replace(JSON)
-    return res
+        return entry is not None or bool(described)
+
+    return update_json(JSON, {"cores": os.cpu_count(), "labels": {}}, change)
 
 
 def plot(res: dict, path: Path) -> None:
@@ -277,7 +270,6 @@ def main() -> None:
     from mesoscales import __version__
     from mesoscales.config import load, parse_override
     from mesoscales.io import read_packing_text
-    from realizations import jittered
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("packing", help="a prepared packing, e.g. RESULTS/prepared_loose.txt")

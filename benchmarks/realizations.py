@@ -27,6 +27,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -42,19 +43,31 @@ def jittered(packing: Packing, seed: int, jitter: float) -> Packing:
                    packing.radii, packing.box)
 
 
-def _log_run(path: Path, packing: str, seed: int, entry: dict) -> None:
-    """Set ``runs[seed]`` of the log ``path`` to ``entry``: under a lock, re-read, updated and
-    replaced atomically, so that two invocations on one OUT (other seeds, at once) keep each
-    other's entries."""
+def update_json(path: Path, default: dict, change: Callable[[dict], bool]) -> dict:
+    """Under a lock (``path`` with suffix .lock): re-read the JSON ``path`` (``default`` where there
+    is none), apply ``change`` to it and, where it returns True, replace the file atomically, so
+    that invocations that run at once keep each other's entries; returns the data."""
     import fcntl
 
     with open(path.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        log = json.loads(path.read_text()) if path.exists() else {"packing": packing, "runs": {}}
+        data = json.loads(path.read_text()) if path.exists() else default
+        if change(data):
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(data, indent=1))
+            tmp.replace(path)
+    return data
+
+
+def _log_run(path: Path, packing: str, seed: int, entry: dict) -> None:
+    """Set ``runs[seed]`` of the log ``path`` to ``entry`` (:func:`update_json`: two invocations on
+    one OUT, other seeds at once, keep each other's entries)."""
+
+    def change(log: dict) -> bool:
         log["runs"][str(seed)] = entry
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(log, indent=1))
-        tmp.replace(path)
+        return True
+
+    update_json(path, {"packing": packing, "runs": {}}, change)
 
 
 def main() -> None:

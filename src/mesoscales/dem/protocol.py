@@ -30,6 +30,11 @@ log = logging.getLogger("mesoscales.dem")
 # ---------------------------------------------------------------------------------------------
 # diagnostics
 
+def deviatoric_stress(s: np.ndarray) -> float:
+    """q = sqrt(3/2 s:s) [Pa] of a stress with principal values ``s`` (ndarray of shape (3,), Pa)."""
+    return float(np.sqrt(0.5 * ((s[0] - s[1]) ** 2 + (s[1] - s[2]) ** 2 + (s[2] - s[0]) ** 2)))
+
+
 def unbalanced_ratio(contacts: Contacts, n: int) -> float:
     """Mean |net contact force| per particle over the mean contact force magnitude.
 
@@ -645,7 +650,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                 m = measure(eng, cfg, full=True)
                 s = m.stress
                 p = float(s.mean())
-                q = float(np.sqrt(0.5 * ((s[0] - s[1]) ** 2 + (s[1] - s[2]) ** 2 + (s[2] - s[0]) ** 2)))
+                q = deviatoric_stress(s)
                 eps = (eng.walls.lengths - L0) / L0
                 vals = {
                     "axial_strain": eps_z, "time": eng.time - t0, "stress_xx": s[0], "stress_yy": s[1], "stress_zz": s[2],
