@@ -338,8 +338,10 @@ if (res / "creep_hold.json").exists():  # the rate dependence as a relaxation at
                   "within 1-4 % strain of q in motion (at each hold's start) and at rest (its end), then mean +- standard "
                   "error over the members; the excess is each hold's q in motion less its q at rest, in % of the former.", "",
                   "| runs | shear rate [1/s] | members | holds at [%] | q in motion / at rest, holds within 1-4 % [kPa] | "
-                  "excess [% of q in motion] | chained fraction; mean chain length [particles], in motion / at rest |",
-                  "|---|---|---|---|---|---|---|"]
+                  "excess [% of q in motion] | chained fraction; mean chain length [particles], in motion / at rest | "
+                  "of the spheres chained at a hold's start: still chained at its end / of those at the last hold's "
+                  "start, chained at this one's [%] |",
+                  "|---|---|---|---|---|---|---|---|"]
         for label, lab in multi.items():
             sm = [r["summary"] for r in lab["runs"].values()]
             at = np.asarray(sm[0]["holds_at_strain"])
@@ -353,8 +355,56 @@ if (res / "creep_hold.json").exists():  # the rate dependence as a relaxation at
                 ln = [[np.mean(np.asarray(s[f"holds_mean_chain_length_{w}"])[win]) for s in sm] for w in ("start", "end")]
                 chains = (f"{_ms(fr[0]).lstrip('+')} / {_ms(fr[1]).lstrip('+')} %; {_ms(ln[0], 2).lstrip('+')} / "
                           f"{_ms(ln[1], 2).lstrip('+')}")
+            kept = "-"
+            if "holds_chained_kept_at_rest" in sm[0]:  # which spheres stay chained (creep_hold.py --chains, since 2026-12-20)
+                rest = [100 * np.mean(np.asarray(s["holds_chained_kept_at_rest"])[win]) for s in sm]
+                prev = [100 * np.nanmean(np.asarray(s["holds_chained_kept_since_previous"], float)[win]) for s in sm]
+                kept = f"{_ms(rest).lstrip('+')} / {_ms(prev).lstrip('+')}"
             lines.append(f"| {label} | {lab['strain_rate']:g} | {len(sm)} | " + ", ".join(f"{100 * x:.3g}" for x in at)
-                         + f" | {_ms(q_in).lstrip('+')} / {_ms(q_rest).lstrip('+')} | {_ms(exc)} | {chains} |")
+                         + f" | {_ms(q_in).lstrip('+')} / {_ms(q_rest).lstrip('+')} | {_ms(exc)} | {chains} | {kept} |")
+        layered = {k: v for k, v in multi.items() if all("holds_column_q_start_kpa" in r["summary"] for r in v["runs"].values())}
+        if layered:  # the stresses of the layers along the walls and of the core (creep_hold.py --layers)
+            import creep_hold
+
+            edges = creep_hold.LAYER_EDGES
+            names = [f"{a:g}-{b:g}" if np.isfinite(b) else f"{a:g}+" for a, b in zip(edges[:-1], edges[1:])]
+            lines += ["", "The same holds by layer (walled samples, `--layers`): the spheres by the distance of their centre "
+                      "to the nearest wall, and (column shells) to the nearest lateral wall, " + ", ".join(names)
+                      + " r_mean (the last: the core); each layer's stress the Love-Weber moments of its spheres' contacts "
+                      "(walls included) over its volume, its q that of the diagonal stresses; the excess per layer as above "
+                      "(holds within 1-4 %, mean +- standard error over the members). The layers' q themselves are not "
+                      "compared: the centres crowd at some distances from a wall and thin out at others, which scales a "
+                      "layer's stress but not the ratio of its own stresses at two times. The displacement: the spheres' "
+                      "mean non-affine displacement over the hold, at rest. 'whole': all layers together, the static stress "
+                      "the contacts carry, against the q the walls measure (equal at rest; in motion the walls also feel "
+                      "the spheres' inertia and damping forces).", "",
+                      "| runs | members | spheres per layer (nearest wall) | excess per layer, nearest wall [% of q in motion] "
+                      "| excess per column shell, nearest lateral wall [%] | displacement at rest per layer, nearest wall "
+                      "[r_mean] | whole: q in motion / at rest [kPa] (the walls') | whole: excess (the walls') [%] |",
+                      "|---|---|---|---|---|---|---|---|"]
+            for label, lab in layered.items():
+                runs = list(lab["runs"].values())
+                sm = [r["summary"] for r in runs]
+                at = np.asarray(sm[0]["holds_at_strain"])
+                win = (at >= 0.01 - 1e-9) & (at <= 0.04 + 1e-9)
+
+                def _exc(key):  # (member, layer): the mean over the window's holds of 1 - at rest / in motion
+                    st = np.array([np.asarray(s[f"holds_{key}_start_kpa"])[win] for s in sm])
+                    en = np.array([np.asarray(s[f"holds_{key}_end_kpa"])[win] for s in sm])
+                    return (100 * (1 - en / st)).mean(1)
+
+                cnt = np.mean([[np.mean([h["layers_start"]["count"][k] for h in [r["hold"], *r.get("later_holds", [])]])
+                                for k in range(len(names))] for r in runs], 0)
+                disp = np.array([np.asarray(s["holds_displacement_rmean"])[win].mean(0) for s in sm])
+                ex, col = _exc("layer_q"), _exc("column_q")
+                whole = [[np.mean(np.asarray(s[f"holds_{k}_{w}_kpa"])[win]) for s in sm] for k in ("q_whole", "q") for w in ("start", "end")]
+                wex, qex = _exc("q_whole"), _exc("q")
+                lines.append(f"| {label} | {len(sm)} | " + " / ".join(f"{c:.0f}" for c in cnt) + " | "
+                             + " / ".join(_ms(ex[:, k]) for k in range(len(names))) + " | "
+                             + " / ".join(_ms(col[:, k]) for k in range(len(names))) + " | "
+                             + " / ".join(_ms(disp[:, k], 3).lstrip("+") for k in range(len(names)))
+                             + f" | {_ms(whole[0]).lstrip('+')} / {_ms(whole[1]).lstrip('+')} ({_ms(whole[2]).lstrip('+')} / "
+                             f"{_ms(whole[3]).lstrip('+')}) | {_ms(wex)} ({_ms(qex)}) |")
     if d.get("reading"):
         lines += ["", f"Reading. {d['reading']}"]
     lines += ["", "![relaxation at a held strain](results/creep_hold.png)", ""]
