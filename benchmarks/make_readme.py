@@ -405,6 +405,32 @@ if (res / "creep_hold.json").exists():  # the rate dependence as a relaxation at
                              + " / ".join(_ms(disp[:, k], 3).lstrip("+") for k in range(len(names)))
                              + f" | {_ms(whole[0]).lstrip('+')} / {_ms(whole[1]).lstrip('+')} ({_ms(whole[2]).lstrip('+')} / "
                              f"{_ms(whole[3]).lstrip('+')}) | {_ms(wex)} ({_ms(qex)}) |")
+        profiled = {k: [r for r in v["runs"].values() if "holds_slab_displacement_rmean" in r["summary"]] for k, v in multi.items()}
+        profiled = {k: v for k, v in profiled.items() if v}
+        if profiled:  # where the sample gives way at rest (creep_hold.py --layers, since 2026-12-20)
+            import creep_hold
+
+            lines += ["", "Where a walled sample gives way at rest: the spheres' mean non-affine displacement over each hold in "
+                      f"{creep_hold.N_SLAB} slabs along each axis (the figure below), and the strains of that profile (extension "
+                      "> 0): 'middle' between the second and the second-to-last slab, 'ends' between each end slab and its "
+                      "neighbour (mean of the two ends); lateral: x and y averaged; holds within 1-4 %, mean +- standard error "
+                      "over the members. The walls hold the axial strain, so what the middle and the end slabs shorten, the "
+                      "layers between the end slabs' centres and the z walls lengthen.", "",
+                      "| runs | members | axial strain at rest, middle / ends [1e-4] | lateral strain at rest, middle / ends [1e-4] "
+                      "| the sample's volumetric strain over the hold [1e-4] |", "|---|---|---|---|---|"]
+            for label, runs in profiled.items():
+                sm = [r["summary"] for r in runs]
+                at = np.asarray(sm[0]["holds_at_strain"])
+                win = np.flatnonzero((at >= 0.01 - 1e-9) & (at <= 0.04 + 1e-9))
+                st = [[creep_hold.profile_strains(s["holds_slab_displacement_rmean"][h], s["holds_slab_width_rmean"][h])
+                       for h in win] for s in sm]
+                mid = np.array([[x["middle"] for x in m] for m in st]).mean(1) * 1e4  # (member, axis)
+                end = np.array([[x["ends"] for x in m] for m in st]).mean(1) * 1e4
+                dv = [1e4 * np.mean([np.asarray(h["volumetric_strain"])[-1] - h["volumetric_strain"][0]
+                                     for h in np.array([r["hold"], *r["later_holds"]], dtype=object)[win]]) for r in runs]
+                lines.append(f"| {label} | {len(sm)} | {_ms(mid[:, 2])} / {_ms(end[:, 2])} | {_ms(mid[:, :2].mean(1))} / "
+                             f"{_ms(end[:, :2].mean(1))} | {_ms(dv)} |")
+            lines += ["", "![displacement profiles at rest](results/creep_hold_profiles.png)"]
     if d.get("reading"):
         lines += ["", f"Reading. {d['reading']}"]
     lines += ["", "![relaxation at a held strain](results/creep_hold.png)", ""]
