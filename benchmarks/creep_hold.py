@@ -65,6 +65,22 @@ def chain_stats(eng) -> tuple[dict[str, float], np.ndarray]:
     return chain_statistics(res["chain_id"]), res["chain_id"] >= 0
 
 
+def chain_survival(chained: np.ndarray, strains: np.ndarray) -> np.ndarray:
+    """Of the spheres chained at the first of ``strains``, the fraction chained at every one up to
+    each (ndarray of shape (n_strain,), 1 at the first): the survival function of the chain
+    lifespans that :func:`mesoscales.chains.lifespan` measures over snapshots at ``strains``,
+    from ``chained`` (ndarray of shape (n_strain, n) of bool); NaN where none was chained first."""
+    from mesoscales.chains import lifespan
+
+    strains = np.asarray(strains, float)
+    span, censored = lifespan(chained, strains)
+    first = np.isfinite(span)
+    if not first.any():
+        return np.full(strains.size, np.nan)
+    alive = censored[first][:, None] | (span[first][:, None] > (strains - strains[0])[None, :] + 1e-12)
+    return alive.mean(0)
+
+
 def kept(before: np.ndarray, after: np.ndarray) -> float:
     """Of the spheres chained ``before`` (bool, shape (n,)), the fraction chained ``after`` too
     (what a chain lifespan counts); NaN where none was chained."""
@@ -211,7 +227,8 @@ def one_run(packing, cfg, hold_strain, hold_time: float, *, chains: bool = False
     ``hold_time`` s at each; the shear records, the first hold's (``hold``), the later ones'
     (``later_holds``, where several) and the wall time. With ``chains`` each hold also records
     the force chains at its start (in motion) and end (at rest), ``chains_start`` /
-    ``chains_end``; with ``layers`` (walled samples) the stresses of the layers along the walls
+    ``chains_end``, and over several holds ``chain_survival`` (:func:`chain_survival` of the
+    chained spheres at their starts, ``start``, and at their ends, ``end``); with ``layers`` (walled samples) the stresses of the layers along the walls
     and of the core, :func:`layer_q`, ``layers_start`` / ``layers_end``."""
     from mesoscales.dem.protocol import _advance_axial, _servo, consolidate, make_engine, measure, servo_chunk
 
@@ -230,6 +247,7 @@ def one_run(packing, cfg, hold_strain, hold_time: float, *, chains: bool = False
         shear: dict[str, list] = {k: [] for k in keys}
         holds: list[dict[str, list]] = []
         chained_before: list[np.ndarray] = []  # which spheres were chained at each hold's start
+        chained_at: dict[str, list[np.ndarray]] = {"start": [], "end": []}  # ... and at each one's end
 
         def record(into, t0):
             m = measure(eng, cfg, full=True)
@@ -249,6 +267,7 @@ def one_run(packing, cfg, hold_strain, hold_time: float, *, chains: bool = False
                 if chained_before:  # the turnover over the shear since the last hold's start, for scale
                     h["chains_start"]["kept_since_previous_hold"] = kept(chained_before[-1], at_start)
                 chained_before.append(at_start)
+                chained_at["start"].append(at_start)
             if layers:
                 h["layers_start"] = layer_q(eng)
                 start = (eng.per_atom("x"), eng.walls.box.copy())
@@ -261,6 +280,7 @@ def one_run(packing, cfg, hold_strain, hold_time: float, *, chains: bool = False
             if chains:
                 h["chains_end"], at_end = chain_stats(eng)
                 h["chains_end"]["kept_from_start"] = kept(at_start, at_end)  # over the hold, at rest
+                chained_at["end"].append(at_end)
             if layers:
                 h["layers_end"] = layer_q(eng, since=start)
             holds.append(h)
@@ -296,6 +316,8 @@ def one_run(packing, cfg, hold_strain, hold_time: float, *, chains: bool = False
                "dt": eng.dt, "rate": rate}
         if len(holds) > 1:
             out["later_holds"] = holds[1:]
+            if chains:  # the chain lifespans' survival over the holds, read in motion (their starts) and at rest (ends)
+                out["chain_survival"] = {when: chain_survival(np.array(m), holds_at).tolist() for when, m in chained_at.items()}
         return out
     finally:
         eng.close()
@@ -341,6 +363,8 @@ def summary(run: dict) -> dict:
                if "layers_start" in run["hold"] else {}),
             **({"holds_displacement_rmean": [x["layers_end"]["displacement_rmean"] for x in every]}
                if "layers_end" in run["hold"] else {}),
+            **({f"chain_survival_{when}": run["chain_survival"][when] for when in ("start", "end")}
+               if "chain_survival" in run else {}),
             **({f"holds_slab_{k}_rmean": [x["layers_end"][f"slab_{k}_rmean"] for x in every] for k in ("displacement", "width")}
                if "slab_displacement_rmean" in run["hold"].get("layers_end", {}) else {})}
 

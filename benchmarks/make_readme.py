@@ -362,6 +362,21 @@ if (res / "creep_hold.json").exists():  # the rate dependence as a relaxation at
                 kept = f"{_ms(rest).lstrip('+')} / {_ms(prev).lstrip('+')}"
             lines.append(f"| {label} | {lab['strain_rate']:g} | {len(sm)} | " + ", ".join(f"{100 * x:.3g}" for x in at)
                          + f" | {_ms(q_in).lstrip('+')} / {_ms(q_rest).lstrip('+')} | {_ms(exc)} | {chains} | {kept} |")
+        survived = {k: [r["summary"] for r in v["runs"].values() if "chain_survival_start" in r["summary"]] for k, v in multi.items()}
+        survived = {k: v for k, v in survived.items() if v}
+        if survived:  # the chain lifespans read in motion and at rest (creep_hold.py --chains over several holds)
+            lines += ["", "The chain lifespans in motion and at rest: of the spheres chained at the first hold, the fraction "
+                      "chained at every hold since (the survival function of the lifespans that mesoscales.chains.lifespan "
+                      "measures over snapshots), read at the holds' starts (in motion, as the snapshots are taken) and at "
+                      "their ends (at rest); mean +- standard error over the members.", "",
+                      "| runs | members | strain since the first hold [%] | survival in motion [%] | survival at rest [%] |",
+                      "|---|---|---|---|---|"]
+            for label, sm in survived.items():
+                at = 100 * (np.asarray(sm[0]["holds_at_strain"]) - sm[0]["holds_at_strain"][0])
+                show = [k for k in range(1, at.size) if abs(at[k] - round(at[k])) < 0.02]  # whole per cent (the holds start within a step of their strains)
+                cols = [" / ".join(_ms([100 * s[f"chain_survival_{w}"][k] for s in sm], 0).lstrip("+") for k in show)
+                        for w in ("start", "end")]
+                lines.append(f"| {label} | {len(sm)} | " + " / ".join(f"{at[k]:.0f}" for k in show) + f" | {cols[0]} | {cols[1]} |")
         layered = {k: v for k, v in multi.items() if all("holds_column_q_start_kpa" in r["summary"] for r in v["runs"].values())}
         if layered:  # the stresses of the layers along the walls and of the core (creep_hold.py --layers)
             import creep_hold

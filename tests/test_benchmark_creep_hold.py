@@ -123,6 +123,21 @@ def test_chains_at_the_start_and_end_of_a_hold(periodic_study):
     assert s["holds_chained_fraction_end"] == [h["chains_end"]["chained_fraction"] for h in holds]
     assert all(0.0 <= k <= 1.0 for k in s["holds_chained_kept_at_rest"])
     assert np.isnan(s["holds_chained_kept_since_previous"][0]) and 0.0 <= s["holds_chained_kept_since_previous"][1] <= 1.0
+    for when in ("start", "end"):  # survival over the two holds: 1 at the first, then at most what was kept
+        surv = s[f"chain_survival_{when}"]
+        assert surv[0] == 1.0 and 0.0 <= surv[1] <= 1.0
+    assert s["chain_survival_start"][1] == s["holds_chained_kept_since_previous"][1]
+
+
+def test_chain_survival_counts_the_spheres_chained_at_every_strain_so_far():
+    """Four spheres chained first: one leaves at the second strain, one at the third (and comes
+    back: a lifespan ends at the first loss), two stay; one chained later only does not count."""
+    chained = np.array([[1, 1, 1, 1, 0],  # rows: strains; columns: spheres
+                        [1, 0, 1, 1, 1],
+                        [1, 0, 0, 1, 1],
+                        [1, 0, 1, 1, 1]], bool)
+    assert ch.chain_survival(chained, np.array([0.01, 0.015, 0.02, 0.025])).tolist() == [1.0, 0.75, 0.5, 0.5]
+    assert np.isnan(ch.chain_survival(np.zeros((3, 4), bool), np.array([0.0, 0.1, 0.2]))).all()
 
 
 def test_kept_counts_the_chained_spheres_that_stay_chained():
