@@ -228,8 +228,9 @@ def one_run(packing, cfg, hold_strain, hold_time: float, *, chains: bool = False
     (``later_holds``, where several) and the wall time. With ``chains`` each hold also records
     the force chains at its start (in motion) and end (at rest), ``chains_start`` /
     ``chains_end``, and over several holds ``chain_survival`` (:func:`chain_survival` of the
-    chained spheres at their starts, ``start``, and at their ends, ``end``); with ``layers`` (walled samples) the stresses of the layers along the walls
-    and of the core, :func:`layer_q`, ``layers_start`` / ``layers_end``."""
+    chained spheres at their starts, ``start``, and at their ends, ``end``); with ``layers``
+    (walled samples) the stresses of the layers along the walls and of the core,
+    :func:`layer_q`, ``layers_start`` / ``layers_end``."""
     from mesoscales.dem.protocol import _advance_axial, _servo, consolidate, make_engine, measure, servo_chunk
 
     holds_at = sorted(np.atleast_1d(np.asarray(hold_strain, float)).tolist())
@@ -246,8 +247,7 @@ def one_run(packing, cfg, hold_strain, hold_time: float, *, chains: bool = False
                 "unbalanced_force_ratio", "coordination_number", "mechanical_coordination_number", "lateral_stress_error")
         shear: dict[str, list] = {k: [] for k in keys}
         holds: list[dict[str, list]] = []
-        chained_before: list[np.ndarray] = []  # which spheres were chained at each hold's start
-        chained_at: dict[str, list[np.ndarray]] = {"start": [], "end": []}  # ... and at each one's end
+        chained_at: dict[str, list[np.ndarray]] = {"start": [], "end": []}  # which spheres, at each hold's start and end
 
         def record(into, t0):
             m = measure(eng, cfg, full=True)
@@ -264,9 +264,8 @@ def one_run(packing, cfg, hold_strain, hold_time: float, *, chains: bool = False
             record(h, t_hold)
             if chains:
                 h["chains_start"], at_start = chain_stats(eng)
-                if chained_before:  # the turnover over the shear since the last hold's start, for scale
-                    h["chains_start"]["kept_since_previous_hold"] = kept(chained_before[-1], at_start)
-                chained_before.append(at_start)
+                if chained_at["start"]:  # the turnover over the shear since the last hold's start, for scale
+                    h["chains_start"]["kept_since_previous_hold"] = kept(chained_at["start"][-1], at_start)
                 chained_at["start"].append(at_start)
             if layers:
                 h["layers_start"] = layer_q(eng)
@@ -458,6 +457,13 @@ def plot(res: dict, path: Path) -> None:
     tmp.replace(path)
 
 
+def window(summary: dict) -> np.ndarray:
+    """Which holds of a run (its :func:`summary`) lie within 1-4 % strain, the peak window the
+    tables and charts average over: ndarray of bool, one per hold."""
+    at = np.asarray(summary["holds_at_strain"])
+    return (at >= 0.01 - 1e-9) & (at <= 0.04 + 1e-9)
+
+
 def profile_strains(slab_u: np.ndarray, width: np.ndarray) -> dict[str, np.ndarray]:
     """Strains of a hold's displacement profiles (:func:`slab_profile`: ``slab_u`` of shape
     (3, n_slab) and the slab widths ``width`` of shape (3,), in one length unit), extension
@@ -491,8 +497,7 @@ def plot_profiles(res: dict, path: Path) -> None:
             continue
         col = f"C{drawn}"
         drawn += 1
-        at = np.asarray(sm[0]["holds_at_strain"])
-        win = (at >= 0.01 - 1e-9) & (at <= 0.04 + 1e-9)
+        win = window(sm[0])
         prof = np.array([np.asarray(s["holds_slab_displacement_rmean"])[win].mean(0) for s in sm])  # (member, 3, n_slab)
         n = prof.shape[2]
         centre = (np.arange(n) + 0.5) / n

@@ -274,6 +274,9 @@ for path in sorted(res.glob("rate_ladder_*.json"), key=_ladder_order):
         lines += [f"Reading. {d['reading']}", ""]
     lines += [f"![{d['sample']} in rate](results/{path.stem}.png)", ""]
 if (res / "creep_hold.json").exists():  # the rate dependence as a relaxation at a held strain (creep_hold.py)
+    import creep_hold
+
+    _window = creep_hold.window
     d = json.loads((res / "creep_hold.json").read_text())
     AT_S = (0.003, 0.01, 0.1)
 
@@ -345,7 +348,7 @@ if (res / "creep_hold.json").exists():  # the rate dependence as a relaxation at
         for label, lab in multi.items():
             sm = [r["summary"] for r in lab["runs"].values()]
             at = np.asarray(sm[0]["holds_at_strain"])
-            win = (at >= 0.01 - 1e-9) & (at <= 0.04 + 1e-9)
+            win = _window(sm[0])
             q_in = [np.mean(np.asarray(s["holds_q_start_kpa"])[win]) for s in sm]
             q_rest = [np.mean(np.asarray(s["holds_q_end_kpa"])[win]) for s in sm]
             exc = [np.mean(100 * (1 - np.asarray(s["holds_q_end_kpa"])[win] / np.asarray(s["holds_q_start_kpa"])[win])) for s in sm]
@@ -379,8 +382,6 @@ if (res / "creep_hold.json").exists():  # the rate dependence as a relaxation at
                 lines.append(f"| {label} | {len(sm)} | " + " / ".join(f"{at[k]:.0f}" for k in show) + f" | {cols[0]} | {cols[1]} |")
         layered = {k: v for k, v in multi.items() if all("holds_column_q_start_kpa" in r["summary"] for r in v["runs"].values())}
         if layered:  # the stresses of the layers along the walls and of the core (creep_hold.py --layers)
-            import creep_hold
-
             edges = creep_hold.LAYER_EDGES
             names = [f"{a:g}-{b:g}" if np.isfinite(b) else f"{a:g}+" for a, b in zip(edges[:-1], edges[1:])]
             lines += ["", "The same holds by layer (walled samples, `--layers`): the spheres by the distance of their centre "
@@ -400,8 +401,7 @@ if (res / "creep_hold.json").exists():  # the rate dependence as a relaxation at
             for label, lab in layered.items():
                 runs = list(lab["runs"].values())
                 sm = [r["summary"] for r in runs]
-                at = np.asarray(sm[0]["holds_at_strain"])
-                win = (at >= 0.01 - 1e-9) & (at <= 0.04 + 1e-9)
+                win = _window(sm[0])
 
                 def _exc(key):  # (member, layer): the mean over the window's holds of 1 - at rest / in motion
                     st = np.array([np.asarray(s[f"holds_{key}_start_kpa"])[win] for s in sm])
@@ -423,8 +423,6 @@ if (res / "creep_hold.json").exists():  # the rate dependence as a relaxation at
         profiled = {k: [r for r in v["runs"].values() if "holds_slab_displacement_rmean" in r["summary"]] for k, v in multi.items()}
         profiled = {k: v for k, v in profiled.items() if v}
         if profiled:  # where the sample gives way at rest (creep_hold.py --layers, since 2026-12-20)
-            import creep_hold
-
             lines += ["", "Where a walled sample gives way at rest: the spheres' mean non-affine displacement over each hold in "
                       f"{creep_hold.N_SLAB} slabs along each axis (the figure below), and the strains of that profile (extension "
                       "> 0): 'middle' between the second and the second-to-last slab, 'ends' between each end slab and its "
@@ -435,14 +433,13 @@ if (res / "creep_hold.json").exists():  # the rate dependence as a relaxation at
                       "| the sample's volumetric strain over the hold [1e-4] |", "|---|---|---|---|---|"]
             for label, runs in profiled.items():
                 sm = [r["summary"] for r in runs]
-                at = np.asarray(sm[0]["holds_at_strain"])
-                win = np.flatnonzero((at >= 0.01 - 1e-9) & (at <= 0.04 + 1e-9))
+                win = np.flatnonzero(_window(sm[0]))
                 st = [[creep_hold.profile_strains(s["holds_slab_displacement_rmean"][h], s["holds_slab_width_rmean"][h])
                        for h in win] for s in sm]
                 mid = np.array([[x["middle"] for x in m] for m in st]).mean(1) * 1e4  # (member, axis)
                 end = np.array([[x["ends"] for x in m] for m in st]).mean(1) * 1e4
-                dv = [1e4 * np.mean([np.asarray(h["volumetric_strain"])[-1] - h["volumetric_strain"][0]
-                                     for h in np.array([r["hold"], *r["later_holds"]], dtype=object)[win]]) for r in runs]
+                dv = [1e4 * np.mean([h["volumetric_strain"][-1] - h["volumetric_strain"][0]
+                                     for h in [[r["hold"], *r["later_holds"]][k] for k in win]]) for r in runs]
                 lines.append(f"| {label} | {len(sm)} | {_ms(mid[:, 2])} / {_ms(end[:, 2])} | {_ms(mid[:, :2].mean(1))} / "
                              f"{_ms(end[:, :2].mean(1))} | {_ms(dv)} |")
             lines += ["", "![displacement profiles at rest](results/creep_hold_profiles.png)"]
