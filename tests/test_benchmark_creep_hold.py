@@ -1,5 +1,8 @@
-"""benchmarks/creep_hold.py: its time grid and fit on exact inputs, and on a 300-sphere periodic
-cell that its shear is protocol.triaxial's own test and that its hold holds the axial strain."""
+"""benchmarks/creep_hold.py: its time grid and fit, the layers' stresses, the displacement profiles
+and the chain counts on exact inputs (a uniformly stressed cubic lattice, a sphere between two
+walls, a uniform strain, hand-made chained sets); on a 300-sphere periodic cell, that its shear is
+protocol.triaxial's own test and that its hold holds the axial strain; on a 300-sphere walled
+sample, that the layers add up to the walls' stress at rest."""
 import sys
 from pathlib import Path
 
