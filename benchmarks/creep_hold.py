@@ -54,13 +54,13 @@ def hold_times(t_end: float, *, first: float = 2e-4, per_decade: int = 8) -> np.
     return np.unique(np.r_[first * (t_end / first) ** (np.arange(n) / n), t_end])
 
 
-def chain_stats(eng) -> tuple[dict[str, float], np.ndarray]:
-    """Force chains of the engine's present state (:func:`mesoscales.chains.find_chains`, the
-    defaults of the analyses): chained fraction, chain count, mean chain length; and which
-    spheres are chained (ndarray of shape (n,) of bool, by id)."""
+def chain_stats(eng, c) -> tuple[dict[str, float], np.ndarray]:
+    """Force chains of the engine's present state, its contact table ``c``
+    (``eng.contacts(exact=True)``; :func:`mesoscales.chains.find_chains`, the defaults of the
+    analyses): chained fraction, chain count, mean chain length; and which spheres are chained
+    (ndarray of shape (n,) of bool, by id)."""
     from mesoscales.chains import chain_statistics, find_chains
 
-    c = eng.contacts(exact=True)
     res = find_chains(eng.n, c.i, c.j, c.force, c.point, eng.per_atom("x"), eng.radii(), branch=c.branch)
     return chain_statistics(res["chain_id"]), res["chain_id"] >= 0
 
@@ -148,10 +148,21 @@ def layer_stress(i: np.ndarray, j: np.ndarray, force: np.ndarray, point: np.ndar
     out at others (layering), so a layer's stress scales with its share of the centres; ratios
     of one layer's stresses (at two times) do not.
     """
+    return _layer_means(_moments(i, j, force, point, positions, radii, branch), positions, box, edges, axes)
+
+
+def _moments(i, j, force, point, positions, radii, branch) -> np.ndarray:
+    """Love-Weber moments V_p sigma_p of every sphere (ndarray of shape (n, 3, 3) [N m])."""
     from mesoscales.chains import particle_stress
 
     n = positions.shape[0]
-    moment = particle_stress(n, i, j, force, point, positions, radii, branch=branch) * (4 / 3 * np.pi * radii**3)[:, None, None]
+    return particle_stress(n, i, j, force, point, positions, radii, branch=branch) * (4 / 3 * np.pi * radii**3)[:, None, None]
+
+
+def _layer_means(moment: np.ndarray, positions: np.ndarray, box: np.ndarray, edges: np.ndarray,
+                 axes: tuple[int, ...]) -> dict:
+    """:func:`layer_stress` of the spheres' moments."""
+    n = positions.shape[0]
     k, volume = layer_index(positions, box, edges, axes=axes)
     nl = volume.size
     sums = np.stack([np.bincount(k, weights=moment.reshape(n, 9)[:, c], minlength=nl + 1)[:nl] for c in range(9)], 1)
@@ -188,8 +199,9 @@ def slab_profile(x0: np.ndarray, box0: np.ndarray, u: np.ndarray, *, n_slab: int
     return out
 
 
-def layer_q(eng, *, since: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, list]:
-    """The walled engine's layers at its present state, :data:`LAYER_EDGES` in units of its
+def layer_q(eng, c, *, since: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, list]:
+    """The walled engine's layers at its present state, its contact table ``c``
+    (``eng.contacts(exact=True)``), :data:`LAYER_EDGES` in units of its
     spheres' mean radius: per layer by the nearest wall, q [Pa] (of the diagonal stresses xx, yy,
     zz), the diagonal stresses and the sphere count; per column shell by the nearest lateral
     wall (x, y), q (``q_lateral``); the whole box's q (all layers together, ``q_whole``). With
@@ -197,13 +209,13 @@ def layer_q(eng, *, since: tuple[np.ndarray, np.ndarray] | None = None) -> dict[
     mean non-affine displacement since then in r_mean (``displacement_rmean``), and its profiles
     along x, y and z (:func:`slab_profile`, r_mean, ``slab_displacement_rmean``; the slabs
     ``slab_width_rmean`` wide per axis)."""
-    c = eng.contacts(exact=True)
     box = eng.walls.box
     x, r = eng.per_atom("x"), eng.radii()
     r_mean = float(np.mean(r))
     edges = np.asarray(LAYER_EDGES) * r_mean
-    res = layer_stress(c.i, c.j, c.force, c.point, x, r, box, edges, branch=c.branch)
-    col = layer_stress(c.i, c.j, c.force, c.point, x, r, box, edges, axes=(0, 1), branch=c.branch)
+    moment = _moments(c.i, c.j, c.force, c.point, x, r, c.branch)
+    res = _layer_means(moment, x, box, edges, (0, 1, 2))
+    col = _layer_means(moment, x, box, edges, (0, 1))
     diag = np.diagonal(res["sigma"], axis1=1, axis2=2)
     whole = np.einsum("lab,l->ab", np.nan_to_num(res["sigma"]), res["volume"]) / np.prod(box[:, 1] - box[:, 0])
     out = {"q": [q_of(s) for s in diag], "diagonal": diag.tolist(), "count": res["count"].tolist(),
@@ -262,13 +274,14 @@ def one_run(packing, cfg, hold_strain, hold_time: float, *, chains: bool = False
             h: dict[str, list] = {k: [] for k in keys}
             t_hold = eng.time
             record(h, t_hold)
+            c = eng.contacts(exact=True) if chains or layers else None  # one table for both
             if chains:
-                h["chains_start"], at_start = chain_stats(eng)
+                h["chains_start"], at_start = chain_stats(eng, c)
                 if chained_at["start"]:  # the turnover over the shear since the last hold's start, for scale
                     h["chains_start"]["kept_since_previous_hold"] = kept(chained_at["start"][-1], at_start)
                 chained_at["start"].append(at_start)
             if layers:
-                h["layers_start"] = layer_q(eng)
+                h["layers_start"] = layer_q(eng, c)
                 start = (eng.per_atom("x"), eng.walls.box.copy())
             for t_next in hold_times(hold_time):
                 while eng.time - t_hold < t_next - 0.5 * eng.dt:
@@ -276,12 +289,13 @@ def one_run(packing, cfg, hold_strain, hold_time: float, *, chains: bool = False
                     _advance_axial(eng, servo, steps, 0.0)
                     eng.run(steps)
                 record(h, t_hold)
+            c = eng.contacts(exact=True) if chains or layers else None
             if chains:
-                h["chains_end"], at_end = chain_stats(eng)
+                h["chains_end"], at_end = chain_stats(eng, c)
                 h["chains_end"]["kept_from_start"] = kept(at_start, at_end)  # over the hold, at rest
                 chained_at["end"].append(at_end)
             if layers:
-                h["layers_end"] = layer_q(eng, since=start)
+                h["layers_end"] = layer_q(eng, c, since=start)
             holds.append(h)
 
         t0 = eng.time
