@@ -333,6 +333,78 @@ def test_dem_job_schedule():
         schedule(["a"], 0)
 
 
+def test_a_test_longer_than_the_others_share_gets_a_core_of_its_own():
+    """core_groups gives the longest one-core job a core of its own exactly when it takes at least
+    the core-seconds of all the jobs left over the cores left (then the round takes the longest
+    job's time, the least any schedule can give: McNaughton's bound max(longest, total / cores));
+    alike jobs, and jobs that fit one core each, stay one shared group. _share's estimate of
+    the pinned round, worked by hand: 1500 s alone on one core, 700 + 600 s at half speed on the
+    other; the 600 s one ends at 1200 s (the 700 s one has 100 s left), the pins are released
+    and the 700 s one ends at 1300 s: 1500 s in all, one core idle for the last 200 s. Shared by
+    all three instead: 2/3 speed to 900 s (the 600 s one ends; 100 and 900 s left), both at full
+    speed: 1000 s, then the longest's 800 s alone: 1800 s, 800 idle core-seconds."""
+    from mesoscales.dem.jobs import _share, core_groups
+
+    assert core_groups([600.0, 600.0, 600.0], 2) == [0, 0, 0]
+    assert core_groups([1500.0, 700.0, 600.0], 2) == [0, 1, 1]
+    assert core_groups([700.0, 1500.0, 600.0], 2) == [1, 0, 1]
+    assert core_groups([1300.0, 700.0, 600.0], 2) == [0, 1, 1]  # 1300 = 2600 / 2: the bound either way
+    assert core_groups([1200.0, 700.0, 600.0], 2) == [0, 0, 0]  # 1200 < 2500 / 2
+    assert core_groups([900.0, 100.0], 2) == [0, 0]  # one core each anyway
+    assert core_groups([900.0, 800.0, 100.0, 100.0], 3) == [0, 1, 2, 2]  # two alone, then two share one
+    assert core_groups([], 2) == []
+    with pytest.raises(ValueError, match="cores = 0"):
+        core_groups([1.0], 0)
+    jobs = [(1500.0, 1), (700.0, 1), (600.0, 1)]
+    assert _share(jobs, 2, core_groups([t for t, _ in jobs], 2)) == pytest.approx((1500.0, 200.0), rel=1e-12)
+    assert _share(jobs, 2) == pytest.approx((1800.0, 800.0), rel=1e-12)
+    # one group: the same as no groups
+    assert _share([(600.0, 1)] * 3, 2, [0, 0, 0]) == _share([(600.0, 1)] * 3, 2)
+
+
+def test_a_study_pins_only_a_test_longer_than_the_others_share():
+    """round_cpus of a study's round: the paper preset's three alike tests share both CPUs, and so
+    do paper_medium_peak's (its medium test, 4.31e5 steps, is shorter than the three tests'
+    5.65e5 steps per core); a loose test at 0.25 /s (2.5 tests' steps at 0.625 /s, more than
+    the 4.5 / 2 of all three per core) gets the first CPU alone and the other two share the
+    second; a job on more ranks than one is never pinned. And run_all's estimate of that round
+    is the longest test's time: 2.5x one test at 0.625 /s."""
+    from mesoscales.config import load
+    from mesoscales.dem.jobs import round_cpus, triaxial_seconds
+
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        pytest.skip("pinning two groups needs 2 CPUs; this machine lets this process use 1")
+    rnd = [("loose", 1), ("medium", 1), ("dense", 1)]
+    assert round_cpus(load("paper"), rnd, 2) is None
+    assert round_cpus(load("paper_medium_peak"), rnd, 2) is None
+    slow = load("paper", overrides={"triaxial_by_sample.loose.strain_rate": 0.25})
+    assert round_cpus(slow, rnd, 2) == {"triaxial_loose": {cpus[0]}, "triaxial_medium": {cpus[1]},
+                                        "triaxial_dense": {cpus[1]}}
+    assert round_cpus(slow, [("loose", 2)], 2) is None
+    one = triaxial_seconds(load("paper"), ["dense"], 1)
+    assert triaxial_seconds(slow, ["loose", "medium", "dense"], 2) == pytest.approx(2.5 * one, rel=1e-9)
+
+
+def test_pinned_jobs_run_on_their_cpus_until_the_first_ends(tmp_path):
+    """_run_round with cpus: each job's process (every thread) is on its CPUs while all run, and
+    the one still running after the first ends is on every CPU this process may use. Each job
+    prints os.sched_getaffinity(0) after 0.5 s (after the pin, set when Popen returns) and the
+    long one again after the short one has ended."""
+    from mesoscales.dem.jobs import _run_round
+
+    every = sorted(os.sched_getaffinity(0))
+    if len(every) < 2:
+        pytest.skip("pinning two groups needs 2 CPUs; this machine lets this process use 1")
+    show = "import os, time; time.sleep({0}); print(sorted(os.sched_getaffinity(0)), flush=True)"
+    long = show.format(0.5) + "; " + show.format(2.5)[len("import os, time; "):]
+    _run_round([("short", [sys.executable, "-c", show.format(0.5)]), ("long", [sys.executable, "-c", long])],
+               tmp_path, None, cores=2, cpus={"short": {every[0]}, "long": {every[1]}})
+    assert (tmp_path / "dem_short.log").read_text().split("\n")[0] == str([every[0]])
+    first, second = (tmp_path / "dem_long.log").read_text().split("\n")[:2]
+    assert first == str([every[1]]) and second == str(every)
+
+
 def test_a_round_of_jobs_shares_the_cores():
     """The jobs of a round share the cores fairly: 3 one-core jobs on 2 cores take 1.5x one; 2 on
     2 cores, or one on 2 ranks, take one job's time; of three on 2 cores, a longer one runs on

@@ -10,6 +10,10 @@ snapshot work does not), so two tests at once, one core each, get through 1.3x a
 2. the triaxial tests run as jobs, all at once on one core each (N // samples ranks each with
    fewer samples than cores; :func:`schedule`): 3 tests on 2 cores share them and end together,
    which beats two on one core each and then the third on both ranks by the third's idle share.
+   Where one test is longer than the others' share of the cores (a sample slowed at its peak,
+   ``[triaxial_by_sample.<name>]``), it gets a core of its own and the others share the rest
+   (:func:`core_groups`, Linux CPU affinity) until the first test ends: the round then takes
+   the longest test's time, not that plus its time at a shared core's speed.
 
 Which sample runs on how many ranks follows from the number of samples and N alone, so a
 command gives the same results every time. A test on one core is the serial test; on another
@@ -54,6 +58,36 @@ def schedule(names: list[str], cores: int) -> list[list[tuple[str, int]]]:
     return [[(n, 1 if len(names) >= cores else cores // len(names)) for n in names]]
 
 
+def core_groups(seconds: list[float], cores: int) -> list[int]:
+    """Which group of cores each one-core job of a round runs on (0, 1, ...; the group of index
+    g < G - 1 is one core held by one job alone, the last group the cores left, shared by the
+    other jobs), for ``seconds`` the jobs' times alone: the longest job gets a core of its own
+    while it takes at least the others' core-seconds over the cores left (with sharing, the
+    shortest makespan of jobs that cannot split is max(longest, total / cores): McNaughton
+    1959), and so on down. Jobs that all fit one core each, or that are alike, stay one group:
+    ``[0] * len(seconds)``.
+
+    >>> core_groups([600.0, 600.0, 600.0], 2)
+    [0, 0, 0]
+    >>> core_groups([1500.0, 700.0, 600.0], 2)  # 1500 >= 2800 / 2: a core of its own
+    [0, 1, 1]
+    """
+    if int(cores) != cores or cores < 1:
+        raise ValueError(f"cores = {cores!r} must be an integer >= 1")
+    order = sorted(range(len(seconds)), key=lambda k: -seconds[k])
+    alone, left = [], cores
+    while left > 1 and len(order) - len(alone) > left:
+        rest = order[len(alone):]
+        if seconds[rest[0]] < sum(seconds[k] for k in rest) / left:
+            break
+        alone.append(rest[0])
+        left -= 1
+    group = [len(alone)] * len(seconds)
+    for g, k in enumerate(alone):
+        group[k] = g
+    return group
+
+
 def round_seconds(jobs: list[tuple[float, int]], cores: int) -> float:
     """Wall time [s] of a round of jobs started at once, each ``(seconds, ranks)`` (its time on
     those ranks alone), sharing the ``cores`` fairly: while the running jobs hold more ranks
@@ -70,19 +104,32 @@ def round_seconds(jobs: list[tuple[float, int]], cores: int) -> float:
     return _share(jobs, cores)[0]
 
 
-def _share(jobs: list[tuple[float, int]], cores: int) -> tuple[float, float]:
+def _share(jobs: list[tuple[float, int]], cores: int, groups: list[int] | None = None) -> tuple[float, float]:
     """(wall time, idle core-seconds) of :func:`round_seconds`' round: the idle ones are those
-    that ended jobs leave while others run on fewer ranks than cores."""
+    that ended jobs leave while others run on fewer ranks than cores. With ``groups``
+    (:func:`core_groups` of one-core jobs), the jobs of each group share its cores (one for each
+    group but the last, which has the rest) until the first job ends, and all the cores after."""
     left = {k: float(t) for k, (t, _) in enumerate(jobs) if t > 0}
     ranks = {k: r for k, (_, r) in enumerate(jobs)}
+    pinned = groups is not None and len(set(groups)) > 1
     clock = idle = 0.0
     while left:
-        held = sum(ranks[k] for k in left)
-        speed = min(1.0, cores / held)
-        step = min(left.values()) / speed
+        if pinned:
+            n_groups = max(groups) + 1
+            held = {g: sum(ranks[k] for k in left if groups[k] == g) for g in range(n_groups)}
+            width = {g: 1 if g < n_groups - 1 else cores - (n_groups - 1) for g in range(n_groups)}
+            speed = {k: min(1.0, width[groups[k]] / held[groups[k]]) for k in left}
+            spare = sum(max(0, width[g] - held[g]) for g in range(n_groups))
+        else:
+            held = sum(ranks[k] for k in left)
+            speed = dict.fromkeys(left, min(1.0, cores / held))
+            spare = max(0, cores - held)
+        step = min(t / speed[k] for k, t in left.items())
         clock += step
-        idle += max(0, cores - held) * step
-        left = {k: t - step * speed for k, t in left.items() if t - step * speed > 1e-9 * max(1.0, t)}
+        idle += spare * step
+        n = len(left)
+        left = {k: t - step * speed[k] for k, t in left.items() if t - step * speed[k] > 1e-9 * max(1.0, t)}
+        pinned = pinned and len(left) == n  # a job has ended: the pins are released
     return clock, idle
 
 
@@ -94,10 +141,51 @@ def triaxial_seconds(cfg: Config, names: list[str], cores: int, *, idle: bool = 
     :class:`mesoscales.study.EarlyAnalyses` works)."""
     from .study import estimate_cost
 
-    rounds = [_share([(estimate_cost(cfg.for_sample(n), ranks=r)["triaxial_s_per_sample"], r) for n, r in rnd], cores)
-              for rnd in schedule(names, cores)]
+    rounds = []
+    for rnd in schedule(names, cores):
+        jobs = [(estimate_cost(cfg.for_sample(n), ranks=r)["triaxial_s_per_sample"], r) for n, r in rnd]
+        rounds.append(_share(jobs, cores, _round_groups(jobs, cores)))
     wall, spare = sum(w for w, _ in rounds), sum(i for _, i in rounds)
     return (wall, spare) if idle else wall
+
+
+def _round_groups(jobs: list[tuple[float, int]], cores: int) -> list[int] | None:
+    """:func:`core_groups` of a round of ``(seconds, ranks)`` jobs where it has more than one
+    group and this machine can pin processes to cores (Linux; at least ``cores`` CPUs allowed);
+    else None: the jobs share every core."""
+    if not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < cores or any(r != 1 for _, r in jobs):
+        return None
+    groups = core_groups([t for t, _ in jobs], cores)
+    return groups if len(set(groups)) > 1 else None
+
+
+def round_cpus(cfg: Config, jobs: list[tuple[str, int]], cores: int) -> dict[str, set[int]] | None:
+    """The CPUs of each ``(sample, ranks)`` triaxial job of a round (label ``triaxial_<sample>``)
+    as :func:`_round_groups` splits them (the estimated times of the whole tests: a resumed one
+    counts as whole), or None where it does not."""
+    from .study import estimate_cost
+
+    groups = _round_groups([(estimate_cost(cfg.for_sample(n), ranks=r)["triaxial_s_per_sample"], r) for n, r in jobs],
+                           cores)
+    if groups is None:
+        return None
+    allowed = sorted(os.sched_getaffinity(0))[:cores]
+    n_groups = max(groups) + 1
+    sets = [{allowed[g]} for g in range(n_groups - 1)] + [set(allowed[n_groups - 1:])]
+    return {f"triaxial_{n}": sets[g] for (n, _), g in zip(jobs, groups)}
+
+
+def _pin(pid: int, cpus: set[int]) -> None:
+    """Every thread of process ``pid`` to ``cpus`` (a process that has ended is left alone)."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        tids = [pid]
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except OSError:  # (ended meanwhile)
+            pass
 
 
 def analyses_left_after_tests(analysis_s: float, idle_s: float, n_samples: int) -> float:
@@ -120,16 +208,21 @@ def _command(ranks: int, *args: str) -> list[str]:
 
 def _run_round(jobs: list[tuple[str, list[str]]], out: Path, progress: Callable[[str], None] | None, *,
                cores: int = 1, ranks: dict[str, int] | None = None,
-               on_end: Callable[[list[str], int], None] | None = None) -> None:
+               on_end: Callable[[list[str], int], None] | None = None,
+               cpus: dict[str, set[int]] | None = None) -> None:
     """Start every ``(label, command)`` at once and wait for all; each one's output goes to
     ``out/dem_<label>.log`` (and its lines to ``progress``). Raises DEMError if any failed.
     Whenever a job ends well while others run, ``on_end(labels ended well so far, cores left
-    idle)`` is called, each job holding ``ranks[label]`` (default 1) of the ``cores``."""
+    idle)`` is called, each job holding ``ranks[label]`` (default 1) of the ``cores``. With
+    ``cpus``, job ``label`` runs on the CPUs ``cpus[label]`` until the first job ends, then on
+    all that this process may use."""
     lock = threading.Lock()
     procs, threads = [], []
     for label, cmd in jobs:
         log = open(out / f"dem_{label}.log", "a")
         p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
+        if cpus:
+            _pin(p.pid, cpus[label])  # (before it has imported anything, so before its threads)
 
         def relay(p=p, log=log):
             for line in p.stdout:
@@ -145,7 +238,7 @@ def _run_round(jobs: list[tuple[str, list[str]]], out: Path, progress: Callable[
         procs.append((label, p))
         threads.append(t)
     try:
-        if on_end is None:
+        if on_end is None and not cpus:
             codes = [(label, p.wait()) for label, p in procs]
         else:
             codes, running = [], dict(procs)
@@ -154,7 +247,12 @@ def _run_round(jobs: list[tuple[str, list[str]]], out: Path, progress: Callable[
                 for label, rc in ended:
                     codes.append((label, rc))
                     del running[label]
-                if ended and running:
+                if ended and cpus:  # the pins are released
+                    every = os.sched_getaffinity(0)
+                    for p in running.values():
+                        _pin(p.pid, every)
+                    cpus = None
+                if ended and running and on_end is not None:
                     held = sum((ranks or {}).get(label, 1) for label in running)
                     on_end([label for label, rc in codes if rc == 0], cores - held)
                 time.sleep(0.5)
@@ -203,8 +301,12 @@ def run_dem_jobs(cfg: Config, out: str | Path, *, cores: int, progress: Callable
         done = [n for n, r in rnd if (n, r) not in todo]  # (products of an earlier run)
         hook = None if on_test_end is None else (
             lambda labels, free: on_test_end(done + [lb[len("triaxial_"):] for lb in labels], free))
+        cpus = round_cpus(cfg, todo, cores)
+        if cpus and progress:
+            progress("pinned until the first test ends: " + ", ".join(
+                f"{n} on CPU {','.join(map(str, sorted(cpus[f'triaxial_{n}'])))}" for n, _ in todo))
         _run_round([(f"triaxial_{n}", _command(r, "triaxial", str(cfg_path), str(out), n)) for n, r in todo], out, progress,
-                   cores=cores, ranks={f"triaxial_{n}": r for n, r in todo}, on_end=hook)
+                   cores=cores, ranks={f"triaxial_{n}": r for n, r in todo}, on_end=hook, cpus=cpus)
     return names
 
 
