@@ -211,7 +211,8 @@ if (res / "against_pool.json").exists():  # later ensembles against the stored s
 for path in sorted(res.glob("sample_reference_*.json")):  # another sample against its own slow references
     d = json.loads(path.read_text())
     wn = " / ".join(f"{100 * a:g}-{100 * b:g}" for a, b in d["windows"]) + " %"
-    lines += [f"## The {d['sample']} sample against its own slow references (`sample_reference.py`)", "",
+    title = f": {d['title']}" if d.get("title") else ""
+    lines += [f"## The {d['sample']} sample against its own slow references{title} (`sample_reference.py`)", "",
               f"The slow pool above is of the medium sample. {d['note']}.", "",
               f"| run | members | DEM wall time [s] | mean q {wn} [kPa] (members) | against the references' mean "
               "| chance beyond +-2 % |", "|---|---|---|---|---|---|"]
@@ -231,6 +232,7 @@ for path in sorted(res.glob("sample_reference_*.json")):  # another sample again
               f"(each group about its own mean; {d['pooled_sd_dof']} degrees of freedom): "
               + " / ".join(f"{x:.1f}" for x in d["pooled_sd_kpa"]) + " kPa; a difference is given +- its standard "
               "error sd sqrt(1/K + 1/K_ref).", "",
+              *([f"Reading. {d['reading']}", ""] if d.get("reading") else []),
               f"![{d['sample']} against its references](results/{path.stem}.png)", ""]
 # q against the rate per model setting: per sample, its sections in the order they were made (each
 # reads the ones before it), any tag not listed here after them

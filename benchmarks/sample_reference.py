@@ -2,7 +2,8 @@
 """Runs of one sample set against slow reference realizations of that same sample (issue 8).
 
     python benchmarks/sample_reference.py SAMPLE --ref LABEL=DIR [--ref ...] --run LABEL=DIR[,DIR...] \
-        [--run ...] [--note "how the references were made"]
+        [--run ...] [--note "how the references were made"] [--tag TAG --title "what it adds"] \
+        [--reading "what the numbers say"]
 
 ``paper_speed.py`` and ``against_pool.py`` judge the accuracy bar on the medium sample, where the
 slow pool is. This sets any runs of another sample (``run_all.py`` studies or ``realizations.py``
@@ -14,9 +15,10 @@ standard error (the sd of one realization's window mean pooled over the referenc
 run's members, each group about its own mean: sd sqrt(1/K + 1/K_ref)) and the chance that the
 true difference is beyond +-2 % (issue 8's bar), and the references' own spread (max - min).
 Each directory's curves are stored in ``results/paper_curves/`` (so that it need not be kept:
-pass the JSON instead next time). Writes ``results/sample_reference_<SAMPLE>.json`` and a chart
-(``.png``): q against the strain up to the references' end, and each run's difference per window
-+- its standard error against the 2 % band.
+pass the JSON instead next time). Writes ``results/sample_reference_<SAMPLE>.json`` (with
+``--tag``: ``sample_reference_<SAMPLE>_<TAG>.json``, a section of its own, whose heading adds
+``--title``) and a chart (``.png``): q against the strain up to the references' end, and each
+run's difference per window +- its standard error against the 2 % band.
 """
 from __future__ import annotations
 
@@ -142,7 +144,12 @@ def main() -> None:
     ap.add_argument("--ref", action="append", default=[], metavar="LABEL=DIR", required=True)
     ap.add_argument("--run", action="append", default=[], metavar="LABEL=DIR", required=True)
     ap.add_argument("--note", default="", help="how the references and runs were made (benchmarks/README.md shows it)")
+    ap.add_argument("--reading", default="", help="what the numbers say (stored with them; benchmarks/README.md shows it)")
+    ap.add_argument("--tag", default="", help="file suffix: results/sample_reference_SAMPLE_TAG.json (letters, digits, _)")
+    ap.add_argument("--title", default="", help="what the section's heading adds, e.g. the packing")
     a = ap.parse_args()
+    if a.tag and not a.tag.replace("_", "").isalnum():
+        raise SystemExit(f"--tag {a.tag!r}: letters, digits and _ only")
 
     def load(pairs):
         """(label, [sample curve per directory])."""
@@ -152,11 +159,12 @@ def main() -> None:
     refs = [(lab, cs[0]) for lab, cs in load(_pairs(a.ref, "ref"))]
     runs = load(_pairs(a.run, "run"))
     res = compare(a.sample, refs, runs)
-    res["note"] = a.note
+    res.update(note=a.note, reading=a.reading, title=a.title)
     from mesoscales.io import atomic_write_text
 
-    atomic_write_text(OUT / f"sample_reference_{a.sample}.json", json.dumps(res, indent=1))
-    chart(res, refs, runs, OUT / f"sample_reference_{a.sample}.png")
+    stem = f"sample_reference_{a.sample}" + (f"_{a.tag}" if a.tag else "")
+    atomic_write_text(OUT / f"{stem}.json", json.dumps(res, indent=1))
+    chart(res, refs, runs, OUT / f"{stem}.png")
     print(json.dumps({r["label"]: [round(x, 1) for x in r["difference_pct"]] for r in res["runs"]}))
 
 
