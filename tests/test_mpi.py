@@ -247,19 +247,23 @@ def test_run_all_on_two_cores(tmp_path, lammps_available):
     three tests at once on one core each, then the analyses in 2 processes. A test run on one
     core is the serial test, value for value (each job
     is the in-process run_triaxial of the prepared packing, in its own process); every product is
-    written once and complete; a second run finds everything done. The medium sample runs at a
-    quarter of the others' rate (triaxial_by_sample), so it runs on alone after they end, and
-    the snapshots of those two are analysed on the core it leaves idle (EarlyAnalyses), and the
-    analyses after the DEM keep what those made: the early files are older than the first product
-    of the later stage (chains.nc), and that stage makes only the networks still missing. (How
-    many snapshots the early process gets through before medium ends depends on the machine; it
-    stops after its current one: at least one.)"""
+    written once and complete; a second run finds everything done. The loose sample, the study's
+    first, runs at a quarter of the others' rate (triaxial_by_sample): its test, 4 of the 6 tests'
+    worth of steps, is longer than their share of the 2 cores (3), so it is pinned to a CPU of its
+    own and the other two share the other (jobs.core_groups) until the first of them ends; it runs
+    on alone after they end, and the snapshots of those two are analysed on the core it leaves
+    idle (EarlyAnalyses; the radius grid, which the first sample sets, from its prepared packing
+    while it runs: the same radii to the bit as its snapshots'), and the analyses after the DEM
+    keep what those made: the early files are older than the first product of the later stage
+    (chains.nc), and that stage makes only the networks still missing. (How many snapshots the
+    early process gets through before loose ends depends on the machine; it stops after its
+    current one: at least one.)"""
     from mesoscales.config import load
     from mesoscales.dem.study import run_triaxial
     from mesoscales.io import read_packing_text
 
     out = tmp_path / "study"
-    sets = {"triaxial.strain": 0.02, "triaxial.snapshot_every": 0.01, "triaxial_by_sample.medium.strain_rate": 1.25}
+    sets = {"triaxial.strain": 0.02, "triaxial.snapshot_every": 0.01, "triaxial_by_sample.loose.strain_rate": 1.25}
     cmd = [sys.executable, "workflows/run_all.py", "--preset", "ci", "--out", str(out), "--cores", "2"]
     for k, v in sets.items():
         cmd += ["--set", f"{k}={v}"]
@@ -267,29 +271,34 @@ def test_run_all_on_two_cores(tmp_path, lammps_available):
     log = (out / "run_all.log").read_text()
     assert "preparation on 2 MPI rank(s)" in log
     assert "triaxial loose on 1 core, medium on 1 core, dense on 1 core" in log
-    assert "prepared dense" in log and "triaxial medium:   2.0 % of 2 %" in log  # the jobs' lines are relayed
+    cpus = sorted(os.sched_getaffinity(0))
+    assert (f"pinned until the first test ends: loose on CPU {cpus[0]}, medium on CPU {cpus[1]}, "
+            f"dense on CPU {cpus[1]}") in log
+    assert "prepared dense" in log and "triaxial loose:   2.0 % of 2 %" in log  # the jobs' lines are relayed
     for f in ("preparation.nc", "snapshots_dense.nc", "macro_medium.nc", "paths.nc", "chains.nc"):
         with xr.open_dataset(out / f) as ds:
             assert ds.attrs["product"]
     assert len(list((out / "network").glob("network_*.nc"))) == 9
-    assert "analysing the snapshots of loose, dense on the free core" in log
-    assert "early analyses of loose, dense stopped (exit 0)" in log
+    assert "analysing the snapshots of medium, dense on the free core" in log
+    assert "early analyses of medium, dense stopped (exit 0)" in log
     later = (out / "chains.nc").stat().st_mtime  # the analyses after the DEM begin with the chains
     nets = list((out / "network").glob("network_*.nc"))
     early = [f.name for f in nets if f.stat().st_mtime < later]
-    assert early and all(n.split("_")[1] in ("loose", "dense") for n in early), early
+    assert early and all(n.split("_")[1] in ("medium", "dense") for n in early), early
     made = {int(n) for n in re.findall(r"networks \d+/(\d+)", log)}
     assert made == {len(nets) - len(early)}, (made, early)  # nothing the early process made was remade
-    with xr.open_dataset(out / "macro_medium.nc") as m, xr.open_dataset(out / "macro_loose.nc") as lo:
-        assert float(m["axial_strain_rate"].max()) == pytest.approx(1.25) and float(lo["axial_strain_rate"].max()) == 5.0
+    with xr.open_dataset(out / "macro_loose.nc") as lo, xr.open_dataset(out / "macro_medium.nc") as m:
+        assert float(lo["axial_strain_rate"].max()) == pytest.approx(1.25) and float(m["axial_strain_rate"].max()) == 5.0
+    with xr.open_dataset(out / "snapshots_loose.nc") as sn:  # what the early radius grid relies on
+        assert np.array_equal(sn["radius"].values[0, 0], read_packing_text(out / "prepared_loose.txt").radii)
     rep = (out / "report.md").read_text()  # the report says how each test ran
-    assert "| medium | constant | 1.25 | 1.0 |" in rep and "| loose | constant | 5 | 1.0 |" in rep
+    assert "| loose | constant | 1.25 | 1.0 |" in rep and "| medium | constant | 5 | 1.0 |" in rep
     assert (out / "report.md").exists()
     assert not list(out.glob("**/.*.tmp*"))
     serial = tmp_path / "serial"
     cfg = load("ci", overrides=sets)
-    run_triaxial(read_packing_text(out / "prepared_medium.txt"), cfg, serial, "medium")
-    with xr.open_dataset(out / "macro_medium.nc") as a, xr.open_dataset(serial / "macro_medium.nc") as b:
+    run_triaxial(read_packing_text(out / "prepared_loose.txt"), cfg, serial, "loose")
+    with xr.open_dataset(out / "macro_loose.nc") as a, xr.open_dataset(serial / "macro_loose.nc") as b:
         for v in a.data_vars:
             assert np.array_equal(a[v].values, b[v].values, equal_nan=True), v
     summaries = ("network_stats.nc", "paths.nc")  # re-assembled from the per-snapshot files every run

@@ -155,16 +155,14 @@ class _Plan:
         if create:
             self.ndir.mkdir(exist_ok=True)
         # the study's first sample (the preparation's order) sets the radius grid, also for a plan
-        # of some samples only (EarlyAnalyses), so that both make the same products
-        one = snaps
-        if samples is not None:
-            first = out / f"snapshots_{_first_sample(out)}.nc"
-            if not first.exists():
-                raise ValueError(f"{out}: {first.name}, the study's first sample, which sets the radius grid, "
-                                 "is not written yet")
-            one = xr.load_dataset(first)
-        self.rm0 = float(select(one, sample=str(one["sample"].values[0]),
-                                strain=float(one["strain"].values[0]))["radius"].values.mean())
+        # of some samples only (EarlyAnalyses), so that both make the same products: the mean
+        # radius of its first snapshot, or, while its test runs, of its prepared packing, whose
+        # radii its snapshots carry unchanged (to the bit: written with 17 digits)
+        if samples is None:
+            self.rm0 = float(select(snaps, sample=str(snaps["sample"].values[0]),
+                                    strain=float(snaps["strain"].values[0]))["radius"].values.mean())
+        else:
+            self.rm0 = _first_mean_radius(out)
         self.radii_grid = np.round(np.arange(0, 0.605, 0.01), 10) * self.rm0  # one grid for the whole study
 
     def job_args(self, s: str, e: float) -> tuple:
@@ -212,6 +210,25 @@ def _first_sample(out: Path) -> str | None:
     return (_sample_order(out) or [None])[0]
 
 
+def _first_mean_radius(out: Path) -> float:
+    """Mean radius [m] of the study's first sample: of its first snapshot where written, else of
+    its prepared packing (``prepared_<name>.txt``, which its test starts from). ValueError where
+    neither is there."""
+    from .io import read_packing_text
+    from .snapshots import select
+
+    name = _first_sample(out)
+    snap, prep = out / f"snapshots_{name}.nc", out / f"prepared_{name}.txt"
+    if snap.exists():
+        one = xr.load_dataset(snap)
+        return float(select(one, sample=str(one["sample"].values[0]),
+                            strain=float(one["strain"].values[0]))["radius"].values.mean())
+    if name is not None and prep.exists():
+        return float(read_packing_text(prep).radii.mean())
+    raise ValueError(f"{out}: neither {snap.name} nor {prep.name} of the study's first sample, which sets the "
+                     "radius grid, is written yet")
+
+
 def analyse_snapshots(out: str | Path, samples: list[str], *, params: dict | None = None, stop=None) -> int:
     """The per-snapshot network, flow and paths products of ``samples`` only, where missing, the
     same files that :func:`analyse_study` makes (the radius grid is the whole study's: the first
@@ -231,8 +248,8 @@ class EarlyAnalyses:
     """The snapshots of samples whose triaxial test has ended, analysed on a core that the tests
     still running leave free (``run_all.py --cores N``: a sample with a slower test of its own
     runs on alone), in one background process; :meth:`stop` ends it after its current snapshot.
-    :func:`analyse_study` afterwards finds those products and computes only the rest. Nothing
-    starts before the study's first sample is done (it sets the radius grid)."""
+    :func:`analyse_study` afterwards finds those products and computes only the rest. The study's
+    first sample sets the radius grid: while its test runs, through its prepared packing."""
 
     def __init__(self, out: str | Path, *, params: dict | None = None, progress=None):
         self.out, self.params, self.progress = Path(out), params, progress
@@ -248,7 +265,8 @@ class EarlyAnalyses:
             self.proc.join()
             self.proc = None
         order = _sample_order(self.out)
-        if free_cores < 1 or self.proc is not None or not order or order[0] not in done or set(done) <= set(self.started):
+        first_ready = order and (order[0] in done or (self.out / f"prepared_{order[0]}.txt").exists())
+        if free_cores < 1 or self.proc is not None or not first_ready or set(done) <= set(self.started):
             return
         ctx = mp.get_context("spawn")
         self._stop = ctx.Event()
