@@ -125,15 +125,14 @@ def main(argv=None) -> int:
             if args.skip_dem:
                 t_tri = 0.0
             elif args.cores > 1:  # rounds of jobs (mesoscales.dem.jobs.schedule) sharing the cores
-                from mesoscales.dem.jobs import round_cpus, schedule, triaxial_seconds
+                from mesoscales.dem.jobs import pin_words, round_cpus, schedule, triaxial_seconds
 
                 todo = [s for s in cfg.preparation.names if s not in done]
                 t_tri, t_idle = triaxial_seconds(cfg, todo, args.cores, idle=True)
                 for rnd in schedule(todo, args.cores):
                     pins = round_cpus(cfg, rnd, args.cores)
                     if pins:  # a test longer than the others' share of the cores
-                        print("  the tests pinned until the first ends: " + ", ".join(
-                            f"{n} on CPU {','.join(map(str, sorted(pins[f'triaxial_{n}'])))}" for n, _ in rnd))
+                        print("  the tests pinned until the first ends: " + pin_words(pins, rnd))
             else:
                 t_tri = sum(estimate_cost(cfg.for_sample(s), ranks=max(n_ranks, args.cores))["triaxial_s_per_sample"]
                             for s in cfg.preparation.names if s not in done) / min(args.jobs, n)

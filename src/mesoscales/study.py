@@ -139,7 +139,6 @@ class _Plan:
 
     def __init__(self, out: Path, params: dict | None, *, create: bool = True, samples: list[str] | None = None):
         from .dem.study import open_snapshots
-        from .snapshots import select
 
         self.out = out
         self.params = {**DEFAULT_PARAMS, **(params or {})}
@@ -158,11 +157,7 @@ class _Plan:
         # of some samples only (EarlyAnalyses), so that both make the same products: the mean
         # radius of its first snapshot, or, while its test runs, of its prepared packing, whose
         # radii its snapshots carry unchanged (to the bit: written with 17 digits)
-        if samples is None:
-            self.rm0 = float(select(snaps, sample=str(snaps["sample"].values[0]),
-                                    strain=float(snaps["strain"].values[0]))["radius"].values.mean())
-        else:
-            self.rm0 = _first_mean_radius(out)
+        self.rm0 = _first_mean_radius(out) if samples is not None else _mean_radius_at_start(snaps)
         self.radii_grid = np.round(np.arange(0, 0.605, 0.01), 10) * self.rm0  # one grid for the whole study
 
     def job_args(self, s: str, e: float) -> tuple:
@@ -210,20 +205,27 @@ def _first_sample(out: Path) -> str | None:
     return (_sample_order(out) or [None])[0]
 
 
+def _mean_radius_at_start(snaps: xr.Dataset) -> float:
+    """Mean radius [m] of the first sample's first snapshot of ``snaps``."""
+    from .snapshots import select
+
+    return float(select(snaps, sample=str(snaps["sample"].values[0]),
+                        strain=float(snaps["strain"].values[0]))["radius"].values.mean())
+
+
 def _first_mean_radius(out: Path) -> float:
     """Mean radius [m] of the study's first sample: of its first snapshot where written, else of
     its prepared packing (``prepared_<name>.txt``, which its test starts from). ValueError where
     neither is there."""
     from .io import read_packing_text
-    from .snapshots import select
 
     name = _first_sample(out)
+    if name is None:
+        raise ValueError(f"{out}: no preparation.nc, which names the study's first sample (it sets the radius grid)")
     snap, prep = out / f"snapshots_{name}.nc", out / f"prepared_{name}.txt"
     if snap.exists():
-        one = xr.load_dataset(snap)
-        return float(select(one, sample=str(one["sample"].values[0]),
-                            strain=float(one["strain"].values[0]))["radius"].values.mean())
-    if name is not None and prep.exists():
+        return _mean_radius_at_start(xr.load_dataset(snap))
+    if prep.exists():
         return float(read_packing_text(prep).radii.mean())
     raise ValueError(f"{out}: neither {snap.name} nor {prep.name} of the study's first sample, which sets the "
                      "radius grid, is written yet")

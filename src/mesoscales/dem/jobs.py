@@ -175,6 +175,11 @@ def round_cpus(cfg: Config, jobs: list[tuple[str, int]], cores: int) -> dict[str
     return {f"triaxial_{n}": sets[g] for (n, _), g in zip(jobs, groups)}
 
 
+def pin_words(cpus: dict[str, set[int]], jobs: list[tuple[str, int]]) -> str:
+    """What :func:`round_cpus` gives, in words: 'loose on CPU 0, medium on CPU 1, ...'."""
+    return ", ".join(f"{n} on CPU {','.join(map(str, sorted(cpus[f'triaxial_{n}'])))}" for n, _ in jobs)
+
+
 def _pin(pid: int, cpus: set[int]) -> None:
     """Every thread of process ``pid`` to ``cpus`` (a process that has ended is left alone)."""
     try:
@@ -303,8 +308,7 @@ def run_dem_jobs(cfg: Config, out: str | Path, *, cores: int, progress: Callable
             lambda labels, free: on_test_end(done + [lb[len("triaxial_"):] for lb in labels], free))
         cpus = round_cpus(cfg, todo, cores)
         if cpus and progress:
-            progress("pinned until the first test ends: " + ", ".join(
-                f"{n} on CPU {','.join(map(str, sorted(cpus[f'triaxial_{n}'])))}" for n, _ in todo))
+            progress("pinned until the first test ends: " + pin_words(cpus, todo))
         _run_round([(f"triaxial_{n}", _command(r, "triaxial", str(cfg_path), str(out), n)) for n, r in todo], out, progress,
                    cores=cores, ranks={f"triaxial_{n}": r for n, r in todo}, on_end=hook, cpus=cpus)
     return names
