@@ -248,10 +248,12 @@ def test_run_all_on_two_cores(tmp_path, lammps_available):
     core is the serial test, value for value (each job
     is the in-process run_triaxial of the prepared packing, in its own process); every product is
     written once and complete; a second run finds everything done. The loose sample, the study's
-    first, runs at a quarter of the others' rate (triaxial_by_sample): its test, 4 of the 6 tests'
-    worth of steps, is longer than their share of the 2 cores (3), so it is pinned to a CPU of its
-    own and the other two share the other (jobs.core_groups) until the first of them ends; it runs
-    on alone after they end, and the snapshots of those two are analysed on the core it leaves
+    first, runs at an eighth of the others' rate (triaxial_by_sample): its shear, 8 of the 10
+    tests' worth of steps, is longer than their share of the 2 cores (5), so it is pinned to a CPU
+    of its own and the other two share the other (jobs.core_groups) until the first of them ends;
+    it runs on alone after they end (for about 6 of the others' shears less one consolidation: at
+    a quarter of their rate, 2 less one, too short on a slow machine for the early process to
+    finish a snapshot), and the snapshots of those two are analysed on the core it leaves
     idle (EarlyAnalyses; the radius grid, which the first sample sets, from its prepared packing
     while it runs: the same radii to the bit as its snapshots'), and the analyses after the DEM
     keep what those made: the early files are older than the first product of the later stage
@@ -263,7 +265,7 @@ def test_run_all_on_two_cores(tmp_path, lammps_available):
     from mesoscales.io import read_packing_text
 
     out = tmp_path / "study"
-    sets = {"triaxial.strain": 0.02, "triaxial.snapshot_every": 0.01, "triaxial_by_sample.loose.strain_rate": 1.25}
+    sets = {"triaxial.strain": 0.02, "triaxial.snapshot_every": 0.01, "triaxial_by_sample.loose.strain_rate": 0.625}
     cmd = [sys.executable, "workflows/run_all.py", "--preset", "ci", "--out", str(out), "--cores", "2"]
     for k, v in sets.items():
         cmd += ["--set", f"{k}={v}"]
@@ -288,11 +290,11 @@ def test_run_all_on_two_cores(tmp_path, lammps_available):
     made = {int(n) for n in re.findall(r"networks \d+/(\d+)", log)}
     assert made == {len(nets) - len(early)}, (made, early)  # nothing the early process made was remade
     with xr.open_dataset(out / "macro_loose.nc") as lo, xr.open_dataset(out / "macro_medium.nc") as m:
-        assert float(lo["axial_strain_rate"].max()) == pytest.approx(1.25) and float(m["axial_strain_rate"].max()) == 5.0
+        assert float(lo["axial_strain_rate"].max()) == pytest.approx(0.625) and float(m["axial_strain_rate"].max()) == 5.0
     with xr.open_dataset(out / "snapshots_loose.nc") as sn:  # what the early radius grid relies on
         assert np.array_equal(sn["radius"].values[0, 0], read_packing_text(out / "prepared_loose.txt").radii)
     rep = (out / "report.md").read_text()  # the report says how each test ran
-    assert "| loose | constant | 1.25 | 1.0 |" in rep and "| medium | constant | 5 | 1.0 |" in rep
+    assert "| loose | constant | 0.625 | 1.0 |" in rep and "| medium | constant | 5 | 1.0 |" in rep
     assert (out / "report.md").exists()
     assert not list(out.glob("**/.*.tmp*"))
     serial = tmp_path / "serial"
