@@ -112,12 +112,13 @@ def _share(jobs: list[tuple[float, int]], cores: int, groups: list[int] | None =
     left = {k: float(t) for k, (t, _) in enumerate(jobs) if t > 0}
     ranks = {k: r for k, (_, r) in enumerate(jobs)}
     pinned = groups is not None and len(set(groups)) > 1
+    if pinned:
+        n_groups = max(groups) + 1
+        width = {g: 1 if g < n_groups - 1 else cores - (n_groups - 1) for g in range(n_groups)}
     clock = idle = 0.0
     while left:
         if pinned:
-            n_groups = max(groups) + 1
             held = {g: sum(ranks[k] for k in left if groups[k] == g) for g in range(n_groups)}
-            width = {g: 1 if g < n_groups - 1 else cores - (n_groups - 1) for g in range(n_groups)}
             speed = {k: min(1.0, width[groups[k]] / held[groups[k]]) for k in left}
             spare = sum(max(0, width[g] - held[g]) for g in range(n_groups))
         else:
@@ -139,14 +140,20 @@ def triaxial_seconds(cfg: Config, names: list[str], cores: int, *, idle: bool = 
     job, :func:`round_seconds` per round): what ``run_all.py --cores N --dry-run`` reports. With
     ``idle``, also the core-seconds the rounds leave idle after their first tests end (where
     :class:`mesoscales.study.EarlyAnalyses` works)."""
-    from .study import estimate_cost
-
     rounds = []
     for rnd in schedule(names, cores):
-        jobs = [(estimate_cost(cfg.for_sample(n), ranks=r)["triaxial_s_per_sample"], r) for n, r in rnd]
+        jobs = _round_jobs(cfg, rnd)
         rounds.append(_share(jobs, cores, _round_groups(jobs, cores)))
     wall, spare = sum(w for w, _ in rounds), sum(i for _, i in rounds)
     return (wall, spare) if idle else wall
+
+
+def _round_jobs(cfg: Config, rnd: list[tuple[str, int]]) -> list[tuple[float, int]]:
+    """``(estimated seconds, ranks)`` of each ``(sample, ranks)`` triaxial job of a round
+    (:func:`~mesoscales.dem.study.estimate_cost` of the sample's config on its ranks)."""
+    from .study import estimate_cost
+
+    return [(estimate_cost(cfg.for_sample(n), ranks=r)["triaxial_s_per_sample"], r) for n, r in rnd]
 
 
 def _round_groups(jobs: list[tuple[float, int]], cores: int) -> list[int] | None:
@@ -163,10 +170,7 @@ def round_cpus(cfg: Config, jobs: list[tuple[str, int]], cores: int) -> dict[str
     """The CPUs of each ``(sample, ranks)`` triaxial job of a round (label ``triaxial_<sample>``)
     as :func:`_round_groups` splits them (the estimated times of the whole tests: a resumed one
     counts as whole), or None where it does not."""
-    from .study import estimate_cost
-
-    groups = _round_groups([(estimate_cost(cfg.for_sample(n), ranks=r)["triaxial_s_per_sample"], r) for n, r in jobs],
-                           cores)
+    groups = _round_groups(_round_jobs(cfg, jobs), cores)
     if groups is None:
         return None
     allowed = sorted(os.sched_getaffinity(0))[:cores]
