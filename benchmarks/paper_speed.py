@@ -94,9 +94,11 @@ def store(label: str, d: Path, c: dict[str, dict]) -> Path:
     slug = re.sub(r"[^A-Za-z0-9]+", "_", label).strip("_").lower()
     path = OUT / "paper_curves" / f"{slug}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    held = json.loads(path.read_text()).get("label") if path.exists() else label
-    if held != label:
-        raise SystemExit(f"{path} holds the run {held!r}, not {label!r}: give the run another label")
+    if path.exists():  # another run under this label (or another directory under it): never overwritten
+        held = json.loads(path.read_text())
+        if held.get("label") != label or held.get("dir") != str(d):
+            raise SystemExit(f"{path} holds the run {held.get('label')!r} of {held.get('dir')}, not {label!r} of {d}: "
+                             "give the run another label")
     data = {"label": label, "dir": str(d), "stages_s": stage_times(d), "prepared": prepared(d),
             "samples": {s: {**v, "q": _stored_precision(v["q"]).tolist()} for s, v in c.items()}}
     path.write_text(json.dumps(data))

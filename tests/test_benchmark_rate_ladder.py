@@ -98,3 +98,12 @@ def test_curves_from_a_results_directory_equal_their_stored_copy(tmp_path, monke
     # and that precision is 0.1 Pa: the interpolated q is kept to within 0.05 Pa
     g = ps.GRID[ps.GRID <= TOP + 1e-9]
     assert np.max(np.abs(direct["loose"]["q"] - np.interp(g, e, q))) <= 0.05 + 1e-9
+    # storing it again from the same directory refreshes the copy; another directory under the
+    # same label (another run whose label repeats, e.g. '<label> realization 1') is refused, not
+    # written over the stored curves that earlier sections read
+    ps.store("a run", run, direct)
+    other = tmp_path / "other"
+    other.mkdir()
+    with pytest.raises(SystemExit, match="give the run another label"):
+        ps.store("a run", other, direct)
+    assert ps.curves(ps.OUT / "paper_curves" / "a_run.json")["loose"]["q"].tolist() == stored["loose"]["q"].tolist()
