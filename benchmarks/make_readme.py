@@ -29,7 +29,7 @@ GLANCE = (
      "2 realizations 4x slower in every knob, to 4.2 %"),
     ("paper", "loose, 2026-12-18 packing", "sample_reference_loose_strict", "paper (0.625 /s)",
      "4 realizations 4x slower in rate only (0.15625 /s, density scaling 4 at both), to 10 %"),
-    ("paper", "loose, 2026-12-18 packing", "sample_reference_loose_to20", "paper (0.625 /s)",
+    ("paper", "loose, 2026-12-18 packing", "sample_reference_loose_to20", "paper (0.625 /s), loose to 20 %",
      "2 realizations 4x slower in rate only (0.15625 /s, density scaling 4 at both), to 20 %"),
     ("paper_peak", "dense", "sample_reference_dense", "paper_peak (0.3125 /s up to 4 %), dense",
      "2 realizations 4x slower in every knob than paper, to 4.2 %"),
