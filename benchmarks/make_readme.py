@@ -54,17 +54,25 @@ def _glance_row(source: str, label: str) -> tuple[list, list, list, int] | None:
             return None
         d = json.loads(f.read_text())
         rows = d["slow_pool"]["medium"]["settings"] if source == "slow_pool" else [{"label": k, **v} for k, v in d.items()]
-        r = next((r for r in rows if r["label"] == label), None)
-        return None if r is None else (r["excess_pct"], r["se_pct"], r["p_beyond_2pct"], r["members"])
+        r = _glance_run(rows, label, f)
+        return r["excess_pct"], r["se_pct"], r["p_beyond_2pct"], r["members"]
     f = res / f"{source}.json"
     if not f.exists():
         return None
     d = json.loads(f.read_text())
-    r = next((r for r in d["runs"] if r["label"] == label), None)
-    if r is None:
-        return None
+    r = _glance_run(d["runs"], label, f)
     k = len(d["windows"])
     return ([*r["difference_pct"], *nan[k:]], [*r["se_pct"], *nan[k:]], [*r["p_beyond_2pct"], *nan[k:]], r["members"])
+
+
+def _glance_run(rows: list[dict], label: str, f: Path) -> dict:
+    """The row of ``rows`` (of the file ``f``) labelled ``label``: a clear error where there is
+    none (a GLANCE entry out of step with its comparison), not a row silently left out."""
+    r = next((r for r in rows if r["label"] == label), None)
+    if r is None:
+        raise SystemExit(f"make_readme.py GLANCE: no run {label!r} in {f.name} (it has: "
+                         + ", ".join(repr(r["label"]) for r in rows) + ")")
+    return r
 
 
 def _glance_cell(x: float, se: float, p: float) -> str:
