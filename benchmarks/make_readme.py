@@ -93,9 +93,11 @@ if any(g is not None for _, _, g, _ in glance):
               "cannot be held to the bar (two realizations of one setting differ by 4-12 % at the max), so window "
               "means of ensembles are what is compared. Time: the whole study, `run_all.py --preset P --cores 2`, "
               "timed on 2-core machines where `paper` took 28.1-28.6 min, `paper_peak` 31.5 min and "
-              "`paper_medium_peak` about 30.1-30.6 min (extrapolated from a slower machine; sections 'The `paper` study' and 'Later ensembles against the "
-              "slow pool'). So `paper` meets the 30 min budget and misses the bar in the peak window (1-4 %) of the "
-              "medium and loose samples; no preset meets both, and none meets the bar for the loose sample.", "",
+              "`paper_medium_peak` about 30.1-30.6 min (extrapolated from a slower machine; sections 'The `paper` "
+              "study' and 'Later ensembles against the slow pool'). So `paper` meets the 30 min budget and misses the "
+              "bar in the peak window (1-4 %) of the medium and loose samples (and before the slips, 0.4-1 %, for "
+              "loose on one of its two packings), nowhere else where measured; no preset meets both, and none meets "
+              "the bar for the loose sample.", "",
               "| preset | sample | members | references | " + " | ".join(f"{100 * a:g}-{100 * b:g} %" for a, b in MEAN_WINDOWS)
               + " |", "|---|---|---|---|" + "---|" * len(MEAN_WINDOWS)]
     for pre, smp, g, refs in glance:
