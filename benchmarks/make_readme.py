@@ -48,18 +48,14 @@ def _glance_row(source: str, label: str) -> tuple[list, list, list, int] | None:
     MEAN_WINDOWS (NaN where the comparison does not reach it) of the run ``label`` in ``source``;
     None where that comparison is not stored."""
     nan = [float("nan")] * len(MEAN_WINDOWS)
-    if source in ("slow_pool", "against_pool"):
-        f = res / ("paper_speed.json" if source == "slow_pool" else "against_pool.json")
-        if not f.exists():
-            return None
-        d = json.loads(f.read_text())
-        rows = d["slow_pool"]["medium"]["settings"] if source == "slow_pool" else [{"label": k, **v} for k, v in d.items()]
-        r = _glance_run(rows, label, f)
-        return r["excess_pct"], r["se_pct"], r["p_beyond_2pct"], r["members"]
-    f = res / f"{source}.json"
+    f = res / ("paper_speed.json" if source == "slow_pool" else f"{source}.json")
     if not f.exists():
         return None
     d = json.loads(f.read_text())
+    if source in ("slow_pool", "against_pool"):
+        rows = d["slow_pool"]["medium"]["settings"] if source == "slow_pool" else [{"label": k, **v} for k, v in d.items()]
+        r = _glance_run(rows, label, f)
+        return r["excess_pct"], r["se_pct"], r["p_beyond_2pct"], r["members"]
     r = _glance_run(d["runs"], label, f)
     k = len(d["windows"])
     return ([*r["difference_pct"], *nan[k:]], [*r["se_pct"], *nan[k:]], [*r["p_beyond_2pct"], *nan[k:]], r["members"])
