@@ -22,7 +22,7 @@ GLANCE = (
     ("paper", "dense", "sample_reference_dense", "paper (0.625 /s), dense",
      "2 realizations 4x slower in every knob (0.15625 /s unscaled), to 4.2 %"),
     ("paper", "dense, 2026-12-18 packing", "sample_reference_dense_to20", "paper (0.625 /s), dense to 20 %",
-     "2 realizations 4x slower in rate only (0.15625 /s, density scaling 4 at both), to 20 %"),
+     "4 realizations 4x slower in rate only (0.15625 /s, density scaling 4 at both), to 20 %"),
     ("paper", "medium", "slow_pool", "rate 0.625 /s",
      "the slow pool: 5 / 5 / 3 / 3 realizations unscaled at 0.3125-0.15625 /s"),
     ("paper", "medium, a second packing", "sample_reference_medium", "paper (0.625 /s), medium, 2026-12-18 packing",
