@@ -81,6 +81,20 @@ def _glance_cell(x: float, se: float, p: float) -> str:
     return f"{x:+.1f} +- {se:.1f} % ({100 * p:.0f} %) {mark}"
 
 
+def _glance_refs_in_step(source: str, refs: str) -> None:
+    """A GLANCE description that opens with 'N realizations' must count the references its
+    ``sample_reference`` comparison holds (they grow as realizations are added): a clear error, not a
+    stale table."""
+    f = res / f"{source}.json"
+    n = refs.split(" realizations", 1)[0]
+    if source.startswith("sample_reference") and n.isdigit() and f.exists():
+        held = len(json.loads(f.read_text())["references"])
+        if held != int(n):
+            raise SystemExit(f"make_readme.py GLANCE: {source} holds {held} references, its description says {n}")
+
+
+for _pre, _smp, _src, _lab, _refs in GLANCE:
+    _glance_refs_in_step(_src, _refs)
 glance = [(pre, smp, _glance_row(src, lab), refs) for pre, smp, src, lab, refs in GLANCE]
 if any(g is not None for _, _, g, _ in glance):
     lines += ["## Issue 8's accuracy bar at a glance", "",
