@@ -232,8 +232,8 @@ def test_a_triaxial_knob_changed_reuses_the_preparation(ci_study, tmp_path):
     """The preparation reads the sample, material and preparation sections and, of the triaxial
     one, only the servo chunk: a study rerun with another strain rate, triaxial time step,
     confining stress, servo or snapshot setting keeps its prepared samples (the files are not
-    rewritten), and preparing anew with every other triaxial knob changed gives the same packings
-    to the last digit, which is what makes the reuse right. A changed preparation time step or
+    rewritten), and preparing anew with every other triaxial knob changed gives the same packing
+    to the last digit (the first sample's, prepared alone), which is what makes the reuse right. A changed preparation time step or
     other preparation knob is another preparation."""
     import os
     import shutil
@@ -254,7 +254,11 @@ def test_a_triaxial_knob_changed_reuses_the_preparation(ci_study, tmp_path):
     cfg2 = load("ci", overrides=other)
     assert run_preparation(cfg2, tmp_path)
     assert {f: os.stat(tmp_path / f).st_mtime_ns for f in names} == before  # skipped
-    anew = prepare(cfg2)
+    # prepared anew to the first target only (as run_all --samples loose does: the growth and the
+    # loose stages, 46 % of the steps, the later stages are the same code and the same knobs)
+    first = {"preparation.names": list(cfg.preparation.names[:1]), "preparation.void_ratios": list(cfg.preparation.void_ratios[:1])}
+    anew = prepare(load("ci", overrides={**other, **first}))
+    assert [st.name for st in anew.states] == list(cfg.preparation.names[:1])
     for st in anew.states:
         pk = read_packing_text(tmp_path / f"prepared_{st.name}.txt")
         assert np.array_equal(pk.positions, st.packing.positions) and np.array_equal(pk.radii, st.packing.radii)
@@ -595,13 +599,20 @@ def test_secant_friction_step_law():
 
 def test_secant_friction_steps_reach_the_targets_in_fewer_steps(ci_study, monkeypatch):
     """A ci preparation with friction_step = "secant" reaches every target within the tolerance,
-    in fewer DEM steps than the fixed ladder of the ci study (297k: the secant skips a friction
-    stage of the medium sample), and at least one of its stages took a factor below the fixed
-    one (the secant acted), each within [friction_factor_min, friction_factor]."""
+    in fewer DEM steps than the fixed ladder of the ci study (its preparation.nc: 449k steps with
+    the growth; the secant skips a friction stage of the medium sample), and at least one of its
+    stages took a factor below the fixed one (the secant acted), each within
+    [friction_factor_min, friction_factor]. (The fixed ladder is read from the session's ci study,
+    the same seeded run, rather than run again: that cost 90 s; that the fixed law always gives
+    friction_factor is test_secant_friction_step_law's.)"""
     from mesoscales.config import load
     from mesoscales.dem import protocol
 
     out, cfg = ci_study
+    assert cfg.preparation.friction_step == "fixed"
+    with xr.open_dataset(out / "preparation.nc") as prep:
+        fixed_steps = int(prep["stage_steps"].sum())
+        assert fixed_steps == int(prep.attrs["dem_steps"])
     law, factors = protocol.friction_step_factor, []
 
     def spy(*a):
@@ -609,13 +620,10 @@ def test_secant_friction_steps_reach_the_targets_in_fewer_steps(ci_study, monkey
         return factors[-1]
 
     monkeypatch.setattr(protocol, "friction_step_factor", spy)
-    fixed = protocol.prepare(cfg)
-    assert set(factors) == {cfg.preparation.friction_factor}
-    factors.clear()
     sc = load("ci", overrides={"preparation.friction_step": "secant"})
     sec = protocol.prepare(sc)
     for st, tgt in zip(sec.states, cfg.preparation.void_ratios):
         assert abs(st.void_ratio - tgt) <= cfg.preparation.void_ratio_tol
-    assert sum(s["steps"] for s in sec.stages) < sum(s["steps"] for s in fixed.stages)
+    assert sum(s["steps"] for s in sec.stages) < fixed_steps
     assert min(factors) < cfg.preparation.friction_factor - 1e-9
     assert all(sc.preparation.friction_factor_min <= f <= sc.preparation.friction_factor for f in factors)

@@ -175,55 +175,70 @@ def _dead_pid() -> int:
     return int(p.stdout)
 
 
-def test_run_all_under_two_ranks(tmp_path, lammps_available):
-    """``mpiexec -n 2 python workflows/run_all.py``: one loose ci sample to 2 % strain. Rank 0
+def _run_all_mpi(out):
+    """``mpiexec -n 2 python workflows/run_all.py``: one loose ci sample to 3 % strain."""
+    return [_mpiexec(), "-n", "2", sys.executable, "workflows/run_all.py", "--preset", "ci", "--out", str(out),
+            "--samples", "loose", "--set", "triaxial.strain=0.03", "--set", "triaxial.snapshot_every=0.01", "-v"]
+
+
+@pytest.fixture(scope="module")
+def mpi_study(tmp_path_factory, lammps_available):
+    """An uninterrupted 2-rank run_all (shared by the two tests below: each run costs ~40 s)."""
+    out = tmp_path_factory.mktemp("mpi_study") / "study"
+    _run(_run_all_mpi(out))
+    return out
+
+
+def test_run_all_under_two_ranks(mpi_study):
+    """``mpiexec -n 2 python workflows/run_all.py``: one loose ci sample to 3 % strain. Rank 0
     writes every product once (valid netCDF, the report), the log names the 2 ranks, and a
     second run finds everything done (idempotent under MPI too)."""
-    out = tmp_path / "study"
-    cmd = [_mpiexec(), "-n", "2", sys.executable, "workflows/run_all.py", "--preset", "ci", "--out", str(out),
-           "--samples", "loose", "--set", "triaxial.strain=0.02", "--set", "triaxial.snapshot_every=0.01"]
-    _run(cmd)
+    out = mpi_study
     log = (out / "run_all.log").read_text()
     assert "DEM on 2 MPI ranks" in log
-    # the 3 snapshots' networks are shared: rank 0 logs its 2, rank 1 made the third, and
+    # the 4 snapshots' networks are shared: rank 0 logs its 2, rank 1 made the other 2, and
     # analyse_study (whose lines read "network loose 1 %: 0.3 s") computed none
-    assert "(rank 0 of 2): 2/2" in log and "(rank 0 of 2): 3/3" not in log
-    assert len(list((out / "network").glob("network_*.nc"))) == 3
+    assert "(rank 0 of 2): 2/2" in log and "(rank 0 of 2): 3/" not in log and "(rank 1 of 2)" not in log
+    assert len(list((out / "network").glob("network_*.nc"))) == 4
     assert not re.search(r"network loose \d+ %: ", log)
     for f in ("preparation.nc", "snapshots_loose.nc", "macro_loose.nc", "paths.nc", "chains.nc"):
         with xr.open_dataset(out / f) as ds:
             assert ds.attrs["product"]
     with xr.open_dataset(out / "snapshots_loose.nc") as sn:
-        assert sn.sizes["strain"] == 3 and sn.sizes["contact"] > 100
+        assert sn.sizes["strain"] == 4 and sn.sizes["contact"] > 100
     assert (out / "report.md").exists()
     assert not list((out / "restart" / "loose").glob("checkpoint*"))  # cleared after success
     assert not list(out.glob("**/*.tmp*"))  # nothing half-written
-    mtime = (out / "snapshots_loose.nc").stat().st_mtime
-    _run(cmd)
-    assert (out / "snapshots_loose.nc").stat().st_mtime == mtime
+    mtimes = {f: f.stat().st_mtime_ns for f in out.glob("*.nc") if f.name not in ("network_stats.nc", "paths.nc")}
+    _run(_run_all_mpi(out))
+    assert {f: f.stat().st_mtime_ns for f in mtimes} == mtimes
 
 
-def test_killed_mpi_run_resumes_identically(tmp_path, lammps_available):
+def test_killed_mpi_run_resumes_identically(mpi_study, tmp_path):
     """``mpiexec -n 2 run_all`` killed right after its first triaxial checkpoint (every rank exits
     abruptly) and started again resumes from the restart file and ends with the same records as an
-    uninterrupted 2-rank run, value for value."""
+    uninterrupted 2-rank run, value for value. (The preparation is copied from that run: making it
+    again is not what this test is about.)"""
+    import shutil
+
     from mesoscales.dem.protocol import KILL_SWITCH
 
-    def cmd(out):
-        return [_mpiexec(), "-n", "2", sys.executable, "workflows/run_all.py", "--preset", "ci", "--out", str(out),
-                "--samples", "loose", "--set", "triaxial.strain=0.03", "--set", "triaxial.snapshot_every=0.01", "-v"]
-
-    _run(cmd(tmp_path / "ref"))
-    killed = subprocess.run(cmd(tmp_path / "b"), capture_output=True, text=True, timeout=600, cwd=ROOT,
+    b = tmp_path / "b"
+    b.mkdir()
+    for f in [mpi_study / "preparation.nc", *mpi_study.glob("prepared_*.txt")]:
+        shutil.copy(f, b / f.name)
+    prep = (b / "preparation.nc").stat().st_mtime_ns
+    killed = subprocess.run(_run_all_mpi(b), capture_output=True, text=True, timeout=600, cwd=ROOT,
                             env={**os.environ, KILL_SWITCH: "1"})
     assert killed.returncode != 0
-    assert (tmp_path / "b" / "restart" / "loose" / "checkpoint.json").exists()
-    assert not (tmp_path / "b" / "macro_loose.nc").exists()
-    r = _run(cmd(tmp_path / "b"))
+    assert (b / "preparation.nc").stat().st_mtime_ns == prep  # the copied preparation was taken
+    assert (b / "restart" / "loose" / "checkpoint.json").exists()
+    assert not (b / "macro_loose.nc").exists()
+    r = _run(_run_all_mpi(b))
     assert "resuming" in r.stderr
-    with xr.open_dataset(tmp_path / "ref" / "macro_loose.nc") as a, xr.open_dataset(tmp_path / "b" / "macro_loose.nc") as b:
+    with xr.open_dataset(mpi_study / "macro_loose.nc") as a, xr.open_dataset(b / "macro_loose.nc") as m:
         for v in a.data_vars:
-            assert np.array_equal(a[v].values, b[v].values, equal_nan=True), v
+            assert np.array_equal(a[v].values, m[v].values, equal_nan=True), v
 
 
 def test_cli_triaxial_under_two_ranks_writes_its_products(ci_study, tmp_path):
@@ -297,10 +312,10 @@ def test_run_all_on_two_cores(tmp_path, lammps_available):
     assert "| loose | constant | 0.625 | 1.0 |" in rep and "| medium | constant | 5 | 1.0 |" in rep
     assert (out / "report.md").exists()
     assert not list(out.glob("**/.*.tmp*"))
-    serial = tmp_path / "serial"
+    serial = tmp_path / "serial"  # medium: a one-core job as loose is, at an eighth of loose's cost
     cfg = load("ci", overrides=sets)
-    run_triaxial(read_packing_text(out / "prepared_loose.txt"), cfg, serial, "loose")
-    with xr.open_dataset(out / "macro_loose.nc") as a, xr.open_dataset(serial / "macro_loose.nc") as b:
+    run_triaxial(read_packing_text(out / "prepared_medium.txt"), cfg, serial, "medium")
+    with xr.open_dataset(out / "macro_medium.nc") as a, xr.open_dataset(serial / "macro_medium.nc") as b:
         for v in a.data_vars:
             assert np.array_equal(a[v].values, b[v].values, equal_nan=True), v
     summaries = ("network_stats.nc", "paths.nc")  # re-assembled from the per-snapshot files every run

@@ -134,16 +134,25 @@ def _data_equal(a: Path, b: Path) -> list[str]:
 
 
 def test_killed_run_resumes_to_identical_results(analysed, tmp_path):
-    """Kill run_all after the DEM of the first sample, in the middle of the second one's triaxial
-    (after its first checkpoint), start it again (now with --jobs 2): the second sample resumes
-    from its checkpoint, and every DEM and analysis product equals the uninterrupted serial
-    run's, value for value."""
+    """Kill run_all in the middle of the second sample's triaxial (after its first checkpoint),
+    start it again (now with --jobs 2): the second sample resumes from its checkpoint, and every
+    DEM and analysis product equals the uninterrupted serial run's, value for value. The
+    preparation and the first sample's test are copied from that run before the start (the
+    products run_all would have made first; making them again cost 2 of this test's 3 minutes,
+    and that they come out the same is test_a_triaxial_knob_changed_reuses_the_preparation's and
+    test_run_all_on_two_cores's)."""
+    import shutil
     import signal
     import time
 
     ref, _ = analysed
     script = str(Path(__file__).resolve().parents[1] / "workflows" / "run_all.py")
     out = tmp_path / "killed"
+    out.mkdir()
+    for f in ("preparation.nc", "prepared_loose.txt", "prepared_medium.txt", "prepared_dense.txt",
+              "snapshots_loose.nc", "macro_loose.nc"):
+        shutil.copy(ref / f, out / f)
+    copied = {f: f.stat().st_mtime_ns for f in out.iterdir()}
     proc = subprocess.Popen([sys.executable, script, "--preset", "ci", "--out", str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
@@ -170,6 +179,7 @@ def test_killed_run_resumes_to_identical_results(analysed, tmp_path):
     assert nets == sorted(p.name for p in (out / "network").glob("*.nc"))
     for n in nets[::7]:
         assert not _data_equal(ref / "network" / n, out / "network" / n), n
+    assert {f: f.stat().st_mtime_ns for f in copied} == copied  # taken as done, not made again
 
 
 def test_dask_client_computes_the_same_files(analysed, tmp_path):
