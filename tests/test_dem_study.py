@@ -233,8 +233,8 @@ def test_a_triaxial_knob_changed_reuses_the_preparation(ci_study, tmp_path):
     one, only the servo chunk: a study rerun with another strain rate, triaxial time step,
     confining stress, servo or snapshot setting keeps its prepared samples (the files are not
     rewritten), and preparing anew with every other triaxial knob changed gives the same packing
-    to the last digit (the first sample's, prepared alone), which is what makes the reuse right. A changed preparation time step or
-    other preparation knob is another preparation."""
+    to the last digit (the first sample's, prepared alone), which is what makes the reuse right.
+    A changed preparation time step or other preparation knob is another preparation."""
     import os
     import shutil
 
@@ -256,7 +256,8 @@ def test_a_triaxial_knob_changed_reuses_the_preparation(ci_study, tmp_path):
     assert {f: os.stat(tmp_path / f).st_mtime_ns for f in names} == before  # skipped
     # prepared anew to the first target only (as run_all --samples loose does: the growth and the
     # loose stages, 46 % of the steps, the later stages are the same code and the same knobs)
-    first = {"preparation.names": list(cfg.preparation.names[:1]), "preparation.void_ratios": list(cfg.preparation.void_ratios[:1])}
+    first = {"preparation.names": list(cfg.preparation.names[:1]),
+             "preparation.void_ratios": list(cfg.preparation.void_ratios[:1])}
     anew = prepare(load("ci", overrides={**other, **first}))
     assert [st.name for st in anew.states] == list(cfg.preparation.names[:1])
     for st in anew.states:

@@ -141,17 +141,13 @@ def test_killed_run_resumes_to_identical_results(analysed, tmp_path):
     products run_all would have made first; making them again cost 2 of this test's 3 minutes,
     and that they come out the same is test_a_triaxial_knob_changed_reuses_the_preparation's and
     test_run_all_on_two_cores's)."""
-    import shutil
     import signal
     import time
 
     ref, _ = analysed
     script = str(Path(__file__).resolve().parents[1] / "workflows" / "run_all.py")
-    out = tmp_path / "killed"
-    out.mkdir()
-    for f in ("preparation.nc", "prepared_loose.txt", "prepared_medium.txt", "prepared_dense.txt",
-              "snapshots_loose.nc", "macro_loose.nc"):
-        shutil.copy(ref / f, out / f)
+    out = _copy_study(ref, tmp_path / "killed", ("preparation.nc", "prepared_loose.txt", "prepared_medium.txt",
+                                                  "prepared_dense.txt", "snapshots_loose.nc", "macro_loose.nc"))
     copied = {f: f.stat().st_mtime_ns for f in out.iterdir()}
     proc = subprocess.Popen([sys.executable, script, "--preset", "ci", "--out", str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
@@ -252,14 +248,16 @@ def test_a_computed_product_is_the_file_it_wrote(analysed, tmp_path):
         xr.testing.assert_identical(a, b.load())
 
 
-def _copy_study(src: Path, out: Path) -> Path:
-    """A copy of a finished study's products (not its figures, report or restart files)."""
+def _copy_study(src: Path, out: Path, names: tuple[str, ...] | None = None) -> Path:
+    """A copy of a finished study's products (not its figures, report or restart files), or of
+    the top-level files ``names`` only."""
     import shutil
 
     out.mkdir()
-    for f in [*src.glob("*.nc"), *src.glob("prepared_*.txt")]:
+    for f in [*src.glob("*.nc"), *src.glob("prepared_*.txt")] if names is None else [src / n for n in names]:
         shutil.copy2(f, out / f.name)
-    shutil.copytree(src / "network", out / "network")
+    if names is None:
+        shutil.copytree(src / "network", out / "network")
     return out
 
 
