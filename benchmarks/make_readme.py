@@ -336,7 +336,7 @@ for path in sorted(res.glob("sample_reference_*.json")):  # another sample again
               f"![{d['sample']} against its references](results/{path.stem}.png)", ""]
 # q against the rate per model setting: per sample, its sections in the order they were made (each
 # reads the ones before it), any tag not listed here after them
-LADDER_TAGS = ("", "viscous", "damping", "frame", "periodic", "periodic2000", "to10", "undamped", "dashpot")
+LADDER_TAGS = ("", "viscous", "damping", "frame", "periodic", "periodic2000", "to10", "undamped", "dashpot", "tangential")
 
 
 def _ladder_order(path):
