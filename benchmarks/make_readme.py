@@ -282,6 +282,42 @@ if (res / "paper_speed.json").exists():
                       f"gave max errors of " + " / ".join(f"{k} {100 * v['max_error_1pct']:.1f} %" for k, v in fast[0]["samples"].items())
                       + f" for the paper preset of then (2.5 /s), and {100 * f['max_error_1pct']:.1f} % for a rerun of the reference "
                       f"itself on one core (medium): the same picture.", ""]
+if (res / "machine_speed.json").exists():  # the speed calibration of run_all --dry-run --calibrate
+    runs = json.loads((res / "machine_speed.json").read_text())["runs"]
+    lines += ["## This machine's speed for the cost estimate (`machine_speed.py`)", "",
+              "`run_all.py --dry-run --calibrate` times a fixed DEM workload (`mesoscales.dem.calibrate`: the `paper` "
+              "contact law and sizes at 2,000 spheres, a seeded cloud grown to a solid fraction of 0.62 and relaxed, "
+              "15,000 steps, one copy per core at once) and divides the DEM's estimate by its speed against the "
+              "reference machine's (not the analyses': they kept the reference machine's speed below). Each row: a whole timed study beside that workload, timed before and after it; the speed is "
+              "the uncalibrated estimate's DEM time over the measured one, and speed x the workload's mean time is the "
+              "workload's time on the reference machine (`REFERENCE_KERNEL_S`, from the last row).", "",
+              "| date | CPU | study | workload [s] | measured prep / tests / analyses [min] | estimate at the reference "
+              "rates [min] | speed (prep / tests / analyses) | reference workload [s] |", "|---|---|---|---|---|---|---|---|"]
+    for r in runs:
+        m, e, sb = r["measured_s"], r["estimate_at_reference_s"], r["speed_by_stage"]
+        keys = ("preparation", "triaxial tests (wall time)", "analyses")
+        lines.append(f"| {r['date']} | {r['cpu']} | {r['label']} | {', '.join(f'{t:.1f}' for t in r['kernel_s'])} | "
+                     + " / ".join(f"{m[k] / 60:.1f}" for k in keys) + " | " + " / ".join(f"{e[k] / 60:.1f}" for k in keys)
+                     + f" | {r['speed']:.3f} (" + " / ".join(f"{sb[k]:.2f}" for k in keys) + f") | {r['reference_kernel_s']:.2f} |")
+    checks = json.loads((res / "machine_speed.json").read_text()).get("checks", [])
+    if checks:
+        lines += ["", "Checks (`machine_speed.py --check`): the calibrated estimate made before a run (the workload timed "
+                  "then), against the run's measured times; the uncalibrated estimate beside it.", "",
+                  "| date | CPU | study | workload before / after [s] | speed | tests: calibrated / measured / "
+                  "uncalibrated [min] | analyses: estimate / measured [min] | total: calibrated / measured / uncalibrated [min] |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for c in checks:
+            p_, m_, u_ = c["predicted_s"], c["measured_s"], c["uncalibrated_s"]
+            t = "triaxial tests (wall time)"
+            lines.append(f"| {c['date']} | {c['cpu']} | {c['label']} | {', '.join(f'{x:.1f}' for x in c['kernel_s_before'])} / "
+                         f"{', '.join(f'{x:.1f}' for x in c['kernel_s_after'])} | {c['speed_before']:.3f} | "
+                         f"{p_[t] / 60:.1f} / {m_[t] / 60:.1f} / {u_[t] / 60:.1f} | {p_['analyses'] / 60:.1f} / "
+                         f"{m_['analyses'] / 60:.1f} | {sum(p_.values()) / 60:.1f} / {sum(m_.values()) / 60:.1f} / "
+                         f"{sum(u_.values()) / 60:.1f} |")
+        lines += ["", "The workload's own spread on one machine within an hour is about +-10 % (11.2-15.0 s per copy "
+                  "on 2026-12-23), and the calibrated estimate inherits it; the uncalibrated one is off by the "
+                  "machine's whole speed ratio."]
+    lines += [""]
 if (res / "against_pool.json").exists():  # later ensembles against the stored slow pool (against_pool.py)
     d = json.loads((res / "against_pool.json").read_text())
     lines += ["## Later ensembles against the slow pool (`against_pool.py`)", "",

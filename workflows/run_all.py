@@ -5,7 +5,7 @@ skipped, so a killed run started again carries on and ends with the same files.
 
     python workflows/run_all.py [--preset paper|quick|ci] [--out DIR] [--samples loose,dense]
                                 [--seed S] [--realizations K] [--jobs N] [--set section.key=value ...]
-                                [--dry-run]
+                                [--dry-run [--calibrate]]
 
 With ``--realizations K`` the study is run K times with seeds S, S+1, ... in
 ``DIR/realization_<k>/``; ``mesoscales.open_study(DIR)`` stacks them along ``realization`` and the
@@ -48,6 +48,8 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a config value")
     ap.add_argument("--skip-dem", action="store_true", help="analyse an existing results directory only")
     ap.add_argument("--dry-run", action="store_true", help="print the plan and its estimated cost, run nothing")
+    ap.add_argument("--calibrate", action="store_true", help="with --dry-run: time a fixed DEM workload on this machine's "
+                    "cores first (about 15 s) and scale the DEM's estimate by its speed against the reference machine's")
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
 
@@ -66,6 +68,8 @@ def main(argv=None) -> int:
         return fail(f"--jobs {args.jobs} must be in [1, 256]")
     if args.cores < 1 or args.cores > 256:
         return fail(f"--cores {args.cores} must be in [1, 256]")
+    if args.calibrate and not args.dry_run:
+        return fail("--calibrate goes with --dry-run (it scales the estimate; a run measures its own time)")
     if args.cores > 1 and args.jobs > 1:
         return fail(f"--cores {args.cores} and --jobs {args.jobs}: give one of them (--cores also sets the analyses' processes)")
     try:
@@ -99,12 +103,24 @@ def main(argv=None) -> int:
         from mesoscales.dem.study import dem_done
         from mesoscales.study import analyses_left
 
-        c = estimate_cost(cfgs[0], ranks=max(n_ranks, args.cores))
+        speed = 1.0
+        if args.calibrate:
+            from mesoscales.dem.calibrate import machine_speed
+
+            try:
+                cal = machine_speed(cores=max(n_ranks, args.cores, args.jobs))
+            except DEMError as exc:
+                return fail(str(exc))
+            speed = cal["speed"]
+            print(f"this machine runs the DEM at {speed:.2f}x the reference machine's speed (a fixed workload: "
+                  f"{' / '.join(f'{t:.1f}' for t in cal['kernel_s'])} s against {cal['reference_kernel_s']:.1f} s "
+                  f"on each of {len(cal['kernel_s'])} core(s))")
+        c = estimate_cost(cfgs[0], ranks=max(n_ranks, args.cores), speed=speed)
         n = len(cfgs[0].preparation.names)
         print(f"preset {base.name}: {cfgs[0].sample.n_particles} particles, samples {', '.join(cfgs[0].preparation.names)}, "
               f"{args.realizations} realization(s), seeds {seed0}..{seed0 + args.realizations - 1}, jobs {args.jobs}")
         if cfgs[0].triaxial_by_sample:  # samples with triaxial keys of their own
-            per = [(s, estimate_cost(cfgs[0].for_sample(s))) for s in cfgs[0].preparation.names]
+            per = [(s, estimate_cost(cfgs[0].for_sample(s), speed=speed)) for s in cfgs[0].preparation.names]
             steps = "; ".join(f"{s}: time step {cs['timestep_s']:.3g} s, {cs['triaxial_steps']:.3g} steps" for s, cs in per)
             print(f"triaxial {steps}; {c['n_snapshots']} snapshots per realization")
         else:
@@ -128,13 +144,13 @@ def main(argv=None) -> int:
                 from mesoscales.dem.jobs import pin_words, round_cpus, schedule, triaxial_seconds
 
                 todo = [s for s in cfg.preparation.names if s not in done]
-                t_tri, t_idle = triaxial_seconds(cfg, todo, args.cores, idle=True)
+                t_tri, t_idle = triaxial_seconds(cfg, todo, args.cores, idle=True, speed=speed)
                 for rnd in schedule(todo, args.cores):
                     pins = round_cpus(cfg, rnd, args.cores)
                     if pins:  # a test longer than the others' share of the cores
                         print("  the tests pinned until the first ends: " + pin_words(pins, rnd))
             else:
-                t_tri = sum(estimate_cost(cfg.for_sample(s), ranks=max(n_ranks, args.cores))["triaxial_s_per_sample"]
+                t_tri = sum(estimate_cost(cfg.for_sample(s), ranks=max(n_ranks, args.cores), speed=speed)["triaxial_s_per_sample"]
                             for s in cfg.preparation.names if s not in done) / min(args.jobs, n)
             t_dem = (0 if prep else c["preparation_s"]) + t_tri
             share = 1.0 if ana_left is None else ana_left["snapshots"] / max(ana_left["of_snapshots"], 1)
@@ -147,7 +163,8 @@ def main(argv=None) -> int:
             total += t_dem + t_ana
             print(f"  {d}: preparation {'done' if prep else 'to run'}; triaxial done for {done or 'none'}; "
                   f"analyses {_analyses_words(ana_left)} -> about {_fmt(t_dem)} DEM + {_fmt(t_ana)} analyses")
-        print(f"estimated total: {_fmt(total)} (rates measured on a 2-core machine, one core per job"
+        print(f"estimated total: {_fmt(total)} (rates measured on a 2-core machine"
+              + (f", x {speed:.2f} for this machine's speed" if args.calibrate else "") + ", one core per job"
               + (f", the DEM on {n_ranks} MPI ranks" if n_ranks > 1 else "")
               + (f", the preparation on {args.cores} MPI ranks" if args.cores > 1 else "") + "; "
               "the preparation's step count is a typical measured one)")

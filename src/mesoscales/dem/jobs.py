@@ -134,26 +134,27 @@ def _share(jobs: list[tuple[float, int]], cores: int, groups: list[int] | None =
     return clock, idle
 
 
-def triaxial_seconds(cfg: Config, names: list[str], cores: int, *, idle: bool = False) -> float | tuple[float, float]:
+def triaxial_seconds(cfg: Config, names: list[str], cores: int, *, idle: bool = False,
+                     speed: float = 1.0) -> float | tuple[float, float]:
     """Estimated wall time [s] of the triaxial tests of ``names`` run as :func:`schedule` says on
     ``cores`` cores (:func:`~mesoscales.dem.study.estimate_cost` of each sample's config per
-    job, :func:`round_seconds` per round): what ``run_all.py --cores N --dry-run`` reports. With
-    ``idle``, also the core-seconds the rounds leave idle after their first tests end (where
-    :class:`mesoscales.study.EarlyAnalyses` works)."""
+    job, at ``speed``, :func:`round_seconds` per round): what ``run_all.py --cores N --dry-run``
+    reports. With ``idle``, also the core-seconds the rounds leave idle after their first tests
+    end (where :class:`mesoscales.study.EarlyAnalyses` works)."""
     rounds = []
     for rnd in schedule(names, cores):
-        jobs = _round_jobs(cfg, rnd)
+        jobs = _round_jobs(cfg, rnd, speed=speed)
         rounds.append(_share(jobs, cores, _round_groups(jobs, cores)))
     wall, spare = sum(w for w, _ in rounds), sum(i for _, i in rounds)
     return (wall, spare) if idle else wall
 
 
-def _round_jobs(cfg: Config, rnd: list[tuple[str, int]]) -> list[tuple[float, int]]:
+def _round_jobs(cfg: Config, rnd: list[tuple[str, int]], *, speed: float = 1.0) -> list[tuple[float, int]]:
     """``(estimated seconds, ranks)`` of each ``(sample, ranks)`` triaxial job of a round
     (:func:`~mesoscales.dem.study.estimate_cost` of the sample's config on its ranks)."""
     from .study import estimate_cost
 
-    return [(estimate_cost(cfg.for_sample(n), ranks=r)["triaxial_s_per_sample"], r) for n, r in rnd]
+    return [(estimate_cost(cfg.for_sample(n), ranks=r, speed=speed)["triaxial_s_per_sample"], r) for n, r in rnd]
 
 
 def _round_groups(jobs: list[tuple[float, int]], cores: int) -> list[int] | None:

@@ -316,11 +316,18 @@ MPI_EFFICIENCY = 0.77          # speed-up per rank under mpiexec (2 ranks: 1.5-1
 ANALYSIS_S_PER_PARTICLE = 5e-4  # s per particle and snapshot: network + flow + paths + autocorrelation + I/O
 
 
-def estimate_cost(cfg: Config, *, ranks: int = 1) -> dict[str, float]:
+def estimate_cost(cfg: Config, *, ranks: int = 1, speed: float = 1.0) -> dict[str, float]:
     """Rough wall time [s] of a study of ``cfg`` on one core (or ``ranks`` MPI ranks for the
     DEM), from its step counts and the rates measured on the reference machine (the
-    preparation's step count does not follow from the config: it is a measured typical one)."""
+    preparation's step count does not follow from the config: it is a measured typical one).
+    The DEM times are divided by ``speed``: this machine's DEM speed relative to that one
+    (:func:`mesoscales.dem.calibrate.machine_speed`; 1: the reference machine's rates). The
+    analyses' time is not: numpy and scipy, not LAMMPS, they ran at the reference machine's
+    speed where the DEM ran at 0.70x (benchmarks/results/machine_speed.json)."""
     import math
+
+    if not (math.isfinite(speed) and speed > 0):
+        raise ValueError(f"speed = {speed!r} must be a finite number > 0 (this machine's speed relative to the reference one)")
 
     s, t = cfg.sample, cfg.triaxial
     m_min = s.density * 4 / 3 * math.pi * s.r_min**3
@@ -328,7 +335,7 @@ def estimate_cost(cfg: Config, *, ranks: int = 1) -> dict[str, float]:
     tri_steps = t.shear_time() / dt
     n_samples = len(cfg.preparation.names)
     n_snap = int(round(t.strain / t.snapshot_every)) + 1
-    rate = RATE_ATOM_STEPS * (ranks * MPI_EFFICIENCY if ranks > 1 else 1.0)
+    rate = RATE_ATOM_STEPS * speed * (ranks * MPI_EFFICIENCY if ranks > 1 else 1.0)
     return {
         "timestep_s": dt,
         "triaxial_steps": tri_steps,
