@@ -65,6 +65,25 @@ def measured_stages(d: Path) -> dict:
             "triaxial tests (wall time)": st["triaxial tests (wall time)"], "analyses": st["analyses"]}
 
 
+def run_study(a, d: Path, extra: list[str]) -> None:
+    cmd = [sys.executable, str(here.parent / "workflows" / "run_all.py"), "--preset", a.preset,
+           "--cores", str(a.cores), "--out", str(d), *extra]
+    t = time.perf_counter()
+    subprocess.run(cmd, check=True)
+    print(f"study: {time.perf_counter() - t:.0f} s", flush=True)
+
+
+def append(key: str, row: dict) -> None:
+    """Add ``row`` to the list ``key`` of benchmarks/results/machine_speed.json (written whole)."""
+    from mesoscales.io import atomic_write_text
+
+    f = here / "results" / "machine_speed.json"
+    res = json.loads(f.read_text()) if f.exists() else {}
+    res.setdefault(key, []).append(row)
+    atomic_write_text(f, json.dumps(res, indent=1) + "\n")
+    print(json.dumps(row, indent=1))
+
+
 def check(a, extra: list[str], overrides: dict) -> None:
     """The calibrated estimate made before a run against the run's times (stages it ran)."""
     from mesoscales.dem.calibrate import REFERENCE_KERNEL_S, machine_speed
@@ -77,9 +96,7 @@ def check(a, extra: list[str], overrides: dict) -> None:
     pred = estimate(a.preset, a.cores, overrides, speed=before["speed"])
     if prep_done:
         pred["preparation"] = 0.0
-    cmd = [sys.executable, str(here.parent / "workflows" / "run_all.py"), "--preset", a.preset,
-           "--cores", str(a.cores), "--out", str(d), *extra]
-    subprocess.run(cmd, check=True)
+    run_study(a, d, extra)
     after = machine_speed(cores=a.cores)
     got = measured_stages(d)
     row = {"label": a.label or f"{a.preset} --cores {a.cores}", "date": time.strftime("%Y-%m-%d"), "cpu": cpu_model(),
@@ -89,11 +106,7 @@ def check(a, extra: list[str], overrides: dict) -> None:
            "uncalibrated_s": estimate(a.preset, a.cores, overrides), "overrides": overrides}
     if prep_done:
         row["uncalibrated_s"]["preparation"] = 0.0
-    f = here / "results" / "machine_speed.json"
-    res = json.loads(f.read_text()) if f.exists() else {"runs": []}
-    res.setdefault("checks", []).append(row)
-    f.write_text(json.dumps(res, indent=1) + "\n")
-    print(json.dumps(row, indent=1))
+    append("checks", row)
 
 
 def main() -> None:
@@ -126,28 +139,20 @@ def main() -> None:
             ap.error("give --out (a study to run) or --study")
         d = Path(a.out)
         kernel = machine_speed(cores=a.cores)["kernel_s"]
-        cmd = [sys.executable, str(here.parent / "workflows" / "run_all.py"), "--preset", a.preset,
-               "--cores", str(a.cores), "--out", str(d), *extra]
-        t = time.perf_counter()
-        subprocess.run(cmd, check=True)
-        print(f"study: {time.perf_counter() - t:.0f} s", flush=True)
+        run_study(a, d, extra)
         kernel += machine_speed(cores=a.cores)["kernel_s"]
     measured = measured_stages(d)
     est = estimate(a.preset, a.cores, overrides)
-    dem = ("preparation", "triaxial tests (wall time)")
+    dem = [k for k in ("preparation", "triaxial tests (wall time)") if measured[k] > 0]  # (a reused preparation: 0)
     speed = sum(est[k] for k in dem) / sum(measured[k] for k in dem)
     k_mean = sum(kernel) / len(kernel)
     run = {"label": a.label or f"{a.preset} --cores {a.cores}", "date": time.strftime("%Y-%m-%d"),
            "cpu": cpu_model(), "cores": os.cpu_count(), "study": str(d), "kernel_s": kernel,
            "measured_s": measured, "estimate_at_reference_s": est,
-           "speed_by_stage": {k: est[k] / measured[k] for k in measured},
+           "speed_by_stage": {k: est[k] / measured[k] if measured[k] > 0 else None for k in measured},
            "speed": speed, "reference_kernel_s": speed * k_mean, "overrides": overrides,
            "kernel_config": kernel_config().to_dict()}
-    f = here / "results" / "machine_speed.json"
-    res = json.loads(f.read_text()) if f.exists() else {"runs": []}
-    res["runs"].append(run)
-    f.write_text(json.dumps(res, indent=1) + "\n")
-    print(json.dumps(run, indent=1))
+    append("runs", run)
 
 
 if __name__ == "__main__":

@@ -298,7 +298,7 @@ if (res / "machine_speed.json").exists():  # the speed calibration of run_all --
         keys = ("preparation", "triaxial tests (wall time)", "analyses")
         lines.append(f"| {r['date']} | {r['cpu']} | {r['label']} | {', '.join(f'{t:.1f}' for t in r['kernel_s'])} | "
                      + " / ".join(f"{m[k] / 60:.1f}" for k in keys) + " | " + " / ".join(f"{e[k] / 60:.1f}" for k in keys)
-                     + f" | {r['speed']:.3f} (" + " / ".join(f"{sb[k]:.2f}" for k in keys) + f") | {r['reference_kernel_s']:.2f} |")
+                     + f" | {r['speed']:.3f} (" + " / ".join("-" if sb[k] is None else f"{sb[k]:.2f}" for k in keys) + f") | {r['reference_kernel_s']:.2f} |")
     checks = json.loads((res / "machine_speed.json").read_text()).get("checks", [])
     if checks:
         lines += ["", "Checks (`machine_speed.py --check`): the calibrated estimate made before a run (the workload timed "
