@@ -22,25 +22,15 @@ benchmarks/results/machine_speed.json (with the machine's CPU model and core cou
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from _servo_loop import cpu_model
 from paper_speed import stage_times
 
 here = Path(__file__).parent
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def estimate(preset: str, cores: int, overrides: dict, *, speed: float = 1.0) -> dict:
