@@ -28,6 +28,8 @@ def test_presets_load(preset):
         ({"triaxial": {"kinetic_target": 0.0}}, ["triaxial.kinetic_target", "(0, 1]"]),
         ({"triaxial": {"neighbor_skin": 0.0}}, ["triaxial.neighbor_skin", "[0.01, 5]"]),
         ({"material": {"tangential_damping": 1.5}}, ["material.tangential_damping", "[0, 1]"]),
+        ({"material": {"rolling_friction": -0.1}}, ["material.rolling_friction", "[0, 1]"]),
+        ({"material": {"rolling_stiffness_ratio": 0.0}}, ["material.rolling_stiffness_ratio", "(0, 10]"]),
         ({"triaxial": {"damping_frame": "relative"}}, ["triaxial.damping_frame", "'absolute'", "'affine'"]),
     ],
 )

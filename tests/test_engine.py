@@ -360,6 +360,41 @@ def test_tangential_damping_ratio(engine_factory):
         assert ft[0] == pytest.approx(0.42 * E * r * xi[0] + x * eta_n * v, rel=1e-6)
 
 
+def _spun_pair(engine_factory, omega, steps, **mat):
+    """Two r = 1 mm spheres overlapping by 1 um, frictionless (friction_deg 0: no tangential
+    torque), the bottom one frozen, the top one held in place by fix setforce (its torque left
+    free) and spun at ``omega`` [rad/s] about x: its angular velocity vector after each of ``steps``."""
+    r, delta = 1e-3, 1e-6
+    eng = engine_factory([[0, 0, 0], [0, 0, 2 * r - delta]], [r, r], friction_deg=0.0, **mat)
+    eng.lmp.commands_list(["group bottom id 1", "group top id 2", "fix hold bottom freeze",
+                           "fix pin top setforce 0 0 0", f"set atom 2 omega {omega:.17g} 0 0"])
+    out = []
+    for n in steps:
+        eng.run(n)
+        out.append(eng.per_atom("omega")[1])
+    return eng, np.array(out)
+
+
+def test_rolling_resistance_torque(engine_factory):
+    """material.rolling_friction mu_r (LAMMPS rolling sds): once the rolling spring has slipped, the
+    rolling resistance is mu_r F_n at the effective radius r_eff = r / 2, a constant torque, so a
+    sphere spun on a frozen one (no friction, no normal motion: F_n = k_n delta = E r delta) loses
+    spin at the constant rate mu_r E r delta (r / 2) / (2/5 m r^2) (3.5e6 rad/s^2 here). Measured
+    as |omega(20 steps) - omega(200 steps)| / (180 dt), after the spring's slip (k_r = 0.42 k_n
+    loads to the limit within 2 steps at this spin) and before the spin stops; 1e-6: round-off,
+    the torque being constant there. (LAMMPS tilts that torque 0.6 deg off -x towards -y here;
+    only its magnitude is checked.) Without it (0, the default) the spin stays as it was to the
+    last bit: the law then has no rolling term."""
+    r, delta, w0, mu_r = 1e-3, 1e-6, 2000.0, 0.1
+    m = 3000.0 * 4 / 3 * np.pi * r**3
+    alpha = mu_r * E * r * delta * (r / 2) / (0.4 * m * r**2)
+    eng, w = _spun_pair(engine_factory, w0, [20, 180], rolling_friction=mu_r)
+    assert 0 < w[1][0] < w[0][0] < w0  # slowing, and still spinning the same way
+    assert np.linalg.norm(w[0] - w[1]) / (180 * eng.dt) == pytest.approx(alpha, rel=1e-6)
+    _, w = _spun_pair(engine_factory, w0, [20, 180])
+    assert np.all(w == [w0, 0, 0])
+
+
 @pytest.mark.parametrize("e", [0.1, 0.5, 0.9])
 @pytest.mark.parametrize("timestep_factor, tol", [(0.3, 0.01), (0.03, 0.003)])
 def test_restitution_of_a_head_on_collision(lammps_available, e, timestep_factor, tol):

@@ -99,7 +99,14 @@ class MaterialConfig:
     ``linear_history`` x_gamma_t: 1 couples them, 0 damps the normal direction only); Cundall
     local damping coefficient (0 disables); ``n_types`` log-spaced radius bins that carry the
     per-pair stiffness (see :mod:`mesoscales.dem.contact`); the wall stiffness 2 E r uses
-    ``wall_types`` coarser groups of those bins (each wall group costs one wall fix per axis)."""
+    ``wall_types`` coarser groups of those bins (each wall group costs one wall fix per axis).
+
+    ``rolling_friction`` > 0 adds a rolling resistance between spheres (LAMMPS' ``rolling sds``,
+    Luding 2008's elastic-plastic spring on the rolling displacement): a force of stiffness
+    ``rolling_stiffness_ratio * k_n`` on the rolling displacement, limited to ``rolling_friction``
+    times the normal force, acting as a torque at the contact's effective radius; no rolling
+    dashpot (the Cundall damping damps the rotations). Beyond the paper's law, which has none;
+    0 (the default) leaves the contact law as it is."""
 
     young_modulus: float = 356e6
     stiffness_ratio: float = 0.42
@@ -110,6 +117,8 @@ class MaterialConfig:
     cundall_damping: float = 0.2
     n_types: int = 16
     wall_types: int = 2
+    rolling_friction: float = 0.0
+    rolling_stiffness_ratio: float = 0.42
 
     def validate(self) -> None:
         _check("material.young_modulus", self.young_modulus, 0.0, 1e13, lo_open=True)
@@ -119,6 +128,8 @@ class MaterialConfig:
         _check("material.restitution", self.restitution, 0.0, 1.0, lo_open=True)
         _check("material.tangential_damping", self.tangential_damping, 0.0, 1.0)
         _check("material.cundall_damping", self.cundall_damping, 0.0, 0.9)
+        _check("material.rolling_friction", self.rolling_friction, 0.0, 1.0)
+        _check("material.rolling_stiffness_ratio", self.rolling_stiffness_ratio, 0.0, 10.0, lo_open=True)
         _check("material.n_types", self.n_types, 1, 64)
         _check("material.wall_types", self.wall_types, 1, self.n_types)
         if self.n_types % self.wall_types:

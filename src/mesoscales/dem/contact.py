@@ -50,17 +50,21 @@ def binning_error(r_i: np.ndarray, r_j: np.ndarray, edges: np.ndarray, young_mod
 
 
 def pair_coeff_commands(rep: np.ndarray, *, young_modulus: float, stiffness_ratio: float, friction: float,
-                        restitution: float, tangential_damping: float) -> list[str]:
+                        restitution: float, tangential_damping: float, rolling_friction: float = 0.0,
+                        rolling_stiffness_ratio: float = 0.42) -> list[str]:
     """``pair_coeff`` lines for every type pair (I <= J); ``tangential_damping`` is the ratio of the
-    tangential to the normal viscous damping coefficient (``linear_history``'s x_gamma_t)."""
+    tangential to the normal viscous damping coefficient (``linear_history``'s x_gamma_t).
+    ``rolling_friction`` > 0 appends ``rolling sds k_r 0 mu_r`` with k_r = ``rolling_stiffness_ratio`` k_n
+    (a rolling resistance, no rolling dashpot); 0 leaves the lines without it."""
     out = []
     n = rep.shape[0]
     for a in range(n):
         for b in range(a, n):
             kn = float(normal_stiffness(rep[a], rep[b], young_modulus))
             kt = stiffness_ratio * kn
-            out.append(
-                f"pair_coeff {a + 1} {b + 1} hooke {kn:.10g} {restitution:.6g} tangential linear_history "
-                f"{kt:.10g} {tangential_damping:.6g} {friction:.10g} damping coeff_restitution limit_damping"
-            )
+            line = (f"pair_coeff {a + 1} {b + 1} hooke {kn:.10g} {restitution:.6g} tangential linear_history "
+                    f"{kt:.10g} {tangential_damping:.6g} {friction:.10g} damping coeff_restitution limit_damping")
+            if rolling_friction > 0:
+                line += f" rolling sds {rolling_stiffness_ratio * kn:.10g} 0 {rolling_friction:.10g}"
+            out.append(line)
     return out

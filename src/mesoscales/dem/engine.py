@@ -299,7 +299,9 @@ class Engine:
         self._needs_setup = True
         return pair_coeff_commands(rep, young_modulus=self.mat.young_modulus, stiffness_ratio=self.mat.stiffness_ratio,
                                    friction=self.friction, restitution=self.mat.restitution,
-                                   tangential_damping=self.mat.tangential_damping)
+                                   tangential_damping=self.mat.tangential_damping,
+                                   rolling_friction=self.mat.rolling_friction,
+                                   rolling_stiffness_ratio=self.mat.rolling_stiffness_ratio)
 
     def wall_stiffness(self) -> np.ndarray:
         """Wall stiffness 2 E r_g of each wall group (geometric centre of its radius range), shape (wall_types,) [N/m]."""
