@@ -74,18 +74,22 @@ def test_measurement_errors(lammps_available):
 def test_reference_time_is_the_benchmarks():
     """REFERENCE_KERNEL_S is the last benchmarks/machine_speed.py run's (not a typed-in number),
     that run timed today's workload (the kernel config: a preset change that alters it needs a
-    new run), and with that run's speed the calibrated estimate meets each stage it timed:
+    new run; an option added since at its default does not), and with that run's speed the calibrated estimate meets each stage it timed:
     the speed is fitted to the DEM total, so this checks the split (preparation and tests
     within 10 %: the machine's run-to-run spread is ~5 %) and the analyses, which the speed
     does not scale (within 15 %, as the uncalibrated estimate against the timed studies)."""
-    from mesoscales.config import load
+    from mesoscales.config import from_dict, load
     from mesoscales.dem.calibrate import REFERENCE_KERNEL_S, kernel_config
     from mesoscales.dem.jobs import analyses_left_after_tests, triaxial_seconds
     from mesoscales.dem.study import estimate_cost
 
     run = json.loads((ROOT / "benchmarks" / "results" / "machine_speed.json").read_text())["runs"][-1]
     assert REFERENCE_KERNEL_S == pytest.approx(run["reference_kernel_s"], rel=1e-3)
-    assert json.loads(json.dumps(kernel_config().to_dict())) == run["kernel_config"]
+    # the recorded workload read back through from_dict, as the study's reuse check does: options
+    # added to the package since, at their defaults, leave the workload as it was
+    recorded = dict(run["kernel_config"])
+    recorded = from_dict(recorded, name=recorded.pop("name", "custom"))
+    assert json.loads(json.dumps(kernel_config().to_dict())) == json.loads(json.dumps(recorded.to_dict()))
     cfg, s = load("paper", overrides=run["overrides"]), run["speed"]
     est = estimate_cost(cfg, ranks=2, speed=s)
     tri, idle = triaxial_seconds(cfg, list(cfg.preparation.names), 2, idle=True, speed=s)
