@@ -121,12 +121,9 @@ def main(ns, packing=None):
                 "units si", "atom_style sphere 1", "boundary m m m", "comm_modify vel yes", f"read_data {tmp}/state.data",
                 "pair_style granular",
             ]
-            from mesoscales.dem.contact import pair_coeff_commands, representative_radii
+            from mesoscales.dem.contact import material_pair_coeffs, representative_radii
 
-            lines += pair_coeff_commands(representative_radii(eng.edges) * eng.scale, young_modulus=cfg.material.young_modulus,
-                                         stiffness_ratio=cfg.material.stiffness_ratio, friction=eng.friction,
-                                         restitution=cfg.material.restitution,
-                                         tangential_damping=cfg.material.tangential_damping)
+            lines += material_pair_coeffs(representative_radii(eng.edges) * eng.scale, cfg.material, eng.friction)
             lines += [f"neighbor {0.2 * eng.radii().min():.6g} bin", "neigh_modify delay 0 every 1 check yes",
                       "fix integrate all nve/sphere"]
             per = eng.n_types // eng.n_wall

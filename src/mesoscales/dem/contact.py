@@ -68,3 +68,13 @@ def pair_coeff_commands(rep: np.ndarray, *, young_modulus: float, stiffness_rati
                 line += f" rolling sds {rolling_stiffness_ratio * kn:.10g} 0 {rolling_friction:.10g}"
             out.append(line)
     return out
+
+
+def material_pair_coeffs(rep: np.ndarray, mat, friction: float) -> list[str]:
+    """:func:`pair_coeff_commands` for every type pair with ``mat``'s (a
+    :class:`~mesoscales.config.MaterialConfig`) contact law at the sliding ``friction``
+    coefficient (the preparation lowers it from tan(``friction_deg``))."""
+    return pair_coeff_commands(rep, young_modulus=mat.young_modulus, stiffness_ratio=mat.stiffness_ratio,
+                               friction=friction, restitution=mat.restitution,
+                               tangential_damping=mat.tangential_damping, rolling_friction=mat.rolling_friction,
+                               rolling_stiffness_ratio=mat.rolling_stiffness_ratio)

@@ -29,7 +29,7 @@ from ..io import Packing
 from ..schema import WALL_NAMES
 from ..snapshots import Contacts
 from . import _lammps
-from .contact import assign_types, bin_edges, normal_stiffness, pair_coeff_commands, representative_radii
+from .contact import assign_types, bin_edges, material_pair_coeffs, normal_stiffness, representative_radii
 
 
 _log = logging.getLogger(__name__)
@@ -297,11 +297,7 @@ class Engine:
         rep = representative_radii(self.edges) * self.scale
         self._coeff_scale = self.scale
         self._needs_setup = True
-        return pair_coeff_commands(rep, young_modulus=self.mat.young_modulus, stiffness_ratio=self.mat.stiffness_ratio,
-                                   friction=self.friction, restitution=self.mat.restitution,
-                                   tangential_damping=self.mat.tangential_damping,
-                                   rolling_friction=self.mat.rolling_friction,
-                                   rolling_stiffness_ratio=self.mat.rolling_stiffness_ratio)
+        return material_pair_coeffs(rep, self.mat, self.friction)
 
     def wall_stiffness(self) -> np.ndarray:
         """Wall stiffness 2 E r_g of each wall group (geometric centre of its radius range), shape (wall_types,) [N/m]."""
