@@ -57,6 +57,14 @@ def test_report_and_summary(analysed):
         assert 0 < v["transport_cutoff_start"] <= v["arrest_radius_start"] and v["transport_cutoff_start"] < 0.6
 
 
+def test_report_cell_flags_unestimated_ratio():
+    """A D-bar ratio that is not estimated (nan: fewer than MIN_PATHS paths stop in the core, as in
+    a loose rolling-resistant sample at r <= 0.1 r_mean) reads '-' in the report, never 'nan'."""
+    from mesoscales.study import _ratio_cell
+
+    assert _ratio_cell(float("nan")) == "-" and _ratio_cell(2.345) == "2.3" and _ratio_cell(0.0) == "0.0"
+
+
 def test_paths_curves_have_the_papers_shape(analysed):
     """D-bar falls with the particle radius (plateau then decay) and T-bar tends to 1."""
     out, _ = analysed

@@ -576,6 +576,12 @@ def _radius_words(r: float, grid_max: float) -> str:
     return f"> {grid_max:.2f}" if r == np.inf else f"{r:.2f}"
 
 
+def _ratio_cell(x: float) -> str:
+    """A scale-separation ratio for the report: '-' where D-bar is not estimated (nan: too few
+    paths stop inside the core), else one decimal."""
+    return f"{x:.1f}" if np.isfinite(x) else "-"
+
+
 def _triaxial_lines(out: Path) -> list[str]:
     """The report's table of how each sample's test ran (its own config: samples may have keys of
     their own, ``triaxial_by_sample``), from its ``macro_<name>.nc``."""
@@ -623,7 +629,7 @@ def report(out: str | Path) -> Path:
             f"| {name} | {100 * v['chained_fraction_start']:.1f} % / {100 * v['chained_fraction_end']:.1f} % | "
             f"{', '.join(f'{x:.2f}' for x in v['L_prime_chained_start'])} / {', '.join(f'{x:.2f}' for x in v['L_prime_chained_end'])} | "
             f"{v['pore_mode']:.2f} / {v['constriction_mode']:.2f} | {_radius_words(v['transport_cutoff_start'], grid_max)} / "
-            f"{_radius_words(v['arrest_radius_start'], grid_max)} | {v['max_mean_travel_start']:.1f} | "
+            f"{_radius_words(v['arrest_radius_start'], grid_max)} | {_ratio_cell(v['max_mean_travel_start'])} | "
             f"{v['restricted_mean_travel_03_start']:.1f} |")
     lines += ["", "D-bar is the mean over the paths that stop inside the core (periodic: before the cap), so it depends on "
               "where the censoring happens; the Kaplan-Meier restricted mean E[min(D, H)] counts the censored paths "
@@ -641,9 +647,10 @@ def report(out: str | Path) -> Path:
               "|---|---|---|---|---|---|---|---|"]
     for name, v in s.items():
         sep = v["scale_separation_start"]
-        lines.append(f"| {name} | " + " | ".join(f"{sep[k]:.1f}" for k in ("0.0", "0.1", "0.2", "0.3", "0.4", "0.5"))
+        lines.append(f"| {name} | " + " | ".join(_ratio_cell(sep[k]) for k in ("0.0", "0.1", "0.2", "0.3", "0.4", "0.5"))
                      + " | " + " x ".join(f"{x:.0f}" for x in v["rev_size_chained_start"]) + " |")
-    lines.append("")
+    lines += ["", f"'-': fewer than {MIN_PATHS} paths stop inside the core at that radius (nearly all of them cross it), "
+              "so D-bar is not estimated there; the Kaplan-Meier mean above counts those paths.", ""]
     if (out / "preparation.nc").exists():
         with xr.open_dataset(out / "preparation.nc") as prep:
             lines += ["## Preparation", "", "| sample | target e | box e reached | core e | friction at target | reached |",
