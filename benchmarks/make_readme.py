@@ -107,7 +107,11 @@ if any(g is not None for _, _, g, _ in glance):
               "study' and 'Later ensembles against the slow pool'). So `paper` meets the 30 min budget and misses the "
               "bar in the peak window (1-4 %) of the medium and loose samples (and before the slips, 0.4-1 %, for "
               "loose on one of its two packings), nowhere else where measured; no preset meets both, and none meets "
-              "the bar for the loose sample.", "",
+              "the bar for the loose sample. The budget depends on the machine: the same `paper` study took 17.8 min "
+              "on a fast AMD EPYC (2026-12-24) and 37.6-45.3 min on slower ones (machine_speed.py's checks below). "
+              "Beyond the paper's law, a rolling resistance 0.1 with each sample prepared with it (the three sections "
+              "'with a rolling resistance') meets the bar in medium and dense and not in loose (+4.7 +- 0.9 % in its "
+              "peak window), at 1.11x the whole study's time (19.7 against 17.8 min, measured on that machine).", "",
               "| preset | sample | members | references | " + " | ".join(f"{100 * a:g}-{100 * b:g} %" for a, b in MEAN_WINDOWS)
               + " |", "|---|---|---|---|" + "---|" * len(MEAN_WINDOWS)]
     for pre, smp, g, refs in glance:
