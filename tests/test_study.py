@@ -65,6 +65,23 @@ def test_report_cell_flags_unestimated_ratio():
     assert _ratio_cell(float("nan")) == "-" and _ratio_cell(2.345) == "2.3" and _ratio_cell(0.0) == "0.0"
 
 
+def test_report_footnote_only_where_a_ratio_is_unestimated():
+    """The scale-separation table's '-' footnote stands under it exactly when one of its cells is
+    '-': a table of finite ratios carries no note about missing ones."""
+    from mesoscales.study import _scale_separation_lines
+
+    def summary(sep):
+        return {"dense": {"scale_separation_start": dict(zip(("0.0", "0.1", "0.2", "0.3", "0.4", "0.5"), sep)),
+                          "rev_size_chained_start": [20.0, 20.0, 24.0]}}
+
+    full = _scale_separation_lines(summary([9.0, 8.0, 6.0, 4.0, 2.0, 0.5]))
+    gap = _scale_separation_lines(summary([float("nan"), 8.0, 6.0, 4.0, 2.0, 0.5]))
+    assert not any("'-': fewer than" in ln for ln in full)
+    assert "| dense | 9.0 | 8.0 | 6.0 | 4.0 | 2.0 | 0.5 | 20 x 20 x 24 |" in full
+    assert "| dense | - | 8.0 | 6.0 | 4.0 | 2.0 | 0.5 | 20 x 20 x 24 |" in gap
+    assert sum("'-': fewer than" in ln for ln in gap) == 1
+
+
 def test_paths_curves_have_the_papers_shape(analysed):
     """D-bar falls with the particle radius (plateau then decay) and T-bar tends to 1."""
     out, _ = analysed

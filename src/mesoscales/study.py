@@ -582,6 +582,26 @@ def _ratio_cell(x: float) -> str:
     return f"{x:.1f}" if np.isfinite(x) else "-"
 
 
+def _scale_separation_lines(s: dict[str, dict]) -> list[str]:
+    """The report's table of D-bar(r) / L' per sample (from :func:`summary`), with the '-' footnote
+    only where a cell is '-'."""
+    radii = ("0.0", "0.1", "0.2", "0.3", "0.4", "0.5")
+    lines = ["## Scale separation: transport length D-bar(r) over detachment length L' (chained, mean of x, y, z), at 0 %", "",
+             "The paper: the transport length is up to about ten times the detachment one.", "",
+             "| sample | " + " | ".join(f"r = {r} r_mean" for r in radii) + " | REV box (D^2 = 1e-4), chained [r_mean] |",
+             "|---|---|---|---|---|---|---|---|"]
+    unestimated = False
+    for name, v in s.items():
+        cells = [_ratio_cell(v["scale_separation_start"][k]) for k in radii]
+        unestimated |= "-" in cells
+        lines.append(f"| {name} | " + " | ".join(cells) + " | " + " x ".join(f"{x:.0f}" for x in v["rev_size_chained_start"]) + " |")
+    lines.append("")
+    if unestimated:
+        lines += [f"'-': fewer than {MIN_PATHS} paths stop inside the core at that radius (nearly all of them cross it), "
+                  "so D-bar is not estimated there; the Kaplan-Meier mean above counts those paths.", ""]
+    return lines
+
+
 def _triaxial_lines(out: Path) -> list[str]:
     """The report's table of how each sample's test ran (its own config: samples may have keys of
     their own, ``triaxial_by_sample``), from its ``macro_<name>.nc``."""
@@ -641,16 +661,7 @@ def report(out: str | Path) -> Path:
                    "only at paper scale." if boundary == "walls" else
                    "Periodic cell: every pore is a start, and a path that travels 3 cell lengths along the flow is capped "
                    "there and, like a percolating one in a walled sample, left out of D-bar."), "",
-              "## Scale separation: transport length D-bar(r) over detachment length L' (chained, mean of x, y, z), at 0 %", "",
-              "The paper: the transport length is up to about ten times the detachment one.", "",
-              "| sample | " + " | ".join(f"r = {r} r_mean" for r in ("0.0", "0.1", "0.2", "0.3", "0.4", "0.5")) + " | REV box (D^2 = 1e-4), chained [r_mean] |",
-              "|---|---|---|---|---|---|---|---|"]
-    for name, v in s.items():
-        sep = v["scale_separation_start"]
-        lines.append(f"| {name} | " + " | ".join(_ratio_cell(sep[k]) for k in ("0.0", "0.1", "0.2", "0.3", "0.4", "0.5"))
-                     + " | " + " x ".join(f"{x:.0f}" for x in v["rev_size_chained_start"]) + " |")
-    lines += ["", f"'-': fewer than {MIN_PATHS} paths stop inside the core at that radius (nearly all of them cross it), "
-              "so D-bar is not estimated there; the Kaplan-Meier mean above counts those paths.", ""]
+              *_scale_separation_lines(s)]
     if (out / "preparation.nc").exists():
         with xr.open_dataset(out / "preparation.nc") as prep:
             lines += ["## Preparation", "", "| sample | target e | box e reached | core e | friction at target | reached |",
