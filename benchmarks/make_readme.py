@@ -111,7 +111,7 @@ if any(g is not None for _, _, g, _ in glance):
               "on a fast AMD EPYC (2026-12-24) and 37.6-45.3 min on slower ones (machine_speed.py's checks below). "
               "Beyond the paper's law, a rolling resistance 0.1 with each sample prepared with it (the three sections "
               "'with a rolling resistance') meets the bar in medium and dense (also against references 4x slower in every "
-              "knob: +1.7 +- 0.2 / +0.6 +- 0.4 % in the peak window) and not in loose (+4.7 +- 0.9 % in its "
+              "knob: +1.7 +- 0.2 / +0.6 +- 0.2 % in the peak window) and not in loose (+4.7 +- 0.9 % in its "
               "peak window), at 1.11x the whole study's time (19.7 against 17.8 min, measured on that machine); a larger "
               "coefficient meets it in loose only by making the e 0.80 sample dilate and peak, like a dense one (0.2: "
               "+1.0 +- 0.2 %; 0.15: +5.1 +- 0.4 %; 0.2 prepared looser, contractive again: +7.9 +- 0.8 %; the section "

@@ -132,9 +132,12 @@ def chart(res: dict, refs: list[tuple[str, dict]], runs: list[tuple[str, list[di
     bx.set_ylabel("window mean of q against the references' [%]")
     bx.set_title("difference +- standard error (members)", fontsize=9)
     bx.grid(alpha=0.3, axis="y")
-    bx.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)  # below: clear of the points
+    # below the axes, clear of the points; one column where a label is long (two would overflow the
+    # figure), and the saved canvas grown to hold it
+    ncol = 1 if max(len(r["label"]) for r in res["runs"]) > 40 else 2
+    bx.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=ncol)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 
