@@ -115,7 +115,10 @@ if any(g is not None for _, _, g, _ in glance):
               "peak window), at 1.11x the whole study's time (19.7 against 17.8 min, measured on that machine); a larger "
               "coefficient meets it in loose only by making the e 0.80 sample dilate and peak, like a dense one (0.2: "
               "+1.0 +- 0.2 %; 0.15: +5.1 +- 0.4 %; 0.2 prepared looser, contractive again: +7.9 +- 0.8 %; the section "
-              "'its rolling resistance coefficient').", "",
+              "'its rolling resistance coefficient'). With the presets' law the medium sample's peak-window rate effect "
+              "shrinks as the rate falls (2.4 / 1.3 / 0.6 / 0.7 % per halving from 0.625 /s; 0.3125 /s is +1.9 +- 1.0 % "
+              "above its rate 4x slower, 0.15625 /s +1.3 +- 1.2 %: the section 'the presets' model down to 0.039 /s'), "
+              "the loose sample's does not.", "",
               "| preset | sample | members | references | " + " | ".join(f"{100 * a:g}-{100 * b:g} %" for a, b in MEAN_WINDOWS)
               + " |", "|---|---|---|---|" + "---|" * len(MEAN_WINDOWS)]
     for pre, smp, g, refs in glance:
