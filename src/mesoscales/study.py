@@ -23,6 +23,8 @@ log = logging.getLogger("mesoscales.study")
 
 # D-bar(r), T-bar(r) resting on fewer non-percolating paths are left out of the key numbers and Fig. 15
 MIN_PATHS = 30
+# particle radii / r_mean at which the summary and the report give D-bar(r) / L'
+SEPARATION_RADII = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
 
 PAPER = {
     "chained_fraction_start": "23-31 %",
@@ -567,7 +569,7 @@ def summary(out: str | Path) -> dict:
         Lm = float(np.nanmean(L.isel(strain=0).values))
         rn = m["radius_normalized"].values
         res[s]["scale_separation_start"] = {f"{r:.1f}": float(np.interp(r, rn, D) / Lm) if np.isfinite(Lm) else float("nan")
-                                            for r in (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)}
+                                            for r in SEPARATION_RADII}
     return res
 
 
@@ -585,7 +587,7 @@ def _ratio_cell(x: float) -> str:
 def _scale_separation_lines(s: dict[str, dict]) -> list[str]:
     """The report's table of D-bar(r) / L' per sample (from :func:`summary`), with the '-' footnote
     only where a cell is '-'."""
-    radii = ("0.0", "0.1", "0.2", "0.3", "0.4", "0.5")
+    radii = [f"{r:.1f}" for r in SEPARATION_RADII]  # summary's keys
     lines = ["## Scale separation: transport length D-bar(r) over detachment length L' (chained, mean of x, y, z), at 0 %", "",
              "The paper: the transport length is up to about ten times the detachment one.", "",
              "| sample | " + " | ".join(f"r = {r} r_mean" for r in radii) + " | REV box (D^2 = 1e-4), chained [r_mean] |",
