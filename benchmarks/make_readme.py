@@ -116,9 +116,10 @@ if any(g is not None for _, _, g, _ in glance):
               "coefficient meets it in loose only by making the e 0.80 sample dilate and peak, like a dense one (0.2: "
               "+1.0 +- 0.2 %; 0.15: +5.1 +- 0.4 %; 0.2 prepared looser, contractive again: +7.9 +- 0.8 %; the section "
               "'its rolling resistance coefficient'). With the presets' law the medium sample's peak-window rate effect "
-              "shrinks as the rate falls (2.4 / 1.3 / 0.6 / 0.7 % per halving from 0.625 /s; 0.3125 /s is +1.9 +- 1.0 % "
-              "above its rate 4x slower, 0.15625 /s +1.3 +- 1.2 %: the section 'the presets' model down to 0.039 /s'), "
-              "the loose sample's does not.", "",
+              "shrinks as the rate falls (2.4 / 1.3 / 0.6 / 1.0 % per halving from 0.625 /s; 0.3125 /s is +1.9 +- 1.0 % "
+              "above its rate 4x slower, 0.15625 /s +1.6 +- 1.0 %: the section 'the presets' model down to 0.039 /s'), "
+              "the loose sample's does not; slowing only the medium peak window to 0.156 /s would take the whole "
+              "study to about 34.5 min by the dry run's estimate (paper: 27.9 min by the same estimate).", "",
               "| preset | sample | members | references | " + " | ".join(f"{100 * a:g}-{100 * b:g} %" for a, b in MEAN_WINDOWS)
               + " |", "|---|---|---|---|" + "---|" * len(MEAN_WINDOWS)]
     for pre, smp, g, refs in glance:
