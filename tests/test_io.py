@@ -1,4 +1,8 @@
 """Plain-text interchange formats: round trip and one-line errors naming the row; atomic writes."""
+import subprocess
+import sys
+
+import netCDF4
 import numpy as np
 import pytest
 import xarray as xr
@@ -91,3 +95,31 @@ def test_write_dataset_compresses_large_integer_arrays_losslessly(tmp_path):
         assert not back["void_ratio"].encoding.get("zlib")
         np.testing.assert_array_equal(back["stage_steps"].values, steps)
         np.testing.assert_array_equal(back["stage_friction"].values, fric)
+
+
+def test_write_dataset_stores_text_as_char_arrays_and_survives_reopening(tmp_path):
+    """Text (the ``sample`` names) is written as netCDF ``char`` arrays, not variable-length
+    strings, and reads back as the same strings. The reason: with a variable-length string variable
+    in the file, netCDF-C/HDF5 crash the interpreter (segmentation fault) when the file is opened
+    and closed twice while a lazy ``xr.open_dataset`` of it stays open (Unidata/netcdf4-python#1444;
+    seen with netCDF4 1.7.6 on the paper study's macro_*.nc: a notebook holding a product and
+    rerunning ``open_study``). That pattern runs in a child process, since a crash would kill pytest;
+    its exit status is what is checked."""
+    names = ["loose", "médium", ""]  # a non-ASCII and an empty name: the char encoding keeps both
+    ds = xr.Dataset({"void_ratio": ("sample", [0.8, 0.7, 0.6])}, coords={"sample": names},
+                    attrs={"product": "preparation", "mesoscales_version": "x", "config": "{}"})
+    path = write_dataset(ds, tmp_path / "p.nc")
+    with netCDF4.Dataset(path) as raw:
+        assert raw.variables["sample"].dtype == np.dtype("S1")  # char, with a length dimension
+    with xr.open_dataset(path) as back:
+        assert list(back["sample"].values) == names
+        assert back["sample"].dims == ("sample",)
+    code = ("import sys, xarray as xr\n"
+            "p = sys.argv[1]\n"
+            "held = xr.open_dataset(p)\n"
+            "for _ in range(3):\n"
+            "    xr.load_dataset(p)\n"
+            "assert list(held['sample'].values) == sys.argv[2:]\n"
+            "assert held['void_ratio'].values.tolist() == [0.8, 0.7, 0.6]\n")
+    r = subprocess.run([sys.executable, "-c", code, str(path), *names], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, (r.returncode, r.stderr[-2000:])

@@ -381,3 +381,19 @@ def test_products_of_changed_inputs_are_recomputed(analysed, tmp_path):
     after = mtimes()
     # (the autocorrelation's digest still matches: the chains recomputed from the same inputs are the same)
     assert {n for n in before if after[n] != before[n]} == {"chains.nc", "network_stats.nc", "paths.nc"}
+
+
+def test_digest_hashes_text_by_value():
+    """A product's input digest hashes text by its characters: the ``sample`` names read from a
+    netCDF char array come as str objects (the bytes of an object array are addresses, which
+    differ between two reads of the same file), and from a variable-length string as fixed-width
+    unicode; both give the digest the unicode text gives, so a rerun finds its products current
+    whichever way their inputs were stored. Other objects are refused rather than hashed by address."""
+    from mesoscales.study import _digest
+    names = ["loose", "medium"]
+    as_objects = [np.array([str(n) for n in names], dtype=object) for _ in range(2)]  # two reads: other objects
+    assert _digest(as_objects[0]) == _digest(as_objects[1]) == _digest(np.array(names))
+    assert _digest(np.array(["loose", "dense"], dtype=object)) != _digest(np.array(names))
+    assert _digest(xr.DataArray(as_objects[0], dims="sample")) == _digest(np.array(names))
+    with pytest.raises(TypeError, match="object array"):
+        _digest(np.array([1, "a"], dtype=object))

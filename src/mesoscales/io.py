@@ -254,6 +254,33 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
         raise
 
 
+def netcdf_encoding(ds: xr.Dataset) -> dict[str, dict]:
+    """The netCDF encoding every writer uses: compression of the large integer arrays, and text
+    stored as character arrays.
+
+    Text variables (the ``sample`` names, ...) are written as ``char`` arrays with a length
+    dimension instead of variable-length strings. xarray reads them back as the same strings, but
+    netCDF-C/HDF5 (the netCDF4 1.7 wheels at least; Unidata/netcdf4-python#1444) crash the
+    interpreter with a segmentation fault when a file with a variable-length string variable is
+    opened again while it is open: e.g. a dataset held lazily with ``xr.open_dataset`` while
+    ``mesoscales.open_study`` is run twice on its directory, as a notebook cell rerun does
+    (tests/test_io.py).
+    """
+    # zlib 1 with the byte shuffle on every large integer array; floats are stored as they are.
+    # The per-path tables of a 10,000-sphere snapshot: 52 MB raw, 37 MB so (written in 0.18 s),
+    # 28 MB with the floats compressed too, which took 0.93 s: a fifth of a snapshot's
+    # analyses for a quarter of the disk (measured 2026-12-17; the paper study's network/
+    # directory is 3.2 GB so, 2.4 GB before)
+    encoding: dict[str, dict] = {}
+    for name, var in ds.variables.items():
+        kind = var.dtype.kind
+        if kind in "iu" and var.size > 1000:
+            encoding[name] = {"zlib": True, "complevel": 1, "shuffle": True}
+        elif kind in "US" or (kind == "O" and var.size > 0 and all(isinstance(v, (str, bytes)) for v in var.values.ravel())):
+            encoding[name] = {"dtype": "S1"}
+    return encoding
+
+
 def write_dataset(ds: xr.Dataset, path: str | os.PathLike[str], *, product: str | None = None) -> Path:
     """Validate ``ds`` against the schema and write it to netCDF atomically (temp file + rename)."""
     product = product or ds.attrs.get("product")
@@ -266,16 +293,7 @@ def write_dataset(ds: xr.Dataset, path: str | os.PathLike[str], *, product: str 
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:
-        # zlib 1 with the byte shuffle on every large integer array; floats are stored as they are.
-        # The per-path tables of a 10,000-sphere snapshot: 52 MB raw, 37 MB so (written in 0.18 s),
-        # 28 MB with the floats compressed too, which took 0.93 s: a fifth of a snapshot's
-        # analyses for a quarter of the disk (measured 2026-12-17; the paper study's network/
-        # directory is 3.2 GB so, 2.4 GB before)
-        encoding = {}
-        for name, var in ds.variables.items():
-            if var.dtype.kind in "iu" and var.size > 1000:
-                encoding[name] = {"zlib": True, "complevel": 1, "shuffle": True}
-        ds.to_netcdf(tmp, engine="netcdf4", encoding=encoding)
+        ds.to_netcdf(tmp, engine="netcdf4", encoding=netcdf_encoding(ds))
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

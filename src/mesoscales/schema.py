@@ -241,6 +241,11 @@ for pure numbers), SI throughout.
   table as arrays; `mesoscales.snapshots.select` returns one snapshot as a Dataset.
 - Contact forces are the force on i exerted by j; `contact_branch` is x_j - x_i (for a wall, the
   vector to the mirror image of i, 2 (x_c - x_i)).
+- Text variables (the `sample` names) are stored as CF character arrays with a length dimension
+  (`string<n>`, UTF-8), not as variable-length strings: xarray reads them as strings along their
+  own dimension. Variable-length strings crash netCDF-C/HDF5 when a file is reopened while a
+  lazy handle to it is open (`mesoscales.io.netcdf_encoding`). Products written before
+  2026-12-24 have them: they read the same, but hold none of them open while it is reread.
 
 ## Boundary modes
 Every product carries the global attribute `boundary`: `"walls"` (six frictionless servo walls,

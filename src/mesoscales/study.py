@@ -47,7 +47,15 @@ def _digest(*parts) -> str:
     h = hashlib.blake2b(digest_size=16)
     for p in parts:
         if isinstance(p, (np.ndarray, xr.DataArray)):
-            a = np.ascontiguousarray(np.asarray(p))
+            a = np.asarray(p)
+            if a.dtype.kind == "O":
+                # text read from a netCDF char array comes as str objects, whose bytes here would be
+                # their addresses: hash the text, as the fixed-width unicode array that the same
+                # text read from a variable-length string is (so products keep their digests)
+                if not all(isinstance(v, str) for v in a.ravel()):
+                    raise TypeError("_digest: an object array other than text cannot be hashed by value")
+                a = np.array(a.tolist(), dtype=str) if a.size else np.array([], dtype="<U1").reshape(a.shape)
+            a = np.ascontiguousarray(a)
             h.update(f"{a.dtype.str}{a.shape}".encode())
             h.update(a.tobytes())
         else:
