@@ -119,7 +119,8 @@ if any(g is not None for _, _, g, _ in glance):
               "shrinks as the rate falls (2.4 / 1.3 / 0.6 / 1.0 % per halving from 0.625 /s; 0.3125 /s is +1.9 +- 1.0 % "
               "above its rate 4x slower, 0.15625 /s +1.6 +- 1.0 %: the section 'the presets' model down to 0.039 /s'), "
               "the loose sample's does not; slowing only the medium peak window to 0.156 /s would take the whole "
-              "study to about 34.5 min by the dry run's estimate (paper: 27.9 min by the same estimate).", "",
+              "study to about 34.5 min by the dry run's estimate (paper: 27.9 min by the same estimate; timed once, on a "
+              "machine whose speed drifted: 1.15x paper's time, 32-33 min where paper takes 28.1-28.6).", "",
               "| preset | sample | members | references | " + " | ".join(f"{100 * a:g}-{100 * b:g} %" for a, b in MEAN_WINDOWS)
               + " |", "|---|---|---|---|" + "---|" * len(MEAN_WINDOWS)]
     for pre, smp, g, refs in glance:
