@@ -54,7 +54,7 @@ def _digest(*parts) -> str:
                 # text read from a variable-length string is (so products keep their digests)
                 if not all(isinstance(v, str) for v in a.ravel()):
                     raise TypeError("_digest: an object array other than text cannot be hashed by value")
-                a = np.array(a.tolist(), dtype=str) if a.size else np.array([], dtype="<U1").reshape(a.shape)
+                a = a.astype(str)  # fixed width: the longest text
             a = np.ascontiguousarray(a)
             h.update(f"{a.dtype.str}{a.shape}".encode())
             h.update(a.tobytes())
