@@ -303,6 +303,47 @@ def test_cli_bad_input_one_line(tmp_path):
     assert r.returncode == 2 and "triaxial.strain" in r.stderr and r.stderr.count("\n") == 1
 
 
+def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
+    """A results directory without products, a file that is not netCDF and a product of another
+    kind are each an error line naming the path (exit 2), not a traceback; run_all refuses an
+    --out that is a file or cannot be made, and --skip-dem where there are no snapshots, before
+    anything starts (nothing is created)."""
+    import importlib.util
+    from pathlib import Path
+
+    from mesoscales.cli import _main
+
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    text = tmp_path / "packing.txt"
+    text.write_text("0.1 0.1 0.1 0.05\n0.3 0.1 0.1 0.05\n0.1 0.3 0.1 0.05\n0.1 0.1 0.3 0.05\n")
+    notnc = tmp_path / "notes.nc"
+    notnc.write_text("not netCDF\n")
+    other = tmp_path / "other.nc"  # a product, but not chains
+    xr.Dataset(attrs={"product": "network"}).to_netcdf(other)
+    cases = [(["fig3", str(empty)], "macro_<sample>.nc"),
+             (["flow", str(notnc), "--out", str(tmp_path / "f.nc")], "not a readable netCDF"),
+             (["autocorr", str(text), str(other), "--out", str(tmp_path / "a.nc")], "not a chains file")]
+    for argv, words in cases:
+        assert _main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and words in err, (argv, err)
+    assert not (tmp_path / "f.nc").exists() and not (tmp_path / "a.nc").exists()
+
+    spec = importlib.util.spec_from_file_location("run_all", Path(__file__).resolve().parents[1] / "workflows" / "run_all.py")
+    run_all = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(run_all)
+    for argv, words in [(["--out", str(text)], "exists and is not a directory"),
+                        (["--out", str(text / "sub")], "cannot create the results directory"),
+                        (["--skip-dem", "--out", str(empty)], "no snapshots"),
+                        (["--skip-dem", "--dry-run", "--out", str(empty)], "no snapshots")]:
+        assert run_all.main(["--preset", "ci", *argv]) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and words in err, (argv, err)
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["empty", "notes.nc", "other.nc", "packing.txt"]
+    assert not list(empty.iterdir())
+
+
 def test_unreachable_loose_target_error_or_nearest(lammps_available, tmp_path):
     """A loose target above what the growth at 35 deg gives (e = 1.2 for 150 spheres): an error
     naming the parameter by default; with preparation.unreachable = nearest the growth end is

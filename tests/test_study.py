@@ -118,6 +118,10 @@ def test_open_study_and_accessor(analysed):
         assert tree[g].to_dataset().meso.product == g
         assert tree[g].to_dataset().meso.plot(ax=ax) is ax
         assert ax.lines  # something was drawn
+        legend = ax.get_legend()  # and each line is named: the samples, or the four radius PDFs
+        assert legend is not None and len(legend.get_texts()) >= 3, g
+    assert [t.get_text() for t in axs[3].get_legend().get_texts()] == ["pore", "constriction", "grain", "non_chained_grain"]
+    assert axs[3].get_title() == "loose at 0 % strain"
     plotting.plt.close(fig)
     nets = mesoscales.open_network(out, "dense", 0.0)
     assert set(nets) == {"network", "flow", "paths"}

@@ -95,6 +95,13 @@ def main(argv=None) -> int:
         return fail(str(exc))
     out = Path(args.out or f"results/{base.name}")
     dirs = [out] if args.realizations == 1 else [out / f"realization_{k}" for k in range(args.realizations)]
+    if out.exists() and not out.is_dir():
+        return fail(f"--out {out} exists and is not a directory")
+    if args.skip_dem:  # the analyses read the snapshots: say so before anything starts
+        bare = [str(d) for d in dirs if not list(d.glob("snapshots_*.nc"))]
+        if bare:
+            return fail(f"--skip-dem: no snapshots (snapshots_<sample>.nc) in {', '.join(bare)}; "
+                        "run the DEM there first (without --skip-dem)")
 
     rank, n_ranks = world()
     if args.dry_run:
@@ -170,6 +177,11 @@ def main(argv=None) -> int:
               "the preparation's step count is a typical measured one)")
         return 0
 
+    try:  # every rank alike (under mpiexec none is left waiting for one that failed)
+        for d in dirs:
+            d.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return fail(f"--out {out}: cannot create the results directory ({exc.strerror or exc})")
     if n_ranks > 1 and (args.jobs > 1 or args.cores > 1):
         return fail(f"--jobs {args.jobs} / --cores {args.cores}: under mpiexec the DEM runs on the {n_ranks} MPI ranks; "
                     "leave them at 1 (or run --cores without mpiexec)")

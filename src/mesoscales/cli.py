@@ -69,7 +69,11 @@ def cmd_fig3(args):
     from .plotting import fig3
 
     out = Path(args.out or Path(args.results) / "fig3_stress_strain.png")
-    fig3(open_macro(args.results), out)
+    try:
+        macro = open_macro(args.results)
+    except FileNotFoundError as exc:
+        raise InputError(str(exc)) from None
+    fig3(macro, out)
     print(f"wrote {out}")
 
 
@@ -91,8 +95,6 @@ def _need_cell(path, pk) -> None:
 
 def _load_snapshots(packing: str, contacts: str | None, periodic: bool = False):
     """Snapshots from a project .nc file, or one snapshot from a text packing + text contacts."""
-    import xarray as xr
-
     from .io import read_contacts_text, read_packing_text
     from .snapshots import from_arrays
 
@@ -100,7 +102,7 @@ def _load_snapshots(packing: str, contacts: str | None, periodic: bool = False):
     if not p.exists():
         raise InputError(f"{p}: no such file")
     if p.suffix == ".nc":
-        ds = xr.load_dataset(p)
+        ds = _load_nc(p)
         if "contact_count" not in ds:
             raise InputError(f"{p}: not a snapshot file (no contact_count variable)")
         return ds
@@ -149,14 +151,16 @@ def cmd_chains(args):
         fdir = Path(args.figures)
         fdir.mkdir(parents=True, exist_ok=True)
         macro = None
-        if args.macro:
-            import xarray as xr
-
-            macro = xr.load_dataset(args.macro) if Path(args.macro).is_file() else None
-            if macro is None:
+        if args.macro:  # a macro file, or a results directory of them
+            if Path(args.macro).is_file():
+                macro = _open_product(args.macro, "macro")
+            else:
                 from .dem.study import open_macro
 
-                macro = open_macro(args.macro)
+                try:
+                    macro = open_macro(args.macro)
+                except FileNotFoundError as exc:
+                    raise InputError(str(exc)) from None
         plotting.fig5(ds, macro, fdir / "fig5_chain_statistics.png")
         plotting.fig6(ds, fdir / "fig6_chained_radius_pdf.png")
         if ds.sizes["strain"] > 1:
@@ -169,8 +173,6 @@ def cmd_chains(args):
 
 
 def cmd_autocorr(args):
-    import xarray as xr
-
     from . import plotting
     from .autocorr import autocorr_dataset
     from .io import provenance, write_dataset
@@ -192,7 +194,7 @@ def cmd_autocorr(args):
         z = np.zeros(0, np.int64)
         snaps = from_arrays(pk.positions, pk.radii, pk.bounding_box(), z, z, np.zeros((0, 3)), np.zeros((0, 3)),
                             periodic=args.periodic)
-    chains = xr.load_dataset(args.chains) if args.chains else None
+    chains = _open_product(args.chains, "chains") if args.chains else None
     ds = autocorr_dataset(snaps, chains, voxel=args.voxel, line_spacing=args.line_spacing, core=args.core,
                           variance=args.variance)
     ds.attrs.update(provenance({"voxel": args.voxel, "line_spacing": args.line_spacing, "core": args.core, "variance": args.variance,
@@ -285,13 +287,21 @@ def cmd_paths(args):
           f"{float(pa['percolating_fraction'][0]):.2f}; arrest radius {float(pa['arrest_radius']) / pa.attrs['r_mean']:.2f} r_mean")
 
 
-def _open_product(path: str, product: str):
+def _load_nc(p: Path):
+    """The netCDF file ``p`` read into memory; an InputError where it is not one."""
     import xarray as xr
 
+    try:
+        return xr.load_dataset(p)
+    except (OSError, ValueError) as exc:  # xarray finds no engine for it, or netCDF-C cannot read it
+        raise InputError(f"{p}: not a readable netCDF file ({str(exc).splitlines()[0]})") from None
+
+
+def _open_product(path: str, product: str):
     p = Path(path)
     if not p.exists():
         raise InputError(f"{p}: no such file")
-    ds = xr.load_dataset(p)
+    ds = _load_nc(p)
     if ds.attrs.get("product") != product:
         raise InputError(f"{p}: not a {product} file (product = {ds.attrs.get('product')!r})")
     return ds

@@ -351,7 +351,7 @@ def fig12(pdfs_by_sample: dict, path=None):
         items = pdfs_by_sample[name]
         for k, (e, pdf) in enumerate(items):
             w = 0.6 + 2.4 * k / max(len(items) - 1, 1)
-            plot_radius_pdfs(pdf, ax=ax, lw=w, alpha=0.8, label_suffix=f" {e * 100:.0f}%" if k in (0, len(items) - 1) else None)
+            plot_radius_pdfs(pdf, ax=ax, lw=w, alpha=0.8, label_suffix=f" {e * 100:.0f}%" if k in (0, len(items) - 1) else "")
         handles, labels = ax.get_legend_handles_labels()
         keep = [(h, l) for h, l in zip(handles, labels) if l and "%" in l]
         if keep:

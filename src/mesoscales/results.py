@@ -161,16 +161,21 @@ class MesoAccessor:
         if p == "autocorr":
             d = ds["autocorrelation_length_normalized"].sel(phase=kw.get("phase", "chained"), axis=kw.get("axis", "z"))
             return self._per_sample(ax, ds["strain"] * 100, d, r"$|\varepsilon_{zz}|$ [%]",
-                                    f"L'_{kw.get('axis', 'z')} / r_mean ({kw.get('phase', 'chained')})")
+                                    rf"$L'_{kw.get('axis', 'z')} / r_{{mean}}$ ({kw.get('phase', 'chained')})")
         if p == "paths":
             d = ds["mean_travel_distance_normalized"].sel(strain=kw.get("strain", float(ds["strain"][0])), method="nearest")
             return self._per_sample(ax, ds["radius_normalized"], d, r"$r / r_{mean}$", r"$\bar D / r_{mean}$")
         if p == "network_stats":
             d = ds.sel(sample=kw.get("sample", ds["sample"].values[0])).sel(strain=kw.get("strain", float(ds["strain"][0])),
                                                                              method="nearest")
+            n_real = d.sizes.get("realization", 1)
             if "realization" in d.dims:
                 d = d.mean("realization")
-            return plotting.plot_radius_pdfs(d, ax=ax)
+            plotting.plot_radius_pdfs(d, ax=ax)
+            ax.set_title(f"{d['sample'].item()} at {float(d['strain']) * 100:.0f} % strain"
+                         + (f" (mean of {n_real} realizations)" if n_real > 1 else ""), fontsize=9)
+            ax.legend(fontsize=8)
+            return ax
         raise ValueError(f"no standard plot for product {p!r}")
 
     def _per_sample(self, ax, x, y: xr.DataArray, xlabel: str, ylabel: str):

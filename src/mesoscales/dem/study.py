@@ -282,12 +282,23 @@ def _ordered(out: Path, prefix: str) -> list[Path]:
     return sorted(files, key=lambda f: (rank.get(f.stem[len(prefix) + 1:], len(rank)), f.name))
 
 
+def _need(out: Path, files: list[Path], prefix: str) -> None:
+    """FileNotFoundError naming the directory and the files expected, where some are missing."""
+    if not out.is_dir():
+        raise FileNotFoundError(f"results directory {out} does not exist")
+    missing = [f.name for f in files if not f.exists()]
+    if missing or not files:
+        raise FileNotFoundError(f"{out}: no {', '.join(missing) or prefix + '_<sample>.nc'} (the triaxial tests write "
+                                f"them: run the DEM there first, e.g. run_all.py without --skip-dem)")
+
+
 def open_snapshots(out: str | Path, samples: list[str] | None = None) -> xr.Dataset:
     """All samples' snapshots of a results directory as one Dataset (dims sample, strain, ...)."""
     from ..snapshots import concat_samples
 
     out = Path(out)
     files = _ordered(out, "snapshots") if samples is None else [out / f"snapshots_{s}.nc" for s in samples]
+    _need(out, files, "snapshots")
     parts = [xr.load_dataset(f) for f in files]
     names = [str(p["sample"].values[0]) for p in parts]
     if len(parts) == 1:
@@ -298,6 +309,7 @@ def open_snapshots(out: str | Path, samples: list[str] | None = None) -> xr.Data
 def open_macro(out: str | Path) -> xr.Dataset:
     """All samples' macroscopic responses (dims sample, record; shorter records padded with NaN)."""
     files = _ordered(Path(out), "macro")
+    _need(Path(out), files, "macro")
     parts = [xr.load_dataset(f) for f in files]
     return xr.concat(parts, dim="sample", join="outer", combine_attrs="drop_conflicts")
 
