@@ -1,6 +1,7 @@
 """Plain-text interchange formats: round trip and one-line errors naming the row; atomic writes."""
 import subprocess
 import sys
+from pathlib import Path
 
 import netCDF4
 import numpy as np
@@ -123,3 +124,35 @@ def test_write_dataset_stores_text_as_char_arrays_and_survives_reopening(tmp_pat
             "assert held['void_ratio'].values.tolist() == [0.8, 0.7, 0.6]\n")
     r = subprocess.run([sys.executable, "-c", code, str(path), *names], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, (r.returncode, r.stderr[-2000:])
+
+
+def test_remove_stale_temporaries_of_killed_writers(tmp_path):
+    """The temporary files of the atomic writers, named as they name them, are removed when their
+    writer is gone: a mkstemp name of write_dataset (here made by tempfile itself, in a
+    sub-directory as network/ is) and a checkpoint name of a dead process. A checkpoint
+    temporary of a live process (this one) and files of other names stay."""
+    import os
+    import tempfile
+
+    from mesoscales.io import remove_stale_temporaries
+
+    net = tmp_path / "network"
+    net.mkdir()
+    fd, stale = tempfile.mkstemp(dir=net, prefix=".paths_dense_0.010.nc.", suffix=".tmp")
+    os.close(fd)
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead_pid = int(dead.stdout)  # a process that has ended (its pid is not reused within this test in practice)
+    restart = tmp_path / "restart" / "dense"
+    restart.mkdir(parents=True)
+    (restart / f".snapshot_003.nc.tmp{dead_pid}").write_text("half")
+    (restart / f"checkpoint.json.tmp{dead_pid}").write_text("half")
+    live = restart / f"checkpoint.json.tmp{os.getpid()}"
+    live.write_text("being written")
+    keep = [tmp_path / "chains.nc", tmp_path / "notes.tmp", tmp_path / ".hidden.nc", net / "x.tmpl", live]
+    for f in keep[:-1]:
+        f.write_text("x")
+    gone = remove_stale_temporaries(tmp_path)
+    assert sorted(gone) == sorted([Path(stale), restart / f".snapshot_003.nc.tmp{dead_pid}",
+                                   restart / f"checkpoint.json.tmp{dead_pid}"])
+    assert all(not f.exists() for f in gone) and all(f.exists() for f in keep)
+    assert remove_stale_temporaries(tmp_path) == [] and remove_stale_temporaries(tmp_path / "absent") == []

@@ -182,6 +182,12 @@ def main(argv=None) -> int:
             d.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         return fail(f"--out {out}: cannot create the results directory ({exc.strerror or exc})")
+    if rank == 0:  # half-written files of a killed run (its other ranks wait at the barrier below)
+        from mesoscales.io import remove_stale_temporaries
+
+        gone = remove_stale_temporaries(out)
+        if gone:
+            print(f"run_all: removed {len(gone)} half-written temporary file(s) that a killed run left in {out}")
     if n_ranks > 1 and (args.jobs > 1 or args.cores > 1):
         return fail(f"--jobs {args.jobs} / --cores {args.cores}: under mpiexec the DEM runs on the {n_ranks} MPI ranks; "
                     "leave them at 1 (or run --cores without mpiexec)")

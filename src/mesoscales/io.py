@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -279,6 +280,46 @@ def netcdf_encoding(ds: xr.Dataset) -> dict[str, dict]:
         elif kind in "US" or (kind == "O" and var.size > 0 and all(isinstance(v, (str, bytes)) for v in var.values.ravel())):
             encoding[name] = {"dtype": "S1"}
     return encoding
+
+
+# the temporary files of the atomic writers: ``.<name>.<8 characters of mkstemp>.tmp``
+# (write_dataset, atomic_write_text) and ``[.]<name>.tmp<pid>`` (the DEM's checkpoint files)
+_TEMPORARY = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp$|^.+\.tmp(?P<pid>\d+)$")
+
+
+def remove_stale_temporaries(out: str | os.PathLike[str]) -> list[Path]:
+    """Remove the temporary files that writers killed mid-write (SIGKILL, a lost node) left in the
+    results directory ``out`` and its sub-directories; returns them.
+
+    A file of a process that still runs on this machine is kept. Call it only where nothing else
+    writes into ``out`` (``run_all.py`` does, before a run starts): the other temporary files
+    have no owner to ask. A temporary of a paper-scale snapshot's paths is ~36 MB, and a killed
+    run leaves one per worker.
+    """
+    out = Path(out)
+    gone = []
+    for f in out.rglob("*tmp*") if out.is_dir() else []:
+        m = _TEMPORARY.match(f.name)
+        if m is None or not f.is_file():
+            continue
+        if m["pid"] is not None and _alive(int(m["pid"])):
+            continue
+        try:
+            f.unlink()
+        except FileNotFoundError:  # removed meanwhile
+            continue
+        gone.append(f)
+    return gone
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
 
 
 def write_dataset(ds: xr.Dataset, path: str | os.PathLike[str], *, product: str | None = None) -> Path:
