@@ -307,7 +307,7 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
     """A results directory without products, a file that is not netCDF and a product of another
     kind are each an error line naming the path (exit 2), not a traceback; run_all refuses an
     --out that is a file or cannot be made, and --skip-dem where there are no snapshots, before
-    anything starts (nothing is created)."""
+    anything starts (nothing is created), and a directory that another run holds."""
     import importlib.util
     from pathlib import Path
 
@@ -342,6 +342,19 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
         assert err.count("\n") == 1 and words in err, (argv, err)
     assert sorted(q.name for q in tmp_path.iterdir()) == ["empty", "notes.nc", "other.nc", "packing.txt"]
     assert not list(empty.iterdir())
+
+    from mesoscales.io import ResultsLock  # a directory another run holds: refused before anything starts
+
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    lock = ResultsLock.acquire(busy)
+    try:
+        assert run_all.main(["--preset", "ci", "--out", str(busy)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "is in use by another run (pid " in err, err
+    finally:
+        lock.release()
+    assert [q.name for q in busy.iterdir()] == [".run_all.lock"]
 
 
 def test_unreachable_loose_target_error_or_nearest(lammps_available, tmp_path):

@@ -156,3 +156,32 @@ def test_remove_stale_temporaries_of_killed_writers(tmp_path):
                                    restart / f"checkpoint.json.tmp{dead_pid}"])
     assert all(not f.exists() for f in gone) and all(f.exists() for f in keep)
     assert remove_stale_temporaries(tmp_path) == [] and remove_stale_temporaries(tmp_path / "absent") == []
+
+
+def test_results_lock_names_its_holder_and_dies_with_it(tmp_path):
+    """One run at a time in a results directory: a second acquire fails naming the holder's pid;
+    a holder killed with SIGKILL leaves no stale lock (the system drops an flock with its process)."""
+    import os
+    import signal
+
+    from mesoscales.io import ResultsBusy, ResultsLock
+
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from mesoscales.io import ResultsLock; "
+                               f"lock = ResultsLock.acquire({str(tmp_path)!r}); print('held', flush=True); time.sleep(60)"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(ResultsBusy, match=f"in use by another run \\(pid {holder.pid} on "):
+            ResultsLock.acquire(tmp_path)
+        assert ResultsLock.holder(tmp_path).startswith(f"pid {holder.pid} on ")
+    finally:
+        os.kill(holder.pid, signal.SIGKILL)
+        holder.wait()
+    assert ResultsLock.holder(tmp_path) is None
+    assert ResultsLock.holder(tmp_path / "absent") is None
+    lock = ResultsLock.acquire(tmp_path)
+    assert lock is not None
+    with pytest.raises(ResultsBusy, match=f"pid {os.getpid()} "):  # a second open file of this process
+        ResultsLock.acquire(tmp_path)
+    lock.release()
+    ResultsLock.acquire(tmp_path).release()

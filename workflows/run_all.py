@@ -54,9 +54,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from mesoscales.config import ConfigError, load, parse_override
-    from mesoscales.dem._lammps import barrier, world
+    from mesoscales.dem._lammps import world
     from mesoscales.dem.engine import DEMError
-    from mesoscales.dem.study import estimate_cost, run_dem
+    from mesoscales.dem.study import estimate_cost
 
     def fail(msg: str) -> int:
         print(f"run_all: error: {msg}", file=sys.stderr)
@@ -133,6 +133,11 @@ def main(argv=None) -> int:
         else:
             print(f"time step {c['timestep_s']:.3g} s; {c['triaxial_steps']:.3g} steps per triaxial; "
                   f"{c['n_snapshots']} snapshots per realization")
+        from mesoscales.io import ResultsLock
+
+        busy = ResultsLock.holder(out)
+        if busy:
+            print(f"{out} is in use by another run now ({busy}): a run there is refused until it ends")
         total = 0.0
         for d, cfg in zip(dirs, cfgs):
             if args.skip_dem:  # the analyses of the snapshots there, whatever their config (a run checks none)
@@ -182,15 +187,41 @@ def main(argv=None) -> int:
             d.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         return fail(f"--out {out}: cannot create the results directory ({exc.strerror or exc})")
-    if rank == 0:  # half-written files of a killed run (its other ranks wait at the barrier below)
-        from mesoscales.io import remove_stale_temporaries
-
-        gone = remove_stale_temporaries(out)
-        if gone:
-            print(f"run_all: removed {len(gone)} half-written temporary file(s) that a killed run left in {out}")
     if n_ranks > 1 and (args.jobs > 1 or args.cores > 1):
         return fail(f"--jobs {args.jobs} / --cores {args.cores}: under mpiexec the DEM runs on the {n_ranks} MPI ranks; "
                     "leave them at 1 (or run --cores without mpiexec)")
+    lock = None
+    if rank == 0:  # one run at a time in a results directory (the other ranks wait at the barrier below)
+        from mesoscales.io import ResultsBusy, ResultsLock, remove_stale_temporaries
+
+        try:
+            lock = ResultsLock.acquire(out)
+        except ResultsBusy as exc:
+            code = fail(str(exc))
+            if n_ranks > 1:  # the other ranks wait at the barrier below
+                from mesoscales.dem._lammps import abort_ranks
+
+                abort_ranks(code)
+            return code
+        if lock is None:
+            print(f"run_all: {out} is on a file system without locks: nothing stops a second run there meanwhile, "
+                  "and files that a killed run left half-written are kept")
+        else:  # half-written files of a killed run
+            gone = remove_stale_temporaries(out)
+            if gone:
+                print(f"run_all: removed {len(gone)} half-written temporary file(s) that a killed run left in {out}")
+    try:
+        return _run_ranks(args, out, dirs, cfgs, argv, rank, n_ranks)
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _run_ranks(args, out, dirs, cfgs, argv, rank, n_ranks) -> int:
+    from mesoscales.dem._lammps import barrier
+    from mesoscales.dem.engine import DEMError
+    from mesoscales.dem.study import run_dem
+
     barrier()
     if rank > 0:  # under mpiexec: every rank runs the DEM (LAMMPS splits the atoms) and its share of
         code = 0  # the per-snapshot analyses; rank 0 does the rest

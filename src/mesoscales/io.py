@@ -6,6 +6,7 @@ import json
 import os
 import re
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -280,6 +281,75 @@ def netcdf_encoding(ds: xr.Dataset) -> dict[str, dict]:
         elif kind in "US" or (kind == "O" and var.size > 0 and all(isinstance(v, (str, bytes)) for v in var.values.ravel())):
             encoding[name] = {"dtype": "S1"}
     return encoding
+
+
+class ResultsBusy(RuntimeError):
+    """Another run holds the lock of a results directory."""
+
+
+LOCK_NAME = ".run_all.lock"
+
+
+class ResultsLock:
+    """An exclusive lock of a results directory for the length of a run (``run_all.py`` takes it).
+
+    A second run in the same directory would resume the same tests at once, and its start would
+    sweep the first one's temporary files (:func:`remove_stale_temporaries`). The lock is an
+    ``flock`` on ``<out>/.run_all.lock``, which names its holder; the system drops it when the
+    holder exits, killed or not, so no stale lock is left behind.
+    """
+
+    def __init__(self, fh):
+        self._fh = fh
+
+    @classmethod
+    def acquire(cls, out: str | os.PathLike[str]) -> "ResultsLock | None":
+        """The lock of ``out`` (an existing directory); ``None`` where its file system has no
+        locks. Raises :class:`ResultsBusy` naming the holder where another process has it."""
+        import fcntl
+        import socket
+
+        path = Path(out) / LOCK_NAME
+        fh = open(path, "a+")
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            holder = fh.read().strip() or "another process"
+            fh.close()
+            raise ResultsBusy(f"{out} is in use by another run ({holder}): wait for it to end, or stop it") from None
+        except OSError:  # ENOLCK / EOPNOTSUPP: a file system without locks
+            fh.close()
+            return None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"pid {os.getpid()} on {socket.gethostname()}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+        fh.flush()
+        return cls(fh)
+
+    @staticmethod
+    def holder(out: str | os.PathLike[str]) -> str | None:
+        """Who holds the lock of ``out`` (pid, host, since when), or ``None`` where no process
+        does; creates nothing (``run_all.py --dry-run`` asks)."""
+        import fcntl
+
+        try:
+            fh = open(Path(out) / LOCK_NAME)
+        except OSError:  # no lock file: no run has taken the lock there
+            return None
+        with fh:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return fh.read().strip() or "another process"
+            except OSError:
+                return None
+            return None
+
+    def release(self) -> None:
+        """Drop the lock (closing its file drops it)."""
+        if not self._fh.closed:
+            self._fh.close()
 
 
 # the temporary files of the atomic writers: ``.<name>.<8 characters of mkstemp>.tmp``

@@ -98,6 +98,21 @@ def end_ranks(code: int) -> int:
     os._exit(code)
 
 
+def abort_ranks(code: int) -> None:
+    """End the whole MPI job from this rank alone, with exit status ``code`` (serial: exit).
+
+    For an error that one rank finds while the others wait at a :func:`barrier`: this rank joins
+    MPI (the barrier's collective start, which the waiting ranks are inside), then exits without
+    ``MPI_Finalize``, and the launcher ends the others (MPICH's Hydra does; see :func:`end_ranks`).
+    A rank that exited before joining MPI would leave them waiting for it forever.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if world()[1] > 1:
+        _sync_instance()
+    os._exit(code)
+
+
 @lru_cache(maxsize=1)
 def module():
     """The imported ``lammps`` package."""
