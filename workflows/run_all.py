@@ -182,14 +182,14 @@ def main(argv=None) -> int:
               "the preparation's step count is a typical measured one)")
         return 0
 
+    if n_ranks > 1 and (args.jobs > 1 or args.cores > 1):
+        return fail(f"--jobs {args.jobs} / --cores {args.cores}: under mpiexec the DEM runs on the {n_ranks} MPI ranks; "
+                    "leave them at 1 (or run --cores without mpiexec)")
     try:  # every rank alike (under mpiexec none is left waiting for one that failed)
         for d in dirs:
             d.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         return fail(f"--out {out}: cannot create the results directory ({exc.strerror or exc})")
-    if n_ranks > 1 and (args.jobs > 1 or args.cores > 1):
-        return fail(f"--jobs {args.jobs} / --cores {args.cores}: under mpiexec the DEM runs on the {n_ranks} MPI ranks; "
-                    "leave them at 1 (or run --cores without mpiexec)")
     lock = None
     if rank == 0:  # one run at a time in a results directory (the other ranks wait at the barrier below)
         from mesoscales.io import ResultsBusy, ResultsLock, remove_stale_temporaries
