@@ -307,7 +307,8 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
     """A results directory without products, a file that is not netCDF and a product of another
     kind are each an error line naming the path (exit 2), not a traceback; run_all refuses an
     --out that is a file or cannot be made, and --skip-dem where there are no snapshots, before
-    anything starts (nothing is created), and a directory that another run holds."""
+    anything starts (nothing is created), a directory that another run holds, and a --dask
+    scheduler that does not answer."""
     import importlib.util
     from pathlib import Path
 
@@ -354,6 +355,14 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
         assert err.count("\n") == 1 and "is in use by another run (pid " in err, err
     finally:
         lock.release()
+    assert [q.name for q in busy.iterdir()] == [".run_all.lock"]
+
+    run_all.DASK_TIMEOUT_S = 1  # a --dask scheduler that does not answer: refused before the DEM starts
+    for address, words in [("tcp://127.0.0.1:1", "no dask scheduler answers there (Timed out"),
+                            ("not an address", "no dask scheduler answers there")]:
+        assert run_all.main(["--preset", "ci", "--out", str(busy), "--dask", address]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"--dask {address}: " + words in err, err
     assert [q.name for q in busy.iterdir()] == [".run_all.lock"]
 
 

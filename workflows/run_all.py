@@ -32,6 +32,9 @@ def _fmt(s: float) -> str:
     return f"{s / 60:.1f} min" if s < 5400 else f"{s / 3600:.1f} h"
 
 
+DASK_TIMEOUT_S = 10  # seconds to reach the --dask scheduler (distributed's default is 30)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", default="paper", help="preset in inputs/ or a TOML file (default: paper)")
@@ -190,19 +193,22 @@ def main(argv=None) -> int:
             d.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         return fail(f"--out {out}: cannot create the results directory ({exc.strerror or exc})")
-    lock = None
+    lock = client = None
     if rank == 0:  # one run at a time in a results directory (the other ranks wait at the barrier below)
         from mesoscales.io import ResultsBusy, ResultsLock, remove_stale_temporaries
 
-        try:
-            lock = ResultsLock.acquire(out)
-        except ResultsBusy as exc:
-            code = fail(str(exc))
-            if n_ranks > 1:  # the other ranks wait at the barrier below
+        def refuse(msg: str) -> int:  # under mpiexec the other ranks wait at the barrier: end them too
+            code = fail(msg)
+            if n_ranks > 1:
                 from mesoscales.dem._lammps import abort_ranks
 
                 abort_ranks(code)
             return code
+
+        try:
+            lock = ResultsLock.acquire(out)
+        except ResultsBusy as exc:
+            return refuse(str(exc))
         if lock is None:
             print(f"run_all: {out} is on a file system without locks: nothing stops a second run there meanwhile, "
                   "and files that a killed run left half-written are kept")
@@ -211,13 +217,24 @@ def main(argv=None) -> int:
             if gone:
                 print(f"run_all: removed {len(gone)} half-written temporary file(s) that a killed run left in {out}")
     try:
-        return _run_ranks(args, out, dirs, cfgs, argv, rank, n_ranks)
+        if rank == 0 and args.dask:  # the cluster is reached before the DEM runs, not after
+            try:
+                from distributed import Client
+            except ImportError:
+                return refuse("--dask needs dask's distributed package: pip install -e '.[dask]'")
+            try:
+                client = Client(args.dask, timeout=DASK_TIMEOUT_S)
+            except (OSError, TimeoutError, ValueError) as exc:
+                return refuse(f"--dask {args.dask}: no dask scheduler answers there ({str(exc).splitlines()[0]})")
+        return _run_ranks(args, out, dirs, cfgs, argv, rank, n_ranks, client)
     finally:
+        if client is not None:
+            client.close()
         if lock is not None:
             lock.release()
 
 
-def _run_ranks(args, out, dirs, cfgs, argv, rank, n_ranks) -> int:
+def _run_ranks(args, out, dirs, cfgs, argv, rank, n_ranks, client) -> int:
     from mesoscales.dem._lammps import barrier
     from mesoscales.dem.engine import DEMError
     from mesoscales.dem.study import run_dem
@@ -238,7 +255,7 @@ def _run_ranks(args, out, dirs, cfgs, argv, rank, n_ranks) -> int:
             code = 3
         barrier()  # a rank that exits ends the others: wait for rank 0's analyses
         return code
-    code = _main_root(args, out, dirs, cfgs, argv, n_ranks)  # an exception ends every rank (mpiexec)
+    code = _main_root(args, out, dirs, cfgs, argv, n_ranks, client)  # an exception ends every rank (mpiexec)
     barrier()
     return code
 
@@ -254,7 +271,7 @@ def _analyses_words(left: dict[str, int] | None) -> str:
     return "to run: " + ", ".join(parts)
 
 
-def _main_root(args, out, dirs, cfgs, argv, n_ranks) -> int:
+def _main_root(args, out, dirs, cfgs, argv, n_ranks, client) -> int:
     out.mkdir(parents=True, exist_ok=True)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(asctime)s %(name)s %(message)s")
     logfile = open(out / "run_all.log", "a")
@@ -268,16 +285,7 @@ def _main_root(args, out, dirs, cfgs, argv, n_ranks) -> int:
 
     progress(f"run_all {' '.join(argv if argv is not None else sys.argv[1:])}"
              + (f" (DEM on {n_ranks} MPI ranks)" if n_ranks > 1 else ""))
-    client = None
-    if args.dask:
-        from distributed import Client
-
-        client = Client(args.dask)
-    try:
-        return _run_study(args, out, dirs, cfgs, progress, logfile, client, n_ranks)
-    finally:
-        if client is not None:
-            client.close()
+    return _run_study(args, out, dirs, cfgs, progress, logfile, client, n_ranks)
 
 
 def _run_study(args, out, dirs, cfgs, progress, logfile, client, n_ranks) -> int:
