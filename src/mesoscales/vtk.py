@@ -6,48 +6,74 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_write_text
+from .io import InputError, atomic_write_text
+
+
+def _rows(values: np.ndarray, fmt: str) -> str:
+    """The rows of a 2-D array, ``fmt`` per value and a space between, one line each (one C-level
+    format call, not a Python loop over the rows)."""
+    n, k = values.shape
+    return ((" ".join([fmt] * k) + "\n") * n) % tuple(values.ravel().tolist()) if n else ""
 
 
 def write_polydata(path: str | Path, points: np.ndarray, *, lines: np.ndarray | None = None,
                    point_data: dict[str, np.ndarray] | None = None, cell_data: dict[str, np.ndarray] | None = None,
                    title: str = "mesoscales") -> Path:
-    """Write points (n, 3), lines (m, 2) as index pairs, and scalar fields (atomically).
+    """Write a legacy-VTK POLYDATA file (ASCII), atomically.
 
-    ``cell_data`` arrays have one value per line; points with no line are written as vertices so
-    that they show up, and cell data then covers the vertices first (filled with NaN).
+    Parameters
+    ----------
+    path : path
+        The ``.vtk`` file.
+    points : ndarray of shape (n_point, 3)
+        Coordinates [m] (e.g. the particle centres, or the pore positions).
+    lines : ndarray of shape (n_line, 2), optional
+        Index pairs into ``points`` (chain links, constrictions).
+    point_data : dict of ndarray of shape (n_point,), optional
+        Scalar fields on the points (NaN is written as ``nan``, which VTK reads as NaN).
+    cell_data : dict of ndarray of shape (n_line,), optional
+        Scalar fields on the lines.
+    title : str
+        The header line (cut to the format's 256 characters).
+
+    Every point that no line uses is written as a vertex cell, so that it shows (as a point, or
+    a glyph sized by ``radius``) next to the lines. VTK orders the cells vertices first, then
+    lines; ``cell_data`` is written in that order, NaN on the vertices.
     """
     points = np.asarray(points, float)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise InputError(f"points: shape {points.shape}, expected (n_point, 3)")
     n = points.shape[0]
-    out = ["# vtk DataFile Version 3.0", title[:250], "ASCII", "DATASET POLYDATA", f"POINTS {n} double"]
-    out += [" ".join(f"{v:.9g}" for v in p) for p in points]
-    m = 0 if lines is None else int(len(lines))
+    lines = np.zeros((0, 2), np.int64) if lines is None else np.asarray(lines, np.int64).reshape(-1, 2)
+    m = lines.shape[0]
+    if m and (lines.min() < 0 or lines.max() >= n):
+        raise InputError(f"lines: indices in [{lines.min()}, {lines.max()}], points are 0..{n - 1}")
+    fields = {"point_data": (point_data or {}, n), "cell_data": (cell_data or {}, m)}
+    for kind, (data, size) in fields.items():
+        for name, vals in data.items():
+            if np.shape(vals) != (size,):
+                raise InputError(f"{kind}[{name!r}]: shape {np.shape(vals)}, expected ({size},)")
+            if not name or any(c.isspace() for c in name):
+                raise InputError(f"{kind}: name {name!r} must be non-empty, without spaces")
+    on_line = np.zeros(n, bool)
+    on_line[lines.ravel()] = True
+    verts = np.flatnonzero(~on_line)
+    parts = ["# vtk DataFile Version 3.0\n", title.replace("\n", " ")[:255] + "\n", "ASCII\n", "DATASET POLYDATA\n",
+             f"POINTS {n} double\n", _rows(points, "%.9g")]
+    if verts.size:
+        parts += [f"VERTICES {verts.size} {2 * verts.size}\n", _rows(np.stack([np.ones_like(verts), verts], 1), "%d")]
     if m:
-        out.append(f"LINES {m} {3 * m}")
-        out += [f"2 {a} {b}" for a, b in np.asarray(lines, np.int64)]
-    else:
-        out.append(f"VERTICES {n} {2 * n}")
-        out += [f"1 {k}" for k in range(n)]
+        parts += [f"LINES {m} {3 * m}\n", _rows(np.column_stack([np.full(m, 2), lines]), "%d")]
     if point_data:
-        out.append(f"POINT_DATA {n}")
+        parts.append(f"POINT_DATA {n}\n")
         for name, vals in point_data.items():
-            out += [f"SCALARS {name} double 1", "LOOKUP_TABLE default"]
-            out += [f"{v:.9g}" for v in np.asarray(vals, float)]
+            parts += [f"SCALARS {name} double 1\n", "LOOKUP_TABLE default\n", _rows(np.asarray(vals, float)[:, None], "%.9g")]
     if cell_data and m:
-        out.append(f"CELL_DATA {m}")
+        parts.append(f"CELL_DATA {verts.size + m}\n")
         for name, vals in cell_data.items():
-            out += [f"SCALARS {name} double 1", "LOOKUP_TABLE default"]
-            out += [f"{v:.9g}" for v in np.asarray(vals, float)]
+            v = np.concatenate([np.full(verts.size, np.nan), np.asarray(vals, float)])
+            parts += [f"SCALARS {name} double 1\n", "LOOKUP_TABLE default\n", _rows(v[:, None], "%.9g")]
     path = Path(path)
-    atomic_write_text(path, "\n".join(out) + "\n")
+    atomic_write_text(path, "".join(parts))
     return path
 
-
-def read_polydata_points(path: str | Path) -> tuple[np.ndarray, int]:
-    """Points and line count of a file written by :func:`write_polydata` (used by the tests)."""
-    lines = Path(path).read_text().splitlines()
-    k = next(i for i, s in enumerate(lines) if s.startswith("POINTS"))
-    n = int(lines[k].split()[1])
-    pts = np.array([[float(v) for v in s.split()] for s in lines[k + 1:k + 1 + n]])
-    nl = next((int(s.split()[1]) for s in lines if s.startswith("LINES")), 0)
-    return pts, nl
