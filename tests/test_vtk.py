@@ -61,6 +61,7 @@ def test_network_cli_vtk_is_the_network(tmp_path):
     the fields equal to the netCDF product's."""
     import xarray as xr
 
+    import mesoscales
     from mesoscales.cli import main
     from mesoscales.io import Packing, write_packing_text
 
@@ -70,6 +71,7 @@ def test_network_cli_vtk_is_the_network(tmp_path):
     assert main(["network", str(tmp_path / "pk.txt"), "--out", str(tmp_path / "net.nc"), "--vtk", str(tmp_path / "net.vtk")]) == 0
     net = xr.load_dataset(tmp_path / "net.nc")
     pd = _read(tmp_path / "net.vtk")
+    assert (tmp_path / "net.vtk").read_text().splitlines()[1].startswith(f"mesoscales {mesoscales.__version__}: pore network")
     cp = net["constriction_pores"].values
     inner = (cp >= 0).all(1)
     assert pd.GetNumberOfPoints() == net.sizes["pore"] and pd.GetNumberOfLines() == inner.sum() > 0

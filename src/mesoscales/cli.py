@@ -8,6 +8,7 @@ import numpy as np
 import sys
 from pathlib import Path
 
+from . import __version__
 from .config import ConfigError, load, parse_override
 from .io import InputError
 
@@ -145,7 +146,8 @@ def cmd_chains(args):
                 cid = ds["chain_id"].sel(sample=s, strain=e).values
                 write_polydata(vdir / f"chains_{s}_{e:.3f}.vtk", snap["position"].values, lines=np.stack([li, lj], 1),
                                point_data={"radius": snap["radius"].values, "chain_id": cid,
-                                           "principal_stress": ds["principal_stress"].sel(sample=s, strain=e).values})
+                                           "principal_stress": ds["principal_stress"].sel(sample=s, strain=e).values},
+                               title=f"mesoscales {__version__}: force chains of {s} at strain {e:.3f} ({args.packing})")
         print(f"wrote VTK files to {vdir}")
     if args.figures:
         fdir = Path(args.figures)
@@ -237,7 +239,8 @@ def cmd_network(args):
         inner = (cp >= 0).all(1)
         write_polydata(args.vtk, net["pore_position"].values, lines=cp[inner],
                        point_data={"pore_radius": net["pore_radius"].values, "in_core": net["pore_in_core"].values},
-                       cell_data={"constriction_radius": net["constriction_radius"].values[inner]})
+                       cell_data={"constriction_radius": net["constriction_radius"].values[inner]},
+                       title=f"mesoscales {__version__}: pore network of {args.packing} (points pores, lines constrictions)")
         print(f"wrote {args.vtk}")
     if args.figures:
         from .network import radius_pdfs

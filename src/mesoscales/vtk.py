@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import __version__
 from .io import InputError, atomic_write_text
 
 
@@ -18,7 +19,7 @@ def _rows(values: np.ndarray, fmt: str) -> str:
 
 def write_polydata(path: str | Path, points: np.ndarray, *, lines: np.ndarray | None = None,
                    point_data: dict[str, np.ndarray] | None = None, cell_data: dict[str, np.ndarray] | None = None,
-                   title: str = "mesoscales") -> Path:
+                   title: str | None = None) -> Path:
     """Write a legacy-VTK POLYDATA file (ASCII), atomically.
 
     Parameters
@@ -33,8 +34,8 @@ def write_polydata(path: str | Path, points: np.ndarray, *, lines: np.ndarray | 
         Scalar fields on the points (NaN is written as ``nan``, which VTK reads as NaN).
     cell_data : dict of ndarray of shape (n_line,), optional
         Scalar fields on the lines.
-    title : str
-        The header line (cut to the format's 256 characters).
+    title : str, optional
+        The header line (cut to the format's 256 characters); default ``mesoscales <version>``.
 
     Every point that no line uses is written as a vertex cell, so that it shows (as a point, or
     a glyph sized by ``radius``) next to the lines. VTK orders the cells vertices first, then
@@ -58,6 +59,7 @@ def write_polydata(path: str | Path, points: np.ndarray, *, lines: np.ndarray | 
     on_line = np.zeros(n, bool)
     on_line[lines.ravel()] = True
     verts = np.flatnonzero(~on_line)
+    title = f"mesoscales {__version__}" if title is None else title
     parts = ["# vtk DataFile Version 3.0\n", title.replace("\n", " ")[:255] + "\n", "ASCII\n", "DATASET POLYDATA\n",
              f"POINTS {n} double\n", _rows(points, "%.9g")]
     if verts.size:
