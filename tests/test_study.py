@@ -207,6 +207,62 @@ def test_killed_run_resumes_to_identical_results(analysed, tmp_path):
     assert {f: f.stat().st_mtime_ns for f in copied} == copied  # taken as done, not made again
 
 
+def _descendants(pid: int) -> set[int]:
+    """The process ids of every descendant of ``pid`` now (Linux /proc)."""
+    found, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            try:
+                kids = [int(c) for c in (task / "children").read_text().split()]
+            except OSError:  # ended meanwhile
+                continue
+            todo += [c for c in kids if c not in found]
+            found.update(kids)
+    return found
+
+
+def test_sigterm_ends_the_run_and_every_process_it_started(analysed, tmp_path):
+    """SIGTERM to run_all --cores 2 alone (as kill or a scheduler's time limit sends it) while a
+    slow sample's DEM job runs and the free core analyses the ended samples' snapshots
+    (EarlyAnalyses): run_all exits with 128 + 15, and within seconds none of the processes it
+    started is left (before, the early analyses ran on, orphaned, to the end of their samples;
+    the DEM job died only when it next wrote a line to its closed pipe). The preparation is the
+    finished study's, copied; the tests go to 3 % strain, the loose one 16x slower."""
+    import signal
+    import time
+
+    ref, _ = analysed
+    script = str(Path(__file__).resolve().parents[1] / "workflows" / "run_all.py")
+    out = _copy_study(ref, tmp_path / "term", ("preparation.nc", "prepared_loose.txt", "prepared_medium.txt",
+                                                "prepared_dense.txt"))
+    proc = subprocess.Popen([sys.executable, script, "--preset", "ci", "--cores", "2", "--out", str(out),
+                             "--set", "triaxial.strain=0.03", "--set", "triaxial.snapshot_every=0.01",
+                             "--set", "triaxial_by_sample.loose.strain_rate=0.3125"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        t0 = time.time()
+        log = out / "run_all.log"
+        while not (log.exists() and "on the free core" in log.read_text()):
+            assert proc.poll() is None, "run_all ended before the early analyses started"
+            assert time.time() - t0 < 600
+            time.sleep(0.2)
+        kids = _descendants(proc.pid)
+        assert len(kids) >= 2  # the loose DEM job and the early analyses (and their helpers)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) == 128 + signal.SIGTERM
+        t1 = time.time()
+        while [k for k in kids if Path(f"/proc/{k}").exists()] and time.time() - t1 < 10:
+            time.sleep(0.1)
+        left = [Path(f"/proc/{k}/cmdline").read_bytes().replace(b"\0", b" ")[:100] for k in kids if Path(f"/proc/{k}").exists()]
+        assert not left, left
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert "early analyses of medium, dense stopped" in (out / "run_all.log").read_text()
+
+
 def test_dask_client_computes_the_same_files(analysed, tmp_path):
     """``analyse_study(client=...)`` on a local dask cluster of 2 worker processes: the
     per-snapshot networks, flows and paths equal the serial run's, value for value."""

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 import time
 from pathlib import Path
@@ -216,6 +217,10 @@ def main(argv=None) -> int:
             gone = remove_stale_temporaries(out)
             if gone:
                 print(f"run_all: removed {len(gone)} half-written temporary file(s) that a killed run left in {out}")
+    # SIGTERM (kill, a job scheduler's time limit) unwinds the run as Ctrl-C does, so that the DEM
+    # jobs and the analysis processes it started end with it instead of running on, orphaned
+    # (serial runs; under mpiexec the launcher ends the ranks)
+    old_term = signal.signal(signal.SIGTERM, _terminated) if n_ranks == 1 else None
     try:
         if rank == 0 and args.dask:  # the cluster is reached before the DEM runs, not after
             try:
@@ -232,6 +237,12 @@ def main(argv=None) -> int:
             client.close()
         if lock is not None:
             lock.release()
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+
+
+def _terminated(signum, frame):
+    raise SystemExit(128 + signum)
 
 
 def _run_ranks(args, out, dirs, cfgs, argv, rank, n_ranks, client) -> int:
