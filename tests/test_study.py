@@ -110,8 +110,9 @@ def test_open_study_and_accessor(analysed):
 
     out, _ = analysed
     tree = mesoscales.open_study(out)
-    for g in ("preparation", "macro", "snapshots", "chains", "autocorr", "network_stats", "paths"):
-        assert g in tree.children, g
+    groups = ["preparation", "macro", "snapshots", "chains", "autocorr", "network_stats", "paths"]
+    assert list(tree.children) == groups  # the same order every time
+    assert list(mesoscales.open_study(out, snapshots=False).children) == [g for g in groups if g != "snapshots"]
     assert tree["paths"].to_dataset()["sample"].values.tolist() == ["loose", "medium", "dense"]
     fig, axs = plotting.plt.subplots(1, 5)
     for ax, g in zip(axs, ("macro", "chains", "autocorr", "network_stats", "paths")):

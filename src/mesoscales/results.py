@@ -21,6 +21,7 @@ import numpy as np
 import xarray as xr
 
 PRODUCTS = ("preparation", "chains", "autocorr", "network_stats", "paths")
+GROUPS = ("preparation", "macro", "snapshots", "chains", "autocorr", "network_stats", "paths")  # open_study's order
 
 
 def realization_dirs(out: str | Path) -> list[Path]:
@@ -30,17 +31,17 @@ def realization_dirs(out: str | Path) -> list[Path]:
     return sorted(dirs, key=lambda d: int(d.name.split("_")[-1]))
 
 
-def _open_one(out: Path) -> dict[str, xr.Dataset]:
+def _open_one(out: Path, snapshots: bool = True) -> dict[str, xr.Dataset]:
     from .dem.study import open_macro, open_snapshots
 
     groups: dict[str, xr.Dataset] = {}
-    for name in PRODUCTS:
-        if (out / f"{name}.nc").exists():
+    for name in GROUPS:
+        if name == "macro" and list(out.glob("macro_*.nc")):
+            groups["macro"] = open_macro(out)
+        elif name == "snapshots" and snapshots and list(out.glob("snapshots_*.nc")):
+            groups["snapshots"] = open_snapshots(out)
+        elif name in PRODUCTS and (out / f"{name}.nc").exists():
             groups[name] = xr.load_dataset(out / f"{name}.nc")
-    if list(out.glob("macro_*.nc")):
-        groups["macro"] = open_macro(out)
-    if list(out.glob("snapshots_*.nc")):
-        groups["snapshots"] = open_snapshots(out)
     return groups
 
 
@@ -59,16 +60,15 @@ def open_study(out: str | Path, *, snapshots: bool = True) -> xr.DataTree:
         raise FileNotFoundError(f"results directory {out} does not exist")
     reals = realization_dirs(out)
     if not reals:
-        groups = _open_one(out)
-        if not snapshots:
-            groups.pop("snapshots", None)
+        groups = _open_one(out, snapshots)
         if not groups:
             raise FileNotFoundError(f"no mesoscales products in {out}")
         return xr.DataTree.from_dict({f"/{k}": v for k, v in groups.items()})
-    parts = [_open_one(d) for d in reals]
+    parts = [_open_one(d, snapshots) for d in reals]
     tree: dict[str, xr.Dataset] = {}
     k_idx = [int(d.name.split("_")[-1]) for d in reals]
-    for name in set().union(*parts):
+    present = set().union(*parts)
+    for name in [g for g in GROUPS if g in present]:  # the order of a single study's tree
         if name == "snapshots":
             if snapshots:
                 for k, p in zip(k_idx, parts):
