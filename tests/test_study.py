@@ -443,6 +443,11 @@ def test_products_of_changed_inputs_are_recomputed(analysed, tmp_path):
     # (the autocorrelation's digest still matches: the chains recomputed from the same inputs are the same)
     assert {n for n in before if after[n] != before[n]} == {"chains.nc", "network_stats.nc", "paths.nc"}
 
+    before = mtimes()  # a misspelt key is an error naming it, not a run that silently keeps the default
+    with pytest.raises(ValueError, match="params: unknown key\\(s\\) 'angle'; the analyses take angle_deg, "):
+        analyse_study(out, params={"angle": 30.0, "dp": 20.0}, progress=None)
+    assert mtimes() == before
+
 
 def test_digest_hashes_text_by_value():
     """A product's input digest hashes text by its characters: the ``sample`` names read from a

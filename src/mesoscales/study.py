@@ -151,6 +151,10 @@ class _Plan:
         from .dem.study import open_snapshots
 
         self.out = out
+        unknown = sorted(set(params or {}) - set(DEFAULT_PARAMS))
+        if unknown:  # a misspelt key would silently leave its default in force (and the products as they are)
+            raise ValueError(f"params: unknown key(s) {', '.join(map(repr, unknown))}; the analyses take "
+                             f"{', '.join(DEFAULT_PARAMS)}")
         self.params = {**DEFAULT_PARAMS, **(params or {})}
         self.snaps = snaps = open_snapshots(out, samples)
         self.boundary = snaps.attrs.get("boundary", "walls")
