@@ -123,6 +123,10 @@ def test_open_study_and_accessor(analysed):
         assert legend is not None and len(legend.get_texts()) >= 3, g
     assert [t.get_text() for t in axs[3].get_legend().get_texts()] == ["pore", "constriction", "grain", "non_chained_grain"]
     assert axs[3].get_title() == "loose at 0 % strain"
+    with pytest.raises(TypeError, match="unknown keyword\\(s\\) sampel; it takes sample, strain"):
+        tree["network_stats"].to_dataset().meso.plot(ax=axs[3], sampel="dense")  # not the default panel, silently
+    with pytest.raises(ValueError, match="no standard plot for product 'snapshots'"):
+        tree["snapshots"].to_dataset().meso.plot()
     plotting.plt.close(fig)
     nets = mesoscales.open_network(out, "dense", 0.0)
     assert set(nets) == {"network", "flow", "paths"}

@@ -96,6 +96,11 @@ def open_network(out: str | Path, sample: str, strain: float, *, realization: in
     return res
 
 
+# the keywords of ds.meso.plot() by product
+_PLOT_KEYS = {"macro": (), "chains": ("var",), "autocorr": ("phase", "axis"), "paths": ("strain",),
+              "network_stats": ("sample", "strain")}
+
+
 @xr.register_dataset_accessor("meso")
 class MesoAccessor:
     """``ds.meso``: plots and realization statistics of a mesoscales product."""
@@ -140,8 +145,15 @@ class MesoAccessor:
         """
         from . import plotting
 
-        ax = ax or plotting.plt.gca()
         p = self.product
+        allowed = _PLOT_KEYS.get(p)
+        if allowed is None:
+            raise ValueError(f"no standard plot for product {p!r}")
+        unknown = sorted(set(kw) - set(allowed))
+        if unknown:  # a misspelt keyword would silently draw the default panel
+            raise TypeError(f"{p}.meso.plot(): unknown keyword(s) {', '.join(unknown)}; it takes "
+                            f"{', '.join(allowed) or 'none but ax'}")
+        ax = ax or plotting.plt.gca()
         ds = self._ds
         if p == "macro":
             if "realization" in ds.dims:
@@ -176,7 +188,7 @@ class MesoAccessor:
                          + (f" (mean of {n_real} realizations)" if n_real > 1 else ""), fontsize=9)
             ax.legend(fontsize=8)
             return ax
-        raise ValueError(f"no standard plot for product {p!r}")
+        raise AssertionError(f"_PLOT_KEYS names {p!r}, which plot() does not draw")
 
     def _per_sample(self, ax, x, y: xr.DataArray, xlabel: str, ylabel: str):
         from . import plotting
