@@ -222,7 +222,7 @@ def main(argv=None) -> int:
     # (serial runs; under mpiexec the launcher ends the ranks)
     old_term = signal.signal(signal.SIGTERM, _terminated) if n_ranks == 1 else None
     try:
-        if rank == 0 and args.dask:  # the cluster is reached before the DEM runs, not after
+        if rank == 0 and args.dask:  # the cluster is reached before anything runs
             try:
                 from distributed import Client
             except ImportError:
