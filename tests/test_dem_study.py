@@ -310,6 +310,7 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
     anything starts (nothing is created), a directory that another run holds, and a --dask
     scheduler that does not answer."""
     import importlib.util
+    import os
     from pathlib import Path
 
     from mesoscales.cli import _main
@@ -356,6 +357,18 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
     finally:
         lock.release()
     assert [q.name for q in busy.iterdir()] == [".run_all.lock"]
+
+    ro = tmp_path / "read_only"  # a results directory this user may not write to (as os.access says:
+    ro.mkdir()  # root, which runs these tests in CI, may write anywhere, so its answer is stood in for)
+    real_access = os.access
+    run_all.os.access = lambda path, mode: False if Path(path) == ro else real_access(path, mode)
+    try:
+        assert run_all.main(["--preset", "ci", "--out", str(ro)]) == 2
+    finally:
+        run_all.os.access = real_access
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"--out {ro}: the results directory is not writable by this user" in err, err
+    assert not list(ro.iterdir())
 
     run_all.DASK_TIMEOUT_S = 1  # a --dask scheduler that does not answer: refused before the DEM starts
     for address, words in [("tcp://127.0.0.1:1", "no dask scheduler answers there (Timed out"),

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import time
@@ -194,6 +195,8 @@ def main(argv=None) -> int:
             d.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         return fail(f"--out {out}: cannot create the results directory ({exc.strerror or exc})")
+    if not all(os.access(d, os.W_OK | os.X_OK) for d in dirs):
+        return fail(f"--out {out}: the results directory is not writable by this user")
     lock = client = None
     if rank == 0:  # one run at a time in a results directory (the other ranks wait at the barrier below)
         from mesoscales.io import ResultsBusy, ResultsLock, remove_stale_temporaries
