@@ -185,3 +185,59 @@ def test_results_lock_names_its_holder_and_dies_with_it(tmp_path):
         ResultsLock.acquire(tmp_path)
     lock.release()
     ResultsLock.acquire(tmp_path).release()
+
+
+@pytest.mark.parametrize("free_after", [0, 10 << 30])
+def test_a_full_disk_is_named_not_an_hdf_error(tmp_path, monkeypatch, free_after):
+    """netCDF-C reports a full file system as "NetCDF: HDF error" (seen on a 2 MB tmpfs). Here the
+    writer fails so after writing part of the file, with the file system then full (free 0): the
+    error names the file, is an OSError with errno ENOSPC that pickles back from a worker process,
+    and no partial file is left. With space left (10 GiB) the original error passes unchanged."""
+    import errno
+    import pickle
+    import shutil
+    from collections import namedtuple
+
+    from mesoscales.io import DiskFull
+
+    def failing_write(self, path, **kw):
+        Path(path).write_bytes(b"\0" * 1000)
+        raise RuntimeError("NetCDF: HDF error")
+
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(xr.Dataset, "to_netcdf", failing_write)
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(1 << 30, (1 << 30) - free_after, free_after))
+    ds = xr.Dataset({"void_ratio": ("sample", [0.8])}, coords={"sample": ["loose"]},
+                    attrs={"product": "preparation", "mesoscales_version": "x", "config": "{}"})
+    with pytest.raises(DiskFull if free_after == 0 else RuntimeError) as e:
+        write_dataset(ds, tmp_path / "p.nc")
+    assert not list(tmp_path.iterdir())
+    if free_after == 0:
+        assert e.value.errno == errno.ENOSPC and "to write p.nc (up to 0 MB; 0 MB free" in e.value.strerror
+        back = pickle.loads(pickle.dumps(e.value))
+        assert type(back) is DiskFull and back.strerror == e.value.strerror
+    else:
+        assert str(e.value) == "NetCDF: HDF error"
+
+
+def test_write_dataset_of_a_product_whose_module_is_not_imported():
+    """write_dataset of an analysis product (chains) in a fresh interpreter that has imported only
+    mesoscales.io: the schema loads the product's module (it raised KeyError 'chains'); an unknown
+    product is a SchemaError naming the known ones."""
+    code = ("import sys, xarray as xr, tempfile, os\n"
+            "from mesoscales.io import write_dataset\n"
+            "from mesoscales import schema\n"
+            "assert 'mesoscales.chains' not in sys.modules\n"
+            "d = tempfile.mkdtemp()\n"
+            "ds = xr.Dataset({'chained_fraction': (('sample', 'strain'), [[0.2]])}, coords={'sample': ['loose'], 'strain': [0.0]},\n"
+            "                attrs={'mesoscales_version': 'x', 'config': '{}'})\n"
+            "write_dataset(ds, os.path.join(d, 'c.nc'), product='chains')\n"
+            "print(xr.load_dataset(os.path.join(d, 'c.nc'))['chained_fraction'].attrs['units'])\n"
+            "try:\n"
+            "    write_dataset(ds, os.path.join(d, 'x.nc'), product='nope')\n"
+            "except schema.SchemaError as e:\n"
+            "    print(e)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-1500:]
+    units, err = r.stdout.splitlines()
+    assert units == "1" and err.startswith("unknown product 'nope'; known: ") and "chains" in err

@@ -321,10 +321,13 @@ class ResultsLock:
         except OSError:  # ENOLCK / EOPNOTSUPP: a file system without locks
             fh.close()
             return None
-        fh.seek(0)
-        fh.truncate()
-        fh.write(f"pid {os.getpid()} on {socket.gethostname()}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
-        fh.flush()
+        try:  # who holds it, for the message of a refused run (the lock holds without it)
+            fh.seek(0)
+            fh.truncate()
+            fh.write(f"pid {os.getpid()} on {socket.gethostname()}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+            fh.flush()
+        except OSError:  # a full file system: the run says so at its first product
+            pass
         return cls(fh)
 
     @staticmethod
@@ -406,8 +409,39 @@ def write_dataset(ds: xr.Dataset, path: str | os.PathLike[str], *, product: str 
     try:
         ds.to_netcdf(tmp, engine="netcdf4", encoding=netcdf_encoding(ds))
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
+        disk_full = isinstance(exc, Exception) and _disk_full(path.parent)  # measured before the temporary goes
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if disk_full:
+            raise DiskFull.writing(path, ds.nbytes) from exc
         raise
     return path
+
+
+class DiskFull(OSError):
+    """A file could not be written because its file system is full (netCDF-C says only "NetCDF:
+    HDF error"); ``strerror`` names the file, its size and the free space. A plain OSError
+    (errno ENOSPC) otherwise, so that it pickles back from a worker process."""
+
+    @classmethod
+    def writing(cls, path: Path, nbytes: int) -> "DiskFull":
+        import errno
+        import shutil
+
+        free = shutil.disk_usage(path.parent).free
+        return cls(errno.ENOSPC, f"no space left on the file system of {path.parent} to write {path.name} "
+                                 f"(up to {nbytes / 1e6:.0f} MB; {free / 1e6:.0f} MB free once its partial file "
+                                 "was removed): free some and run again (what is written is kept)")
+
+
+DISK_FULL_BYTES = 1 << 20  # a file system with less free space than this after a failed write was full
+
+
+def _disk_full(directory: Path) -> bool:
+    import shutil
+
+    try:
+        return shutil.disk_usage(directory).free < DISK_FULL_BYTES
+    except OSError:
+        return False

@@ -154,9 +154,18 @@ class SchemaError(ValueError):
 REQUIRED_ATTRS = ("product", "mesoscales_version", "config")
 
 
+def _table(product: str | None) -> dict[str, Var]:
+    """The schema of ``product``; SchemaError where it is none."""
+    if product not in PRODUCTS:
+        _load_all()  # analysis products register when their module is imported
+    if product not in PRODUCTS:
+        raise SchemaError(f"unknown product {product!r}; known: {', '.join(PRODUCTS)}")
+    return PRODUCTS[product]
+
+
 def annotate(ds: xr.Dataset, product: str) -> xr.Dataset:
     """Attach units and long_name from the schema to every known variable of ``ds`` (in place)."""
-    table = PRODUCTS[product]
+    table = _table(product)
     for name in list(ds.variables):
         spec = table.get(str(name))
         if spec is None:
@@ -177,14 +186,10 @@ def validate(ds: xr.Dataset, product: str | None = None) -> None:
     declared as a flagged value.
     """
     product = product or ds.attrs.get("product")
-    if product not in PRODUCTS:
-        _load_all()  # analysis products register when their module is imported
-    if product not in PRODUCTS:
-        raise SchemaError(f"unknown product {product!r}; known: {', '.join(PRODUCTS)}")
+    table = _table(product)
     for a in REQUIRED_ATTRS:
         if a not in ds.attrs:
             raise SchemaError(f"{product}: missing global attribute {a!r}")
-    table = PRODUCTS[product]
     for name, var in ds.variables.items():
         spec = table.get(str(name))
         if spec is None:
