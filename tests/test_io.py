@@ -241,3 +241,20 @@ def test_write_dataset_of_a_product_whose_module_is_not_imported():
     assert r.returncode == 0, r.stderr[-1500:]
     units, err = r.stdout.splitlines()
     assert units == "1" and err.startswith("unknown product 'nope'; known: ") and "chains" in err
+
+
+@pytest.mark.parametrize("umask, mode", [(0o022, 0o644), (0o027, 0o640)])
+def test_products_have_the_permissions_of_ordinary_files(tmp_path, umask, mode):
+    """A product is written to a mkstemp file (mode 0600) and renamed: it gets the mode a file
+    created under the process's umask has, so the others of a group can read a shared results
+    directory (they could not)."""
+    code = ("import os, sys, xarray as xr\n"
+            f"os.umask({umask:#o})\n"
+            "from mesoscales.io import atomic_write_text, write_dataset\n"
+            "ds = xr.Dataset({'void_ratio': ('sample', [0.8])}, coords={'sample': ['loose']},\n"
+            "                attrs={'mesoscales_version': 'x', 'config': '{}'})\n"
+            "write_dataset(ds, sys.argv[1] + '/p.nc', product='preparation')\n"
+            "atomic_write_text(sys.argv[1] + '/r.md', 'report')\n")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-1500:]
+    assert {f.name: f.stat().st_mode & 0o777 for f in tmp_path.iterdir()} == {"p.nc": mode, "r.md": mode}

@@ -242,6 +242,23 @@ def provenance(config: Any = None, *, lammps_version: str | None = None, **extra
     return attrs
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _umask()  # this process's, read once (reading it means setting it)
+
+
+def _publish(tmp: str, path: Path) -> None:
+    """Rename the complete temporary file ``tmp`` to ``path``, with the permissions of a file
+    created the usual way (mkstemp makes it 0600: products that the others of a group could not
+    read)."""
+    os.chmod(tmp, 0o666 & ~_UMASK)
+    os.replace(tmp, path)
+
+
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -249,7 +266,7 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     try:
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
-        os.replace(tmp, path)
+        _publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -402,13 +419,21 @@ def write_dataset(ds: xr.Dataset, path: str | os.PathLike[str], *, product: str 
         raise schema.SchemaError("dataset has no 'product' attribute")
     schema.annotate(ds, product)
     schema.validate(ds, product)
+    return write_netcdf(ds, path)
+
+
+def write_netcdf(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
+    """Write ``ds`` to netCDF atomically (a temporary file renamed into place) with
+    :func:`netcdf_encoding`, unvalidated (:func:`write_dataset` validates first; the DEM's
+    checkpoint snapshots are written so). A full file system raises :class:`DiskFull`; no
+    partial file is left either way."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
     try:
         ds.to_netcdf(tmp, engine="netcdf4", encoding=netcdf_encoding(ds))
-        os.replace(tmp, path)
+        _publish(tmp, path)
     except BaseException as exc:
         disk_full = isinstance(exc, Exception) and _disk_full(path.parent)  # measured before the temporary goes
         if os.path.exists(tmp):

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..config import Config
 from ..generate import cloud, core_void_ratio, radii_uniform, uniformity_coefficient
-from ..io import Packing, netcdf_encoding
+from ..io import Packing, write_netcdf
 from ..snapshots import Contacts, snapshot_dataset
 from .contact import normal_stiffness
 from .engine import DEFAULT_SKIN_FACTOR, DEM_MODEL, DEMError, Engine, PeriodicEngine, WallState
@@ -682,9 +682,7 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                     if restart is not None and next_snap < len(snap_targets):
                         name = f"snapshot_{next_snap - 1:03d}.nc"
                         if eng.rank == 0:  # under MPI rank 0 writes, every rank keeps the same state
-                            tmp = os.path.join(restart_dir, f".{name}.tmp{os.getpid()}")
-                            snaps[-1].to_netcdf(tmp, engine="netcdf4", encoding=netcdf_encoding(snaps[-1]))
-                            os.replace(tmp, os.path.join(restart_dir, name))
+                            write_netcdf(snaps[-1], os.path.join(restart_dir, name))
                         snap_files.append(name)
                         ck = {
                             "identity": ident, "restart": restart, "snapshot_files": snap_files, "records": recs,
