@@ -132,6 +132,8 @@ def test_open_study_and_accessor(analysed):
     assert set(nets) == {"network", "flow", "paths"}
     with pytest.raises(FileNotFoundError, match="sample names"):
         mesoscales.open_network(out, "nope", 0.0)
+    with pytest.raises(FileNotFoundError, match="no realization_1 \\(realizations there: none\\)"):
+        mesoscales.open_network(out, "dense", 0.0, realization=1)
 
 
 def test_realizations_stack_and_report(analysed, tmp_path):
@@ -154,6 +156,8 @@ def test_realizations_stack_and_report(analysed, tmp_path):
     mean, std = pa.meso.mean_std()
     assert float(np.nanmax(std["mean_travel_distance"].values)) == 0.0
     xr.testing.assert_allclose(mean["mean_travel_distance"], pa["mean_travel_distance"].isel(realization=0, drop=True))
+    with pytest.raises(FileNotFoundError, match=r"a study of 2 realizations: give realization= one of \[0, 1\]"):
+        mesoscales.open_network(tmp_path, "dense", 0.0)
     rep = realization_report(tmp_path)
     assert "+-" in rep.read_text()
     png = tmp_path / "figures" / "realizations.png"

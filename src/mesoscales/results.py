@@ -84,6 +84,11 @@ def open_study(out: str | Path, *, snapshots: bool = True) -> xr.DataTree:
 
 def open_network(out: str | Path, sample: str, strain: float, *, realization: int | None = None) -> dict[str, xr.Dataset]:
     """The pore network, flow and paths of one snapshot: ``{"network", "flow", "paths"}``."""
+    reals = [int(d.name.split("_")[-1]) for d in realization_dirs(out)]
+    if realization is None and reals:
+        raise FileNotFoundError(f"{out} holds a study of {len(reals)} realizations: give realization= one of {reals}")
+    if realization is not None and realization not in reals:
+        raise FileNotFoundError(f"{out}: no realization_{realization} (realizations there: {reals or 'none'})")
     out = Path(out) if realization is None else Path(out) / f"realization_{realization}"
     key = f"{sample}_{float(strain):.3f}"
     res = {}
