@@ -379,6 +379,30 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
     assert [q.name for q in busy.iterdir()] == [".run_all.lock"]
 
 
+def test_cli_full_disk_is_one_line(tmp_path, monkeypatch, capsys):
+    """A full file system while a command writes its product: one line naming the file, exit 4
+    (the writer's failure and the full disk are stood in for: see tests/test_io.py)."""
+    import shutil
+    from collections import namedtuple
+
+    from mesoscales.cli import _main
+    from mesoscales.io import Packing, write_packing_text
+
+    rng = np.random.default_rng(1)
+    write_packing_text(tmp_path / "pk.txt", Packing(rng.uniform(0, 6, (300, 3)), rng.uniform(0.1, 0.5, 300),
+                                                    np.array([[0, 6], [0, 6], [0, 6]], float)))
+
+    def failing_write(self, path, **kw):
+        raise RuntimeError("NetCDF: HDF error")
+
+    monkeypatch.setattr(xr.Dataset, "to_netcdf", failing_write)
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: namedtuple("usage", "total used free")(1 << 30, 1 << 30, 0))
+    assert _main(["network", str(tmp_path / "pk.txt"), "--out", str(tmp_path / "net.nc")]) == 4
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("mesoscales network: error: no space left on the file system of ")
+    assert "to write net.nc" in err and sorted(f.name for f in tmp_path.iterdir()) == ["pk.txt"]
+
+
 def test_unreachable_loose_target_error_or_nearest(lammps_available, tmp_path):
     """A loose target above what the growth at 35 deg gives (e = 1.2 for 150 spheres): an error
     naming the parameter by default; with preparation.unreachable = nearest the growth end is
