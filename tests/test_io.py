@@ -258,3 +258,19 @@ def test_products_have_the_permissions_of_ordinary_files(tmp_path, umask, mode):
     r = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-1500:]
     assert {f.name: f.stat().st_mode & 0o777 for f in tmp_path.iterdir()} == {"p.nc": mode, "r.md": mode}
+
+
+def test_results_lock_on_a_file_system_without_locks(tmp_path, monkeypatch):
+    """Where flock fails with ENOLCK (some network file systems), the lock is None (run_all then
+    says so and sweeps nothing) and nobody is reported to hold it."""
+    import errno
+    import fcntl
+
+    from mesoscales.io import ResultsLock
+
+    def no_locks(fh, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(fcntl, "flock", no_locks)
+    assert ResultsLock.acquire(tmp_path) is None
+    assert ResultsLock.holder(tmp_path) is None
