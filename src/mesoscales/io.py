@@ -255,7 +255,10 @@ def _publish(tmp: str, path: Path) -> None:
     """Rename the complete temporary file ``tmp`` to ``path``, with the permissions of a file
     created the usual way (mkstemp makes it 0600: products that the others of a group could not
     read)."""
-    os.chmod(tmp, 0o666 & ~_UMASK)
+    try:
+        os.chmod(tmp, 0o666 & ~_UMASK)
+    except OSError:  # a file system without Unix modes (some network mounts): keep what it gives
+        pass
     os.replace(tmp, path)
 
 
@@ -373,7 +376,8 @@ class ResultsLock:
 
 
 # the temporary files of the atomic writers: ``.<name>.<8 characters of mkstemp>.tmp``
-# (write_dataset, atomic_write_text) and ``[.]<name>.tmp<pid>`` (the DEM's checkpoint files)
+# (write_netcdf, atomic_write_text) and ``[.]<name>.tmp<pid>`` (the DEM's checkpoint JSON, and its
+# snapshots before they went through write_netcdf)
 _TEMPORARY = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp$|^.+\.tmp(?P<pid>\d+)$")
 
 
