@@ -18,6 +18,10 @@ triaxial tests all at once on one core each, then the analyses in N processes
 (``mesoscales.dem.jobs``; the tests run on one core differ from those of ``mpiexec -n N`` by
 round-off: other realizations of the same tests); a core that the tests still running leave
 idle analyses the snapshots of those that have ended (``mesoscales.study.EarlyAnalyses``).
+
+One run at a time in a directory (a lock, ``DIR/.run_all.lock``). Exit status: 0 done; 2 a bad
+argument or a refused directory; 3 the DEM failed; 4 the disk is full; 143 stopped by SIGTERM
+(after 4 or 143 the same command resumes).
 """
 from __future__ import annotations
 
