@@ -1,4 +1,5 @@
 """Plain-text interchange formats: round trip and one-line errors naming the row; atomic writes."""
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -274,3 +275,28 @@ def test_results_lock_on_a_file_system_without_locks(tmp_path, monkeypatch):
     monkeypatch.setattr(fcntl, "flock", no_locks)
     assert ResultsLock.acquire(tmp_path) is None
     assert ResultsLock.holder(tmp_path) is None
+
+
+def test_plain_enospc_is_named_too(tmp_path, monkeypatch):
+    """Python's own writes raise OSError(ENOSPC) on a full file system: atomic_write_text turns it
+    into DiskFull naming the file (no partial file left), and disk_full_message gives the line
+    for any ENOSPC error and None for other errors."""
+    import errno
+    import io as stdio
+
+    from mesoscales.io import DiskFull, atomic_write_text, disk_full_message
+
+    class Full(stdio.StringIO):
+        def write(self, text):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    real_fdopen = os.fdopen
+    monkeypatch.setattr(os, "fdopen", lambda fd, mode: (os.close(fd), Full())[1])
+    with pytest.raises(DiskFull, match="to write report.md"):
+        atomic_write_text(tmp_path / "report.md", "text")
+    monkeypatch.setattr(os, "fdopen", real_fdopen)
+    assert not list(tmp_path.iterdir())
+    assert disk_full_message(OSError(errno.ENOSPC, "x", "/data/f.nc")) == \
+        "no space left on the device of /data/f.nc: free some and run again (what is written is kept)"
+    assert disk_full_message(OSError(errno.ENOSPC, "x")).startswith("no space left on a device")
+    assert disk_full_message(OSError(errno.EACCES, "x")) is None and disk_full_message(ValueError()) is None

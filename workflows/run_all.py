@@ -311,7 +311,7 @@ def _run_study(args, out, dirs, cfgs, progress, logfile, client, n_ranks) -> int
     from mesoscales.dem.engine import DEMError
     from mesoscales.dem.jobs import run_dem_jobs
     from mesoscales.dem.study import run_dem
-    from mesoscales.io import DiskFull
+    from mesoscales.io import disk_full_message
     from mesoscales.study import EarlyAnalyses, analyse_share, analyse_study, figures, realization_report, report
 
     jobs = max(args.jobs, args.cores)
@@ -346,9 +346,12 @@ def _run_study(args, out, dirs, cfgs, progress, logfile, client, n_ranks) -> int
         print(f"run_all: DEM failed: {exc}", file=sys.stderr)
         logfile.write(f"DEM failed: {exc}\n")
         return 3
-    except DiskFull as exc:
-        print(f"run_all: error: {exc.strerror}", file=sys.stderr)
-        logfile.write(f"stopped: {exc.strerror}\n")
+    except OSError as exc:
+        full = disk_full_message(exc)
+        if full is None:
+            raise
+        print(f"run_all: error: {full}", file=sys.stderr)
+        logfile.write(f"stopped: {full}\n")
         return 4
     progress(f"report: {rep}")
     return 0

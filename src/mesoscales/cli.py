@@ -419,13 +419,14 @@ def _main(argv: list[str] | None) -> int:
         return 2
     except Exception as exc:
         from .dem.engine import DEMError
-        from .io import DiskFull
+        from .io import disk_full_message
 
         if isinstance(exc, DEMError):
             print(f"mesoscales {args.command}: DEM failed: {exc}", file=sys.stderr)
             return 3
-        if isinstance(exc, DiskFull):
-            print(f"mesoscales {args.command}: error: {exc.strerror}", file=sys.stderr)
+        full = disk_full_message(exc)
+        if full is not None:
+            print(f"mesoscales {args.command}: error: {full}", file=sys.stderr)
             return 4
         raise
     return 0

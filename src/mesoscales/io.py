@@ -263,6 +263,10 @@ def _publish(tmp: str, path: Path) -> None:
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` to ``path`` atomically (a temporary file renamed into place); a full file
+    system raises :class:`DiskFull` naming the file."""
+    import errno
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -270,9 +274,11 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
         with os.fdopen(fd, "w") as fh:
             fh.write(text)
         _publish(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.errno == errno.ENOSPC and not isinstance(exc, DiskFull):
+            raise DiskFull.writing(path, len(text.encode())) from exc
         raise
 
 
@@ -462,6 +468,19 @@ class DiskFull(OSError):
         return cls(errno.ENOSPC, f"no space left on the file system of {path.parent} to write {path.name} "
                                  f"(up to {nbytes / 1e6:.0f} MB; {free / 1e6:.0f} MB free once its partial file "
                                  "was removed): free some and run again (what is written is kept)")
+
+
+def disk_full_message(exc: BaseException) -> str | None:
+    """The one line that says a file system is full, where ``exc`` is that error (a
+    :class:`DiskFull`, or any OSError with errno ENOSPC, as Python's own writes raise); else None."""
+    import errno
+
+    if not isinstance(exc, OSError) or exc.errno != errno.ENOSPC:
+        return None
+    if isinstance(exc, DiskFull):
+        return exc.strerror
+    return f"no space left on the device of {exc.filename}: free some and run again (what is written is kept)" \
+        if exc.filename else "no space left on a device: free some and run again (what is written is kept)"
 
 
 DISK_FULL_BYTES = 1 << 20  # a file system with less free space than this after a failed write was full
