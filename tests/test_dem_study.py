@@ -304,11 +304,11 @@ def test_cli_bad_input_one_line(tmp_path):
 
 
 def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
-    """A results directory without products, a file that is not netCDF and a product of another
-    kind are each an error line naming the path (exit 2), not a traceback; run_all refuses an
-    --out that is a file or cannot be made, and --skip-dem where there are no snapshots, before
-    anything starts (nothing is created), a directory that another run holds, and a --dask
-    scheduler that does not answer."""
+    """The commands: a results directory without products, a file that is not netCDF and a
+    product of another kind are each one error line naming the path (exit 2), not a traceback.
+    run_all refuses, with one line and before anything starts (nothing is created): an --out that
+    is a file, cannot be made or may not be written to; --skip-dem where there are no snapshots;
+    a directory that another run holds; a --dask scheduler that does not answer."""
     import importlib.util
     import os
     from pathlib import Path
