@@ -130,8 +130,9 @@ def test_write_dataset_stores_text_as_char_arrays_and_survives_reopening(tmp_pat
 def test_remove_stale_temporaries_of_killed_writers(tmp_path):
     """The temporary files of the atomic writers, named as they name them, are removed when their
     writer is gone: a mkstemp name of write_dataset (here made by tempfile itself, in a
-    sub-directory as network/ is) and a checkpoint name of a dead process. A checkpoint
-    temporary of a live process (this one) and files of other names stay."""
+    sub-directory as network/ is, also a realization's) and a checkpoint name of a dead process.
+    A checkpoint temporary of a live process (this one), files of other names, and a temporary
+    in a directory the writers do not write into (an --out given as a project's directory) stay."""
     import os
     import tempfile
 
@@ -149,11 +150,19 @@ def test_remove_stale_temporaries_of_killed_writers(tmp_path):
     (restart / f"checkpoint.json.tmp{dead_pid}").write_text("half")
     live = restart / f"checkpoint.json.tmp{os.getpid()}"
     live.write_text("being written")
-    keep = [tmp_path / "chains.nc", tmp_path / "notes.tmp", tmp_path / ".hidden.nc", net / "x.tmpl", live]
-    for f in keep[:-1]:
+    deep = tmp_path / "project" / "src"  # not a directory the writers write into: not walked through
+    deep.mkdir(parents=True)
+    fd, other = tempfile.mkstemp(dir=deep, prefix=".notes.txt.", suffix=".tmp")
+    os.close(fd)
+    real = tmp_path / "realization_1" / "network"  # a realization's network/ is one
+    real.mkdir(parents=True)
+    fd, stale_k = tempfile.mkstemp(dir=real, prefix=".flow_loose_0.000.nc.", suffix=".tmp")
+    os.close(fd)
+    keep = [tmp_path / "chains.nc", tmp_path / "notes.tmp", tmp_path / ".hidden.nc", net / "x.tmpl", Path(other), live]
+    for f in keep[:-2]:
         f.write_text("x")
     gone = remove_stale_temporaries(tmp_path)
-    assert sorted(gone) == sorted([Path(stale), restart / f".snapshot_003.nc.tmp{dead_pid}",
+    assert sorted(gone) == sorted([Path(stale), Path(stale_k), restart / f".snapshot_003.nc.tmp{dead_pid}",
                                    restart / f"checkpoint.json.tmp{dead_pid}"])
     assert all(not f.exists() for f in gone) and all(f.exists() for f in keep)
     assert remove_stale_temporaries(tmp_path) == [] and remove_stale_temporaries(tmp_path / "absent") == []

@@ -389,7 +389,8 @@ _TEMPORARY = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp$|^.+\.tmp(?P<pid>\d+)$")
 
 def remove_stale_temporaries(out: str | os.PathLike[str]) -> list[Path]:
     """Remove the temporary files that writers killed mid-write (SIGKILL, a lost node) left in the
-    results directory ``out`` and its sub-directories; returns them.
+    results directory ``out`` and the sub-directories they write into (``network/``,
+    ``restart/<sample>/``, ``realization_<k>/...``; nothing deeper); returns them.
 
     A file of a process that still runs on this machine is kept. Call it only where nothing else
     writes into ``out`` (``run_all.py`` does, before a run starts): the other temporary files
@@ -398,7 +399,7 @@ def remove_stale_temporaries(out: str | os.PathLike[str]) -> list[Path]:
     """
     out = Path(out)
     gone = []
-    for f in out.rglob("*tmp*") if out.is_dir() else []:
+    for f in (f for d in _writer_dirs(out) for f in d.glob("*tmp*")):
         m = _TEMPORARY.match(f.name)
         if m is None or not f.is_file():
             continue
@@ -410,6 +411,18 @@ def remove_stale_temporaries(out: str | os.PathLike[str]) -> list[Path]:
             continue
         gone.append(f)
     return gone
+
+
+def _writer_dirs(out: Path) -> list[Path]:
+    """The directories of a results directory that its writers write into: itself, ``network/``,
+    ``figures/``, ``restart/`` and its per-sample directories, and the same in each
+    ``realization_<k>/``; no deeper (an ``--out`` given as a project's or a home directory is
+    not walked through)."""
+    tops = [out] + sorted(out.glob("realization_*"))
+    found = []
+    for top in tops:
+        found += [top, top / "network", top / "figures", top / "restart", *sorted((top / "restart").glob("*"))]
+    return [d for d in found if d.is_dir()]
 
 
 def _alive(pid: int) -> bool:
