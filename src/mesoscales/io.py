@@ -262,24 +262,37 @@ def _publish(tmp: str, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to ``path`` atomically (a temporary file renamed into place); a full file
-    system raises :class:`DiskFull` naming the file."""
+def _atomic_write(path: str | os.PathLike[str], write, nbytes: int) -> Path:
+    """``write(fd, tmp)`` fills a temporary file next to ``path``, which is then renamed into
+    place; on any failure the temporary goes, and a full file system (errno ENOSPC, or netCDF-C's
+    "HDF error" with under :data:`DISK_FULL_BYTES` left) raises :class:`DiskFull` naming ``path``."""
     import errno
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
+        write(fd, tmp)
         _publish(tmp, path)
     except BaseException as exc:
+        full = isinstance(exc, Exception) and not isinstance(exc, DiskFull) and (
+            (isinstance(exc, OSError) and exc.errno == errno.ENOSPC) or _disk_full(path.parent))  # before the temporary goes
         if os.path.exists(tmp):
             os.unlink(tmp)
-        if isinstance(exc, OSError) and exc.errno == errno.ENOSPC and not isinstance(exc, DiskFull):
-            raise DiskFull.writing(path, len(text.encode())) from exc
+        if full:
+            raise DiskFull.writing(path, nbytes) from exc
         raise
+    return path
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` to ``path`` atomically (a temporary file renamed into place); a full file
+    system raises :class:`DiskFull` naming the file."""
+    def write(fd, tmp):
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+
+    _atomic_write(path, write, len(text.encode()))
 
 
 def netcdf_encoding(ds: xr.Dataset) -> dict[str, dict]:
@@ -450,21 +463,11 @@ def write_netcdf(ds: xr.Dataset, path: str | os.PathLike[str]) -> Path:
     :func:`netcdf_encoding`, unvalidated (:func:`write_dataset` validates first; the DEM's
     checkpoint snapshots are written so). A full file system raises :class:`DiskFull`; no
     partial file is left either way."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    def write(fd, tmp):
+        os.close(fd)
         ds.to_netcdf(tmp, engine="netcdf4", encoding=netcdf_encoding(ds))
-        _publish(tmp, path)
-    except BaseException as exc:
-        disk_full = isinstance(exc, Exception) and _disk_full(path.parent)  # measured before the temporary goes
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        if disk_full:
-            raise DiskFull.writing(path, ds.nbytes) from exc
-        raise
-    return path
+
+    return _atomic_write(path, write, ds.nbytes)
 
 
 class DiskFull(OSError):
