@@ -194,7 +194,7 @@ def main(argv=None) -> int:
     if n_ranks > 1 and (args.jobs > 1 or args.cores > 1):
         return fail(f"--jobs {args.jobs} / --cores {args.cores}: under mpiexec the DEM runs on the {n_ranks} MPI ranks; "
                     "leave them at 1 (or run --cores without mpiexec)")
-    try:  # every rank alike (under mpiexec none is left waiting for one that failed)
+    try:  # every rank alike (under mpiexec none is left waiting for one that failed); the only place they are made
         for d in dirs:
             d.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -290,7 +290,6 @@ def _analyses_words(left: dict[str, int] | None) -> str:
 
 
 def _main_root(args, out, dirs, cfgs, argv, n_ranks, client) -> int:
-    out.mkdir(parents=True, exist_ok=True)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(asctime)s %(name)s %(message)s")
     logfile = open(out / "run_all.log", "a")
     t0 = time.perf_counter()
@@ -317,7 +316,6 @@ def _run_study(args, out, dirs, cfgs, progress, logfile, client, n_ranks) -> int
     jobs = max(args.jobs, args.cores)
     try:
         for d, cfg in zip(dirs, cfgs):
-            d.mkdir(parents=True, exist_ok=True)
             if len(dirs) > 1:
                 progress(f"{d.name}: seed {cfg.sample.seed}")
             if not args.skip_dem and args.cores > 1:
