@@ -23,6 +23,10 @@ def test_presets_load(preset):
         ({"nonsense": {}}, ["unknown section [nonsense]"]),
         ({"sample": {"n_particles": "many"}}, ["sample.n_particles", "integer"]),
         ({"preparation": {"void_ratios": [0.7, 0.8], "names": ["a", "b"]}}, ["strictly decreasing"]),
+        # a sample's name names its files (snapshots_<name>.nc, restart/<name>/): no path, no blank
+        ({"preparation": {"void_ratios": [0.8, 0.7], "names": ["a", "../b"]}}, ["preparation.names[1] = '../b'", "letters"]),
+        ({"preparation": {"void_ratios": [0.8, 0.7], "names": ["a b", "c"]}}, ["preparation.names[0] = 'a b'"]),
+        ({"preparation": {"void_ratios": [0.8, 0.7], "names": ["", "c"]}}, ["preparation.names[0] = ''"]),
         ({"triaxial": {"rate_control": "fast"}}, ["triaxial.rate_control", "'constant'", "'kinetic'"]),
         ({"triaxial": {"strain_rate": 2.0, "max_strain_rate": 1.0}}, ["triaxial.max_strain_rate", "[2, 1000]"]),
         ({"triaxial": {"kinetic_target": 0.0}}, ["triaxial.kinetic_target", "(0, 1]"]),

@@ -379,6 +379,49 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
     assert [q.name for q in busy.iterdir()] == [".run_all.lock"]
 
 
+def test_cli_dem_commands_hold_their_results_directory(ci_study, tmp_path, capsys):
+    """``mesoscales dem`` and ``prepare`` hold the whole results directory, ``triaxial`` its one
+    sample (io.ResultsLock): each is refused with one line naming the holder (exit 2) before
+    anything starts, where another run holds what it would write; a whole-directory command sweeps
+    what a killed run left half-written. A sample name that cannot name files is refused."""
+    import shutil
+
+    from mesoscales.cli import _main
+    from mesoscales.io import ResultsLock
+
+    out, cfg = ci_study
+    d = tmp_path / "res"
+    d.mkdir()
+    for f in ["preparation.nc", *(f"prepared_{n}.txt" for n in cfg.preparation.names)]:
+        shutil.copy(out / f, d / f)
+    dense = str(d / "prepared_dense.txt")
+    before = sorted(q.name for q in d.iterdir())
+    commands = {"dem": ["dem", "--preset", "ci", "--out", str(d)], "prepare": ["prepare", "--preset", "ci", "--out", str(d)],
+                "triaxial": ["triaxial", dense, "--preset", "ci", "--out", str(d)]}
+    with ResultsLock.acquire(d):  # a run_all there
+        for argv in commands.values():
+            assert _main(argv) == 2, argv
+            err = capsys.readouterr().err
+            assert err.count("\n") == 1 and f"{d} is in use by another run (pid " in err, (argv, err)
+    with ResultsLock.acquire(d, sample="dense"):  # a `mesoscales triaxial` of the dense sample there
+        for argv, words in [(commands["triaxial"], "sample 'dense' is in use by another run (pid "),
+                            (commands["dem"], "is in use by another run (mesoscales triaxial of dense: pid ")]:
+            assert _main(argv) == 2, argv
+            err = capsys.readouterr().err
+            assert err.count("\n") == 1 and words in err, (argv, err)
+    assert sorted(q.name for q in d.iterdir()) == sorted(before + [".run_all.lock", ".triaxial_dense.lock"])
+    for name in ["a b", "../dense"]:
+        assert _main(["triaxial", dense, "--preset", "ci", "--out", str(d), "--name", name]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"--name = {name!r} must be 1-64 letters" in err, err
+
+    stale = d / ".preparation.nc.ab12cd34.tmp"  # a writer killed mid-write
+    stale.write_bytes(b"half")
+    assert _main(commands["prepare"]) == 0  # done already: skipped, and the temporary swept
+    assert "removed 1 half-written temporary file(s)" in capsys.readouterr().out
+    assert not stale.exists() and ResultsLock.holder(d) is None
+
+
 def test_cli_full_disk_is_one_line(tmp_path, monkeypatch, capsys):
     """A full file system while a command writes its product: one line naming the file, exit 4
     (the writer's failure and the full disk are stood in for: see tests/test_io.py)."""

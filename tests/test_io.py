@@ -197,6 +197,38 @@ def test_results_lock_names_its_holder_and_dies_with_it(tmp_path):
     ResultsLock.acquire(tmp_path).release()
 
 
+def test_sample_locks_share_the_directory_and_exclude_a_whole_run(tmp_path):
+    """``mesoscales triaxial`` locks one sample: tests of other samples run beside it in the same
+    directory (they write other files), a second test of the same sample and a whole-directory
+    run (run_all, ``mesoscales dem``) are refused naming it, and a test is refused while a
+    whole-directory run holds the directory. The holders are other open files of this process,
+    which flock treats as other holders (tested against a process above)."""
+    import os
+
+    from mesoscales.io import ResultsBusy, ResultsLock
+
+    dense = ResultsLock.acquire(tmp_path, sample="dense")
+    loose = ResultsLock.acquire(tmp_path, sample="loose")  # another sample: shares the directory
+    assert dense is not None and loose is not None
+    with pytest.raises(ResultsBusy, match="sample 'dense' is in use by another run \\(pid "):
+        ResultsLock.acquire(tmp_path, sample="dense")
+    with pytest.raises(ResultsBusy, match=f"in use by another run \\(mesoscales triaxial of dense: pid {os.getpid()} "
+                                          f".*; loose: pid {os.getpid()} "):
+        ResultsLock.acquire(tmp_path)
+    assert ResultsLock.holder(tmp_path).startswith("mesoscales triaxial of dense: pid ")
+    dense.release()
+    assert ResultsLock.holder(tmp_path).startswith("mesoscales triaxial of loose: pid ")  # dense's file is left, unheld
+    ResultsLock.acquire(tmp_path, sample="dense").release()
+    loose.release()
+    assert ResultsLock.holder(tmp_path) is None
+    with ResultsLock.acquire(tmp_path) as whole:  # the files' earlier texts name no current holder
+        assert ResultsLock.holder(tmp_path).startswith(f"pid {os.getpid()} on ")
+        with pytest.raises(ResultsBusy, match=f"^{tmp_path} is in use by another run \\(pid {os.getpid()} on "):
+            ResultsLock.acquire(tmp_path, sample="medium")
+    assert whole is not None and ResultsLock.holder(tmp_path) is None
+    assert not (tmp_path / ".triaxial_medium.lock").exists()  # refused before its sample's file was made
+
+
 @pytest.mark.parametrize("free_after", [0, 10 << 30])
 def test_a_full_disk_is_named_not_an_hdf_error(tmp_path, monkeypatch, free_after):
     """netCDF-C reports a full file system as "NetCDF: HDF error" (seen on a 2 MB tmpfs). Here the
@@ -283,6 +315,7 @@ def test_results_lock_on_a_file_system_without_locks(tmp_path, monkeypatch):
 
     monkeypatch.setattr(fcntl, "flock", no_locks)
     assert ResultsLock.acquire(tmp_path) is None
+    assert ResultsLock.acquire(tmp_path, sample="dense") is None
     assert ResultsLock.holder(tmp_path) is None
 
 

@@ -3,13 +3,14 @@ from __future__ import annotations
 
 import argparse
 import logging
+from contextlib import contextmanager
 
 import numpy as np
 import sys
 from pathlib import Path
 
 from . import __version__
-from .config import ConfigError, load, parse_override
+from .config import ConfigError, check_sample_name, load, parse_override
 from .io import InputError
 
 
@@ -24,13 +25,55 @@ def _add_config_args(p: argparse.ArgumentParser, default_preset: str = "quick") 
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override one config value (repeatable)")
 
 
+@contextmanager
+def _results_held(args, *, sample: str | None = None):
+    """Hold the lock of the results directory ``args.out`` (:class:`~mesoscales.io.ResultsLock`),
+    or of its sample ``sample`` only, while a DEM command writes there: a second run of the same
+    directory (or sample) is refused with an error naming the first. With the whole directory
+    held, the temporary files that a killed run left half-written are removed first (as
+    ``run_all.py`` does). Under ``mpiexec`` rank 0 takes it while the others wait; a refusal
+    ends every rank."""
+    from .dem._lammps import abort_ranks, barrier, is_root, world
+    from .io import ResultsBusy, ResultsLock, remove_stale_temporaries
+
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"--out {out}: cannot create the results directory ({exc.strerror or exc})") from None
+    lock = None
+    if is_root():
+        try:
+            lock = ResultsLock.acquire(out, sample=sample)
+        except ResultsBusy as exc:
+            if world()[1] > 1:  # the other ranks wait at the barrier below: end them too
+                print(f"mesoscales {args.command}: error: {exc}", file=sys.stderr)
+                abort_ranks(2)
+            raise InputError(str(exc)) from None
+        if lock is None:
+            print(f"mesoscales {args.command}: {out} is on a file system without locks: nothing stops a second run "
+                  "there meanwhile")
+        elif sample is None:
+            gone = remove_stale_temporaries(out)
+            if gone:
+                print(f"mesoscales {args.command}: removed {len(gone)} half-written temporary file(s) that a killed "
+                      f"run left in {out}")
+    barrier()
+    try:
+        yield
+    finally:
+        if lock is not None:
+            lock.release()
+
+
 def cmd_prepare(args):
     from .dem._lammps import is_root
     from .dem.study import run_preparation
 
     cfg = _config(args)
     root = is_root()  # under mpiexec one rank reports
-    paths = run_preparation(cfg, args.out, progress=print if root else None, force=args.force)
+    with _results_held(args):
+        paths = run_preparation(cfg, args.out, progress=print if root else None, force=args.force)
     for name, p in paths.items():
         if root:
             print(f"{name}: {p}")
@@ -50,8 +93,13 @@ def cmd_triaxial(args):
     if packing.box is None:
         raise InputError(f"{args.packing}: the packing needs a '# box xlo xhi ylo yhi zlo zhi' line giving the walls")
     name = args.name or Path(args.packing).stem.replace("prepared_", "")
-    snap, macro = run_triaxial(packing, cfg, args.out, name, force=args.force,
-                               progress=lambda e: print(f"{name}: |eps_zz| = {e:.4f}", flush=True))
+    try:
+        check_sample_name("--name" if args.name else f"the sample name from {args.packing} (give --name)", name)
+    except ConfigError as exc:
+        raise InputError(str(exc)) from None
+    with _results_held(args, sample=name):  # other samples' tests may run in the same directory meanwhile
+        snap, macro = run_triaxial(packing, cfg, args.out, name, force=args.force,
+                                   progress=lambda e: print(f"{name}: |eps_zz| = {e:.4f}", flush=True))
     from .dem._lammps import is_root
 
     if is_root():  # under mpiexec
@@ -62,7 +110,8 @@ def cmd_dem(args):
     from .dem.study import run_dem
 
     cfg = _config(args)
-    run_dem(cfg, args.out, progress=print)
+    with _results_held(args):
+        run_dem(cfg, args.out, progress=print)
 
 
 def cmd_fig3(args):

@@ -10,6 +10,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,18 @@ PER_SAMPLE_TRIAXIAL = ("strain_rate", "rate_control", "rate_schedule", "kinetic_
 
 class ConfigError(ValueError):
     """A configuration value is missing, unknown or out of range."""
+
+
+# a sample's name is part of its file names (prepared_<name>.txt, snapshots_<name>.nc, restart/<name>/)
+SAMPLE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+
+
+def check_sample_name(what: str, name: object) -> None:
+    """Raise :class:`ConfigError` where ``name`` cannot name a sample's files: 1-64 letters, digits,
+    '_', '.' or '-', the first a letter or digit."""
+    if not (isinstance(name, str) and SAMPLE_NAME.fullmatch(name)):
+        raise ConfigError(f"{what} = {name!r} must be 1-64 letters, digits, '_', '.' or '-', the first a letter "
+                          "or digit (it names the sample's files)")
 
 
 def _check_per_sample_key(name: str, key: str) -> None:
@@ -181,6 +194,8 @@ class PreparationConfig:
             raise ConfigError("preparation.void_ratios must be strictly decreasing (loosest first)")
         if len(set(self.names)) != len(self.names):
             raise ConfigError("preparation.names must be unique")
+        for k, name in enumerate(self.names):
+            check_sample_name(f"preparation.names[{k}]", name)
         _check("preparation.void_ratio_tol", self.void_ratio_tol, 1e-4, 0.1)
         _check("preparation.friction_factor", self.friction_factor, 0.05, 0.95)
         if self.friction_step not in ("fixed", "secant"):

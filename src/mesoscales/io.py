@@ -327,71 +327,131 @@ class ResultsBusy(RuntimeError):
 
 
 LOCK_NAME = ".run_all.lock"
+SAMPLE_LOCK_NAME = ".triaxial_{}.lock"  # one sample's triaxial test (``mesoscales triaxial``)
+
+
+def _flock(path: Path, op: int):
+    """``path`` opened and flocked with ``op`` (without blocking): the open file, or ``None`` where
+    its file system has no locks. Raises BlockingIOError where another open file holds it."""
+    import fcntl
+
+    fh = open(path, "a+")
+    try:
+        fcntl.flock(fh, op | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        raise
+    except OSError:  # ENOLCK / EOPNOTSUPP: a file system without locks
+        fh.close()
+        return None
+    return fh
+
+
+def _sign(fh) -> None:
+    """Write who holds the lock of ``fh`` into it, for the message of a refused run (the lock
+    holds without it)."""
+    import socket
+
+    try:
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"pid {os.getpid()} on {socket.gethostname()}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+        fh.flush()
+    except OSError:  # a full file system: the run says so at its first product
+        pass
+
+
+def _held(path: Path) -> str | None:
+    """Who holds any lock of ``path`` (its text), or ``None`` where no process does."""
+    import fcntl
+
+    try:
+        fh = open(path)
+    except OSError:  # no lock file: no run has taken the lock there
+        return None
+    with fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return fh.read().strip() or "another process"
+        except OSError:
+            return None
+        return None
 
 
 class ResultsLock:
-    """An exclusive lock of a results directory for the length of a run (``run_all.py`` takes it).
+    """An exclusive lock of a results directory for the length of a run (``run_all.py``,
+    ``mesoscales dem`` and ``mesoscales prepare`` take it), or of one sample in it
+    (``mesoscales triaxial``).
 
     A second run in the same directory would resume the same tests at once, and its start would
     sweep the first one's temporary files (:func:`remove_stale_temporaries`). The lock is an
     ``flock`` on ``<out>/.run_all.lock``, which names its holder; the system drops it when the
-    holder exits, killed or not, so no stale lock is left behind.
+    holder exits, killed or not, so no stale lock is left behind. A one-sample lock shares the
+    directory's lock with the tests of other samples (they write other files: several
+    ``mesoscales triaxial`` may run side by side in one directory) and holds
+    ``<out>/.triaxial_<sample>.lock`` alone.
     """
 
-    def __init__(self, fh):
-        self._fh = fh
+    def __init__(self, *fhs):
+        self._fhs = fhs
 
     @classmethod
-    def acquire(cls, out: str | os.PathLike[str]) -> "ResultsLock | None":
-        """The lock of ``out`` (an existing directory); ``None`` where its file system has no
-        locks. Raises :class:`ResultsBusy` naming the holder where another process has it."""
+    def acquire(cls, out: str | os.PathLike[str], *, sample: str | None = None) -> "ResultsLock | None":
+        """The lock of ``out`` (an existing directory), or of its sample ``sample``; ``None`` where
+        its file system has no locks. Raises :class:`ResultsBusy` naming the holder where another
+        process has it (for a sample: a whole-directory run, or a test of the same sample)."""
         import fcntl
-        import socket
 
-        path = Path(out) / LOCK_NAME
-        fh = open(path, "a+")
+        out = Path(out)
         try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fh = _flock(out / LOCK_NAME, fcntl.LOCK_SH if sample else fcntl.LOCK_EX)
         except BlockingIOError:
-            fh.seek(0)
-            holder = fh.read().strip() or "another process"
+            raise ResultsBusy(f"{out} is in use by another run ({cls.holder(out) or 'another process'}): "
+                              "wait for it to end, or stop it") from None
+        if fh is None:
+            return None
+        if sample is None:
+            _sign(fh)
+            return cls(fh)
+        try:
+            sfh = _flock(out / SAMPLE_LOCK_NAME.format(sample), fcntl.LOCK_EX)
+        except BlockingIOError:
             fh.close()
-            raise ResultsBusy(f"{out} is in use by another run ({holder}): wait for it to end, or stop it") from None
-        except OSError:  # ENOLCK / EOPNOTSUPP: a file system without locks
+            who = _held(out / SAMPLE_LOCK_NAME.format(sample)) or "another process"
+            raise ResultsBusy(f"{out}: sample {sample!r} is in use by another run ({who}): wait for it to end, "
+                              "or stop it") from None
+        if sfh is None:
             fh.close()
             return None
-        try:  # who holds it, for the message of a refused run (the lock holds without it)
-            fh.seek(0)
-            fh.truncate()
-            fh.write(f"pid {os.getpid()} on {socket.gethostname()}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
-            fh.flush()
-        except OSError:  # a full file system: the run says so at its first product
-            pass
-        return cls(fh)
+        _sign(sfh)
+        return cls(fh, sfh)
 
     @staticmethod
     def holder(out: str | os.PathLike[str]) -> str | None:
-        """Who holds the lock of ``out`` (pid, host, since when), or ``None`` where no process
-        does; creates nothing (``run_all.py --dry-run`` asks)."""
-        import fcntl
-
-        try:
-            fh = open(Path(out) / LOCK_NAME)
-        except OSError:  # no lock file: no run has taken the lock there
+        """Who holds the lock of ``out`` (pid, host, since when; for tests of single samples, each
+        of them), or ``None`` where no process does; creates nothing (``run_all.py --dry-run``
+        asks)."""
+        out = Path(out)
+        if _held(out / LOCK_NAME) is None:
             return None
-        with fh:
-            try:
-                fcntl.flock(fh, fcntl.LOCK_SH | fcntl.LOCK_NB)
-            except BlockingIOError:
-                return fh.read().strip() or "another process"
-            except OSError:
-                return None
-            return None
+        tests = [f"{f.name[len('.triaxial_'):-len('.lock')]}: {who}" for f in sorted(out.glob(SAMPLE_LOCK_NAME.format("*")))
+                 if (who := _held(f)) is not None]
+        if tests:  # the directory's lock is shared by these (its text names an earlier holder)
+            return "mesoscales triaxial of " + "; ".join(tests)
+        return _held(out / LOCK_NAME)
 
     def release(self) -> None:
-        """Drop the lock (closing its file drops it)."""
-        if not self._fh.closed:
-            self._fh.close()
+        """Drop the lock (closing its files drops it)."""
+        for fh in self._fhs:
+            if not fh.closed:
+                fh.close()
+
+    def __enter__(self) -> "ResultsLock":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
 
 
 # the temporary files of the atomic writers: ``.<name>.<8 characters of mkstemp>.tmp``
@@ -406,7 +466,8 @@ def remove_stale_temporaries(out: str | os.PathLike[str]) -> list[Path]:
     ``restart/<sample>/``, ``realization_<k>/...``; nothing deeper); returns them.
 
     A file of a process that still runs on this machine is kept. Call it only where nothing else
-    writes into ``out`` (``run_all.py`` does, before a run starts): the other temporary files
+    writes into ``out`` (``run_all.py``, ``mesoscales dem`` and ``prepare`` do, under the
+    directory's lock, before they start): the other temporary files
     have no owner to ask. A temporary of a paper-scale snapshot's paths is ~36 MB, and a killed
     run leaves one per worker.
     """
