@@ -18,7 +18,7 @@ import xarray as xr
 from scipy import fft as sfft
 from scipy.optimize import curve_fit
 
-from . import schema
+from . import _checks, schema
 from .schema import Var
 
 AXES = ("x", "y", "z")
@@ -373,6 +373,11 @@ def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, ph
         If given, also compute the 3-D C~(h) on a grid of this voxel and integrate it for the
         direct integral range.
     """
+    positions, radii = _checks.packing(positions, radii)
+    box = _checks.box(box)
+    for name, mask in phases.items():
+        if np.shape(mask) != radii.shape:
+            raise ValueError(f"phases[{name!r}] has shape {np.shape(mask)}: must be ({radii.size},), one flag per particle")
     r_mean = float(radii.mean()) if r_mean is None else r_mean
     voxel = float(radii.min()) / 2 if voxel is None else float(voxel)
     if not voxel > 0:

@@ -22,7 +22,7 @@ import xarray as xr
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from . import schema
+from . import _checks, schema
 from .schema import Var
 
 schema.register("chains", {
@@ -76,9 +76,18 @@ def particle_stress(n: int, i: np.ndarray, j: np.ndarray, force: np.ndarray, poi
     -------
     ndarray of shape (n, 3, 3) [Pa], symmetric: -(1/V_p) sum_c sym(f_c (x) (x_c - x_p)).
     A particle with no contact has zero stress.
+
+    Raises
+    ------
+    ValueError
+        For arrays of the wrong shape, a contact index out of range or of a particle with
+        itself, and a force, contact point, branch, position or radius that is not finite.
     """
-    i = np.asarray(i, np.int64)
-    j = np.asarray(j, np.int64)
+    positions, radii = _checks.packing(positions, radii)
+    if positions.shape[0] != n:
+        raise ValueError(f"n = {n} particles, but positions has {positions.shape[0]} rows")
+    i, j, v = _checks.contacts(n, i, j, force=force, point=point, branch=branch)
+    force, point, branch = v["force"], v["point"], v["branch"]
     pp = j >= 0
     # contributions to i (force f, lever x_c - x_i) and to j (force -f, lever x_c - x_j)
     owner = np.concatenate([i, j[pp]])
@@ -123,8 +132,8 @@ def find_links(i: np.ndarray, j: np.ndarray, positions: np.ndarray, sigma1: np.n
     """
     if not 0 < angle_deg < 90:
         raise ValueError(f"angle_deg = {angle_deg!r} must be in (0, 90)")
-    i = np.asarray(i, np.int64)
-    j = np.asarray(j, np.int64)
+    i, j, v = _checks.contacts(np.asarray(positions).shape[0], i, j, branch=branch)
+    branch = v["branch"]
     m = j >= 0
     i, j = i[m], j[m]
     br = None if branch is None else np.asarray(branch)[m]

@@ -30,7 +30,7 @@ import numpy as np
 import xarray as xr
 from scipy.spatial import ConvexHull
 
-from . import schema
+from . import _checks, schema
 from .cell import SHIFTS, wrap
 from .schema import Var
 
@@ -626,10 +626,12 @@ def build_network(positions: np.ndarray, radii: np.ndarray, *, box: np.ndarray |
     """
     if not 0 < core <= 1:
         raise ValueError(f"core = {core!r} must be in (0, 1]")
+    positions, radii = _checks.packing(positions, radii)
+    if box is not None:
+        box = _checks.box(box)
     if periodic:
         if box is None:
             raise NetworkError("a periodic network needs its cell: give box")
-        box = np.asarray(box, float)
         Lc = box[:, 1] - box[:, 0]
         for perturb in (0.0, 1e-4):
             # qhull merges the facets of exactly cospherical points (lattices) within its own

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import xarray as xr
 
-from . import schema
+from . import _checks, schema
 
 CONTACT_VARS = ("contact_i", "contact_j", "contact_normal_force", "contact_tangential_force",
                 "contact_branch", "contact_point")
@@ -185,8 +185,10 @@ def from_arrays(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, i: np
     is a periodic cell: branch vectors are minimum images and the Dataset says so
     (``attrs["boundary"]``), so that the analyses treat it as periodic.
     """
-    i = np.asarray(i, np.int64)
-    j = np.asarray(j, np.int64)
+    positions, radii = _checks.packing(positions, radii)
+    box = _checks.box(box)
+    i, j, v = _checks.contacts(radii.size, i, j, force=force, point=point)
+    force, point = v["force"], v["point"]
     d = positions[np.maximum(j, 0)] - positions[i]
     if periodic:
         from .cell import lengths, minimum_image

@@ -1,0 +1,90 @@
+"""Checks of the plain arrays that the analyses take from any DEM code (a packing, its box, a
+contact list): one ``ValueError`` naming the parameter and what is wrong with it, instead of a
+broadcast error, an ``IndexError`` or a ``LinAlgError`` deep inside, or a silent NaN. Each is
+one pass over the arrays (a 10,000-sphere snapshot's ~25,000 contacts: well under a
+millisecond)."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def _first(bad: np.ndarray) -> str:
+    k = np.flatnonzero(bad)
+    return f"{k[0]}" + (f" (and {k.size - 1} more)" if k.size > 1 else "")
+
+
+def packing(positions, radii) -> tuple[np.ndarray, np.ndarray]:
+    """``positions`` (n, 3) and ``radii`` (n,) as float arrays: finite centres, finite radii > 0.
+
+    Raises
+    ------
+    ValueError naming the parameter, its first bad row and how many more there are.
+    """
+    p = np.asarray(positions, float)
+    r = np.asarray(radii, float)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"positions has shape {p.shape}: must be (n, 3), one centre per row [m]")
+    if r.shape != (p.shape[0],):
+        raise ValueError(f"radii has shape {r.shape}: must be ({p.shape[0]},), one per row of positions [m]")
+    bad = ~np.isfinite(p).all(1)
+    if bad.any():
+        raise ValueError(f"positions: row {_first(bad)} is not finite")
+    bad = ~(np.isfinite(r) & (r > 0))
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"radii: row {_first(bad)} is {float(r[k])!r}: every radius must be finite and > 0 [m]")
+    return p, r
+
+
+def box(b, *, what: str = "box") -> np.ndarray:
+    """``b`` as a float array of shape (3, 2), ``[[xlo, xhi], [ylo, yhi], [zlo, zhi]]``, finite,
+    with hi > lo on every axis."""
+    a = np.asarray(b, float)
+    if a.shape != (3, 2):
+        raise ValueError(f"{what} has shape {a.shape}: must be (3, 2), [[xlo, xhi], [ylo, yhi], [zlo, zhi]] [m]")
+    if not (np.isfinite(a).all() and (a[:, 1] > a[:, 0]).all()):
+        raise ValueError(f"{what} = {a.tolist()}: must be finite, with hi > lo on every axis [m]")
+    return a
+
+
+def contacts(n: int, i, j, *, walls: bool = True, **vectors) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """A contact list of ``n`` particles: ``i``, ``j`` integer arrays of one length with
+    0 <= i < n, i != j and 0 <= j < n (or j < 0, a wall, where ``walls``), and each of
+    ``vectors`` (a name: an array of shape (n_contact, 3), or None) finite.
+
+    Returns ``i``, ``j`` as int64 and the vectors as float arrays (None kept).
+    """
+    i = np.asarray(i)
+    j = np.asarray(j)
+    for name, a in (("i", i), ("j", j)):
+        if a.ndim != 1:
+            raise ValueError(f"{name} has shape {a.shape}: must be (n_contact,)")
+        if a.dtype.kind not in "iu" and not (a.size == 0 or (a.dtype.kind == "f" and np.all(a == np.round(a)))):
+            raise ValueError(f"{name} has dtype {a.dtype}: must hold particle indices (integers)")
+    if i.shape != j.shape:
+        raise ValueError(f"i has {i.size} contacts and j {j.size}: must be as many")
+    i = i.astype(np.int64)
+    j = j.astype(np.int64)
+    bad = (i < 0) | (i >= n)
+    if bad.any():
+        raise ValueError(f"i: contact {_first(bad)} names particle {i[bad][0]}: must be in [0, {n})")
+    bad = (j >= n) | ((j < 0) if not walls else False)
+    if bad.any():
+        allowed = f"[0, {n})" + (" or < 0 (a wall)" if walls else "")
+        raise ValueError(f"j: contact {_first(bad)} names particle {j[bad][0]}: must be in {allowed}")
+    bad = i == j
+    if bad.any():
+        raise ValueError(f"contact {_first(bad)} joins particle {i[bad][0]} to itself")
+    out = {}
+    for name, a in vectors.items():
+        if a is None:
+            out[name] = None
+            continue
+        a = np.asarray(a, float)
+        if a.shape != (i.size, 3):
+            raise ValueError(f"{name} has shape {a.shape}: must be ({i.size}, 3), one row per contact")
+        bad = ~np.isfinite(a).all(1)
+        if bad.any():
+            raise ValueError(f"{name}: contact {_first(bad)} is not finite")
+        out[name] = a
+    return i, j, out
