@@ -404,13 +404,14 @@ def test_dry_run_reads_the_digests(analysed, tmp_path):
     assert set(after) == set(before) and {p for p in before if after[p] != before[p]} == {out / "snapshots_medium.nc"}
 
 
-def test_products_of_changed_inputs_are_recomputed(analysed, tmp_path):
+def test_products_of_changed_inputs_are_recomputed(analysed, tmp_path, monkeypatch):
     """A product is reused only when it was made from the current inputs: after one snapshot's
     positions change (as when the DEM is rerun with other knobs in the same directory), that
     snapshot's network, flow and paths and the study-wide chains and autocorrelation are
     recomputed (and now match a fresh computation), every other snapshot's files are left as
     they were; a flow parameter changed recomputes flows and paths, not networks; a product
-    without a digest (written before products carried one) is recomputed."""
+    without a digest (written before products carried one) is recomputed; so are the flows (and
+    the paths that follow them, not the networks) after the flow method's version is raised."""
     from mesoscales.io import write_dataset
     from mesoscales.study import _Plan, _snap_key, _snapshot_products, analyse_study
 
@@ -450,6 +451,21 @@ def test_products_of_changed_inputs_are_recomputed(analysed, tmp_path):
     after = mtimes()
     # (the autocorrelation's digest still matches: the chains recomputed from the same inputs are the same)
     assert {n for n in before if after[n] != before[n]} == {"chains.nc", "network_stats.nc", "paths.nc"}
+
+    import mesoscales.flow
+    from mesoscales.study import _digest, _product_digest
+
+    # version 1 adds nothing to the digest: the products made before methods had versions stay current
+    assert _product_digest("flow", "x", 2.0) == _digest("flow", "x", 2.0)
+    assert xr.open_dataset(out / "network" / f"flow_{key}.nc").attrs["method_version"] == 1
+    monkeypatch.setattr(mesoscales.flow, "METHOD_VERSION", 2)  # a change to the flow method that alters flows
+    before = mtimes()
+    analyse_study(out, params={"dp": 20.0}, progress=None)
+    after = mtimes()
+    redone = {n for n in before if after[n] != before[n]} - {"network_stats.nc", "paths.nc"}
+    assert redone == {p.name for k in ("flow", "paths") for p in (out / "network").glob(f"{k}_*.nc")}
+    with xr.open_dataset(out / "network" / f"flow_{key}.nc") as ds:
+        assert ds.attrs["method_version"] == 2
 
     before = mtimes()  # a misspelt key is an error naming it, not a run that silently keeps the default
     with pytest.raises(ValueError, match="params: unknown key\\(s\\) 'angle'; the analyses take angle_deg, "):

@@ -21,6 +21,10 @@ from scipy.optimize import curve_fit
 from . import _checks, schema
 from .schema import Var
 
+#: the version of the method behind this module's product: raise it with any change that alters
+#: the product's values, and the study (mesoscales.study) recomputes the products made before it
+METHOD_VERSION = 1
+
 AXES = ("x", "y", "z")
 
 schema.register("autocorr", {

@@ -25,6 +25,10 @@ from scipy.sparse.csgraph import connected_components
 from . import _checks, schema
 from .schema import Var
 
+#: the version of the method behind this module's product: raise it with any change that alters
+#: the product's values, and the study (mesoscales.study) recomputes the products made before it
+METHOD_VERSION = 1
+
 schema.register("chains", {
     "sample": Var(("sample",), None, "sample name"),
     "strain": Var(("strain",), "1", "nominal axial strain |eps_zz|"),

@@ -16,6 +16,10 @@ from scipy.sparse.csgraph import connected_components
 from . import schema
 from .schema import Var
 
+#: the version of the method behind this module's product: raise it with any change that alters
+#: the product's values, and the study (mesoscales.study) recomputes the products made before it
+METHOD_VERSION = 1
+
 schema.register("flow", {
     "pore_pressure": Var(("pore",), "Pa", "pore pressure (NaN for pores of dropped clusters)"),
     "pore_boundary": Var(("pore",), "1", "boundary condition: 1 inlet, 2 outlet, 0 interior, -1 dropped cluster (periodic cell: 0, or -1 without a conducting link)"),

@@ -34,6 +34,10 @@ from . import _checks, schema
 from .cell import SHIFTS, wrap
 from .schema import Var
 
+#: the version of the method behind this module's product: raise it with any change that alters
+#: the product's values, and the study (mesoscales.study) recomputes the products made before it
+METHOD_VERSION = 1
+
 schema.register("network", {
     "pore_position": Var(("pore", "component"), "m", "power centre of the tetrahedron"),
     "pore_radius": Var(("pore",), "m", "largest sphere centred inside the tetrahedron overlapping none of its spheres"),

@@ -18,6 +18,10 @@ import xarray as xr
 from . import schema
 from .schema import Var
 
+#: the version of the method behind this module's product: raise it with any change that alters
+#: the product's values, and the study (mesoscales.study) recomputes the products made before it
+METHOD_VERSION = 1
+
 schema.register("paths", {
     "radius": Var(("radius",), "m", "particle radius r"),
     "sample": Var(("sample",), None, "sample name"),

@@ -75,6 +75,22 @@ def _stored_digest(path: Path) -> str | None:
         return None
 
 
+def _method_version(product: str) -> int:
+    """The ``METHOD_VERSION`` of the analysis module behind ``product`` (``mesoscales.<product>``)."""
+    import importlib
+
+    return int(importlib.import_module(f"mesoscales.{product}").METHOD_VERSION)
+
+
+def _product_digest(product: str, *parts) -> str:
+    """:func:`_digest` of a product's inputs, with the version of the method behind it
+    (:func:`_method_version`), so that a product made by an earlier version of its method is
+    recomputed, not reused. Version 1 adds nothing: the products made before methods carried
+    versions keep their digests."""
+    v = _method_version(product)
+    return _digest(product, *parts, *((f"method version {v}",) if v > 1 else ()))
+
+
 def _current(path: Path, digest: str, *, say: bool = True) -> bool:
     """Whether the product at ``path`` exists and was made from the inputs of ``digest``; a stale
     one is logged when ``say`` (where it is then recomputed)."""
@@ -98,7 +114,7 @@ def _cached(path: Path, make, attrs: dict, digest: str) -> tuple[xr.Dataset, flo
         return xr.open_dataset(path), 0.0
     t = time.perf_counter()
     ds = make()
-    ds.attrs.update(attrs, input_digest=digest)
+    ds.attrs.update(attrs, input_digest=digest, method_version=_method_version(attrs["product"]))
     write_dataset(ds, path)
     return ds, time.perf_counter() - t
 
@@ -107,9 +123,9 @@ def _snapshot_digests(pos: np.ndarray, rad: np.ndarray, box: np.ndarray, params:
                       radii_grid: np.ndarray) -> tuple[str, str, str]:
     """Input digests of one snapshot's network, flow and paths: each product's own parameters
     and the digest of the product it is computed from."""
-    net = _digest("network", pos, rad, box, params["core_network"], params.get("periodic", False))
-    flow = _digest("flow", net, params["axis"], params["dp"], params["conductance"])
-    return net, flow, _digest("paths", flow, params["rule"], radii_grid)
+    net = _product_digest("network", pos, rad, box, params["core_network"], params.get("periodic", False))
+    flow = _product_digest("flow", net, params["axis"], params["dp"], params["conductance"])
+    return net, flow, _product_digest("paths", flow, params["rule"], radii_grid)
 
 
 def _snapshot_products(ndir: Path, key: str, pos: np.ndarray, rad: np.ndarray, box: np.ndarray, params: dict,
@@ -199,11 +215,11 @@ class _Plan:
         chain angle (the autocorrelation's is this one's and its core fraction)."""
         sn = self.snaps
         names = [*sorted(sn.data_vars), *sorted(sn.coords)]
-        return _digest("chains", *[x for v in names for x in (v, sn[v].values)], self.params["angle_deg"])
+        return _product_digest("chains", *[x for v in names for x in (v, sn[v].values)], self.params["angle_deg"])
 
     def autocorr_digest(self, chains_digest: str) -> str:
         """Input digest of the study's autocorrelation: its chains' and its core fraction."""
-        return _digest("autocorr", chains_digest, self.params["core_autocorr"])
+        return _product_digest("autocorr", chains_digest, self.params["core_autocorr"])
 
 
 def _sample_order(out: Path) -> list[str]:
@@ -353,7 +369,7 @@ def _chains_and_autocorr(plan: _Plan, timings: dict, paths: dict, progress) -> x
     if not _current(p, d_chains):
         t = time.perf_counter()
         ch = chains_dataset(snaps, angle_deg=params["angle_deg"])
-        ch.attrs.update(attrs, product="chains", input_digest=d_chains)
+        ch.attrs.update(attrs, product="chains", input_digest=d_chains, method_version=_method_version("chains"))
         write_dataset(ch, p)
         timings["chains"] = time.perf_counter() - t
     chains = xr.load_dataset(p)
@@ -364,7 +380,7 @@ def _chains_and_autocorr(plan: _Plan, timings: dict, paths: dict, progress) -> x
     if not _current(p, d_ac):
         t = time.perf_counter()
         ac = autocorr_dataset(snaps, chains, core=params["core_autocorr"])
-        ac.attrs.update(attrs, product="autocorr", input_digest=d_ac)
+        ac.attrs.update(attrs, product="autocorr", input_digest=d_ac, method_version=_method_version("autocorr"))
         write_dataset(ac, p)
         timings["autocorr"] = time.perf_counter() - t
     paths["autocorr"] = p
