@@ -304,8 +304,9 @@ def test_cli_bad_input_one_line(tmp_path):
 
 
 def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
-    """The commands: a results directory without products, a file that is not netCDF and a
-    product of another kind are each one error line naming the path (exit 2), not a traceback.
+    """The commands: a results directory without products, a file that is not netCDF, a
+    product of another kind and an output that cannot be written (a directory, under a file, an
+    input of the command) are each one error line naming the path (exit 2), not a traceback.
     run_all refuses, with one line and before anything starts (nothing is created): an --out that
     is a file, cannot be made or may not be written to; --skip-dem where there are no snapshots;
     a directory that another run holds; a --dask scheduler that does not answer."""
@@ -325,7 +326,14 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
     xr.Dataset(attrs={"product": "network"}).to_netcdf(other)
     cases = [(["fig3", str(empty)], "macro_<sample>.nc"),
              (["flow", str(notnc), "--out", str(tmp_path / "f.nc")], "not a readable netCDF"),
-             (["autocorr", str(text), str(other), "--out", str(tmp_path / "a.nc")], "not a chains file")]
+             (["autocorr", str(text), str(other), "--out", str(tmp_path / "a.nc")], "not a chains file"),
+             # outputs that could not be written at the end: refused before any work
+             (["network", str(text), "--out", str(empty)], f"--out {empty}: is a directory: give a file name"),
+             (["network", str(text), "--out", str(text / "n.nc")], f"{text} is a file, not a directory"),
+             (["network", str(text), "--out", str(tmp_path / "n.nc"), "--figures", str(text)],
+              f"--figures {text}: exists and is not a directory"),
+             (["flow", str(other), "--out", str(other)], "is an input of this command: give another file name"),
+             (["dem", "--preset", "ci", "--out", str(text / "sub")], f"--out {text / 'sub'}: {text} is a file")]
     for argv, words in cases:
         assert _main(argv) == 2, argv
         err = capsys.readouterr().err

@@ -335,8 +335,12 @@ def cmd_paths(args):
     pa.attrs.update(provenance(vars_of(args)), product="paths")
     write_dataset(pa, args.out)
     d = pa["mean_travel_distance_normalized"].values
+    rm = pa.attrs["r_mean"]
+    arrest = float(pa["arrest_radius"])
+    arrest = f"{arrest / rm:.2f} r_mean" if np.isfinite(arrest) else \
+        f"beyond the grid (particles still move at its largest radius, {float(pa['radius'].max()) / rm:.2f} r_mean)"
     print(f"wrote {args.out}: D-bar/r_mean at r = 0: {d[0]:.2f}; percolating fraction at r = 0: "
-          f"{float(pa['percolating_fraction'][0]):.2f}; arrest radius {float(pa['arrest_radius']) / pa.attrs['r_mean']:.2f} r_mean")
+          f"{float(pa['percolating_fraction'][0]):.2f}; arrest radius {arrest}")
 
 
 def _load_nc(p: Path):
@@ -360,7 +364,39 @@ def _open_product(path: str, product: str):
 
 
 def vars_of(args) -> dict:
-    return {k: v for k, v in vars(args).items() if k != "func"}
+    return {k: v for k, v in vars(args).items() if k not in ("func", "outputs")}
+
+
+_INPUTS = ("packing", "contacts", "network", "flow", "chains", "macro", "results")
+
+
+def _check_outputs(args) -> None:
+    """Refuse, before any work, an output the command could not write at its end: a file
+    output that is a directory or an input of the command (``flow net.nc --out net.nc`` would
+    replace the network), a directory output that is a file, and either under a file or in a
+    directory this user may not write to. Creates nothing."""
+    import os
+
+    inputs = {Path(v).resolve() for k in _INPUTS if isinstance(v := getattr(args, k, None), str)}
+    for opt, kind in args.outputs.items():
+        value = getattr(args, opt, None)
+        if value is None:
+            continue
+        p = Path(value)
+        flag = f"--{opt} {value}"
+        if kind == "file" and p.is_dir():
+            raise InputError(f"{flag}: is a directory: give a file name")
+        if kind == "dir" and p.exists() and not p.is_dir():
+            raise InputError(f"{flag}: exists and is not a directory")
+        if kind == "file" and p.resolve() in inputs:
+            raise InputError(f"{flag}: is an input of this command: give another file name")
+        top = p if kind == "dir" else p.parent  # the nearest directory there is: the output goes in it
+        while not top.exists() and top != top.parent:
+            top = top.parent
+        if not top.is_dir():
+            raise InputError(f"{flag}: {top} is a file, not a directory")
+        if not os.access(top, os.W_OK | os.X_OK):
+            raise InputError(f"{flag}: {top} is not writable by this user")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -372,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_args(p)
     p.add_argument("--out", required=True, help="results directory")
     p.add_argument("--force", action="store_true", help="recompute even if the outputs exist")
-    p.set_defaults(func=cmd_prepare)
+    p.set_defaults(func=cmd_prepare, outputs={"out": "dir"})
 
     p = sub.add_parser("triaxial", help="consolidate and shear a packing (ours or from another DEM code)")
     p.add_argument("packing", help="plain-text packing 'x y z r' with a '# box ...' line, or a snapshot .nc")
@@ -382,17 +418,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--confining", type=float, help="confining stress [Pa] (default: the preset's)")
     p.add_argument("--name", help="sample name (default: from the file name)")
     p.add_argument("--force", action="store_true")
-    p.set_defaults(func=cmd_triaxial)
+    p.set_defaults(func=cmd_triaxial, outputs={"out": "dir"})
 
     p = sub.add_parser("dem", help="preparation and triaxial tests of all samples")
     _add_config_args(p)
     p.add_argument("--out", required=True)
-    p.set_defaults(func=cmd_dem)
+    p.set_defaults(func=cmd_dem, outputs={"out": "dir"})
 
     p = sub.add_parser("fig3", help="Fig. 3 (q and eps_v vs |eps_zz|) from a results directory")
     p.add_argument("results")
     p.add_argument("--out", help="PNG path (default: RESULTS/fig3_stress_strain.png)")
-    p.set_defaults(func=cmd_fig3)
+    p.set_defaults(func=cmd_fig3, outputs={"out": "file"})
 
     p = sub.add_parser("chains", help="force chains (Peters et al. 2005) of snapshots or of any DEM code's contacts")
     p.add_argument("packing", help="snapshot .nc of this project, or a plain-text packing 'x y z r'")
@@ -406,7 +442,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--macro", help="macro .nc file or results directory, for q in Fig. 5")
     p.add_argument("--periodic", action="store_true", help="the text packing's box is a periodic cell (minimum-image "
                    "branch vectors; a periodic snapshot .nc says so itself)")
-    p.set_defaults(func=cmd_chains)
+    p.set_defaults(func=cmd_chains, outputs={"out": "file", "vtk": "dir", "figures": "dir"})
 
     p = sub.add_parser("autocorr", help="autocorrelation lengths, integral range and REV of a sphere phase")
     p.add_argument("packing", help="snapshot .nc of this project, or a plain-text packing 'x y z r'")
@@ -420,7 +456,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--figures", help="directory for Figs. 8-9")
     p.add_argument("--periodic", action="store_true", help="the text packing's box is a periodic cell (whole-cell "
                    "circular estimator; a periodic snapshot .nc says so itself)")
-    p.set_defaults(func=cmd_autocorr)
+    p.set_defaults(func=cmd_autocorr, outputs={"out": "file", "figures": "dir"})
 
     p = sub.add_parser("network", help="pore network of the regular triangulation of any packing")
     p.add_argument("packing", help="snapshot .nc of this project, or a plain-text packing 'x y z r'")
@@ -430,7 +466,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--figures", help="directory for Figs. 11-12")
     p.add_argument("--periodic", action="store_true", help="triangulate the packing as a periodic cell (its box line; "
                    "a periodic snapshot .nc says so itself)")
-    p.set_defaults(func=cmd_network)
+    p.set_defaults(func=cmd_network, outputs={"out": "file", "vtk": "file", "figures": "dir"})
 
     p = sub.add_parser("flow", help="steady pressure field of a pore network")
     p.add_argument("network")
@@ -439,14 +475,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dp", type=float, default=10.0, help="pressure difference [Pa] (default 10)")
     p.add_argument("--conductance", default="pfv", choices=["pfv", "poiseuille"])
     p.add_argument("--clamp", type=float, nargs=2, metavar=("LO", "HI"), help="clamp conductances to [LO, HI] x median")
-    p.set_defaults(func=cmd_flow)
+    p.set_defaults(func=cmd_flow, outputs={"out": "file"})
 
     p = sub.add_parser("paths", help="particle travel paths, mean travel distance and tortuosity")
     p.add_argument("network")
     p.add_argument("flow")
     p.add_argument("--out", required=True)
     p.add_argument("--rule", default="default", choices=["default", "strict"])
-    p.set_defaults(func=cmd_paths)
+    p.set_defaults(func=cmd_paths, outputs={"out": "file"})
 
     return ap
 
@@ -462,6 +498,7 @@ def _main(argv: list[str] | None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(asctime)s %(name)s %(message)s")
     try:
+        _check_outputs(args)
         args.func(args)
     except (ConfigError, InputError) as exc:
         print(f"mesoscales {args.command}: error: {exc}", file=sys.stderr)
