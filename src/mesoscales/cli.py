@@ -107,11 +107,12 @@ def cmd_triaxial(args):
 
 
 def cmd_dem(args):
+    from .dem._lammps import is_root
     from .dem.study import run_dem
 
     cfg = _config(args)
-    with _results_held(args):
-        run_dem(cfg, args.out, progress=print)
+    with _results_held(args):  # under mpiexec one rank reports
+        run_dem(cfg, args.out, progress=print if is_root() else None)
 
 
 def cmd_fig3(args):
