@@ -372,10 +372,14 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
     run_all.os.access = lambda path, mode: False if Path(path) == ro else real_access(path, mode)
     try:
         assert run_all.main(["--preset", "ci", "--out", str(ro)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"--out {ro}: the results directory is not writable by this user" in err, err
+        for argv in (["network", str(text), "--out", str(ro / "n.nc")], ["dem", "--preset", "ci", "--out", str(ro / "sub")]):
+            assert _main(argv) == 2, argv  # the commands: refused before any work
+            err = capsys.readouterr().err
+            assert err.count("\n") == 1 and f"{ro} is not writable by this user" in err, err
     finally:
         run_all.os.access = real_access
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and f"--out {ro}: the results directory is not writable by this user" in err, err
     assert not list(ro.iterdir())
 
     run_all.DASK_TIMEOUT_S = 1  # a --dask scheduler that does not answer: refused before the DEM starts
