@@ -201,6 +201,21 @@ def test_flow_errors(real_network):
         flow_dataset(net, pos, r, conductance="magic")
     with pytest.raises(FlowError, match="solver"):
         flow_dataset(net, pos, r, solver="amg")
+    # another packing than the network's: named, not an IndexError while finding the wall pores
+    with pytest.raises(FlowError, match=f"positions, radii: 100 particles, but the network was built on {r.size}"):
+        flow_dataset(net, pos[:100], r[:100])
+    with pytest.raises(ValueError, match="radii: row 3 is nan"):
+        flow_dataset(net, pos, np.where(np.arange(r.size) == 3, np.nan, r))
+
+
+def test_paths_refuse_another_networks_flow(real_network):
+    """The flow of another network: named, not a broadcast error inside the walk."""
+    pos, r, net = real_network
+    other = build_network(pos[:600], r[:600])
+    fl = flow_dataset(other, pos[:600], r[:600])
+    with pytest.raises(PathError, match=f"flow: {other.sizes['pore']} pores, but the network has {net.sizes['pore']}: "
+                                        "not this network's flow"):
+        paths_dataset(net, fl)
 
 
 def test_restricted_mean_without_censoring_is_the_mean_of_min_d_h():

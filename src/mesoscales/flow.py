@@ -13,7 +13,7 @@ import scipy.sparse.linalg as spla
 import xarray as xr
 from scipy.sparse.csgraph import connected_components
 
-from . import schema
+from . import _checks, schema
 from .schema import Var
 
 #: the version of the method behind this module's product: raise it with any change that alters
@@ -237,6 +237,10 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
         raise FlowError(f"solver = {solver!r} must be one of {', '.join(map(repr, SOLVERS))}")
     if conductance not in ("pfv", "poiseuille"):
         raise FlowError(f"conductance = {conductance!r} must be 'pfv' or 'poiseuille'")
+    positions, radii = _checks.packing(positions, radii)
+    if "particle_radius" in net and radii.shape != net["particle_radius"].shape:
+        raise FlowError(f"positions, radii: {radii.size} particles, but the network was built on "
+                        f"{net.sizes['particle']}: give its packing (net['particle_position'], net['particle_radius'])")
     a = "xyz".index(axis)
     n = net.sizes["pore"]
     periodic = net.attrs.get("boundary") == "periodic"

@@ -348,6 +348,10 @@ def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None
     (:func:`restricted_mean`), so that walled and periodic samples, or cores of different sizes,
     can be compared.
     """
+    for dim in ("pore", "constriction"):
+        if flow.sizes.get(dim) != net.sizes.get(dim):
+            raise PathError(f"flow: {flow.sizes.get(dim)} {dim}s, but the network has {net.sizes.get(dim)}: "
+                            "not this network's flow")
     rm = float(net.attrs["r_mean"])
     if radii is None:
         radii = np.round(np.arange(0, r_max + dr / 2, dr), 10) * rm
