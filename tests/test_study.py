@@ -134,6 +134,10 @@ def test_open_study_and_accessor(analysed):
         mesoscales.open_network(out, "nope", 0.0)
     with pytest.raises(FileNotFoundError, match="no realization_1 \\(realizations there: none\\)"):
         mesoscales.open_network(out, "dense", 0.0, realization=1)
+    with pytest.raises(NotADirectoryError, match="macro_dense.nc is a file: open_study takes a results directory"):
+        mesoscales.open_study(out / "macro_dense.nc")
+    with pytest.raises(FileNotFoundError, match="results directory .*absent does not exist"):
+        mesoscales.open_study(out / "absent")
 
 
 def test_realizations_stack_and_report(analysed, tmp_path):

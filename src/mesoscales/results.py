@@ -56,6 +56,8 @@ def open_study(out: str | Path, *, snapshots: bool = True) -> xr.DataTree:
         Include the snapshots (the largest product; ``False`` opens the rest only).
     """
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"{out} is a file: open_study takes a results directory (open one product with xarray.open_dataset)")
     if not out.is_dir():
         raise FileNotFoundError(f"results directory {out} does not exist")
     reals = realization_dirs(out)
