@@ -179,3 +179,58 @@ def test_facets_pair_up():
     fv, fp = facets(tri["tets"])
     # Euler-type count: each tet has 4 faces, interior faces counted twice
     assert 2 * (fp[:, 1] >= 0).sum() + (fp[:, 1] < 0).sum() == 4 * tri["tets"].shape[0]
+
+
+def test_density_mode_finds_a_known_mode():
+    """The most probable value of a gamma(k = 3, theta = 0.1) sample (mode (k - 1) theta = 0.2,
+    skewed with a long tail as the constriction radii are). n = 1e5: Silverman's bandwidth is
+    ~0.014, and a Gaussian kernel shifts a skewed density's peak by ~h^2 / theta ~ 0.002; the
+    binning adds < 5e-4: 0.005 allows twice that."""
+    from mesoscales.network import density_mode
+
+    v = np.random.default_rng(0).gamma(3.0, 0.1, 100_000)
+    assert abs(density_mode(v) - 0.2) < 0.005
+    # a histogram's fullest bin of 40 over [0, 2] (the earlier estimate) is a bin centre: 0.175 or 0.225
+    h, e = np.histogram(v, 40, range=(0, 2))
+    assert abs(0.5 * (e[h.argmax()] + e[h.argmax() + 1]) - 0.2) == pytest.approx(0.025)
+
+
+def test_density_mode_is_the_peak_of_the_kernel_sum():
+    """Against the unbinned kernel density (scipy's gaussian_kde, the same bandwidth) evaluated
+    on a fine grid: the binned peak lies within a bin (1e-3) of it."""
+    from scipy.stats import gaussian_kde
+
+    from mesoscales.network import density_mode
+
+    v = np.random.default_rng(1).lognormal(np.log(0.4), 0.5, 3000)
+    q75, q25 = np.percentile(v, [75, 25])
+    h = 0.9 * min(v.std(), (q75 - q25) / 1.34) * v.size ** -0.2
+    kde = gaussian_kde(v, bw_method=h / v.std(ddof=1))
+    x = np.linspace(0, 2, 20001)
+    assert abs(density_mode(v) - x[np.argmax(kde(x))]) <= 1e-3
+
+
+def test_density_mode_edge_cases():
+    """Too few values: NaN (flagged, not a crash); all equal (a monodisperse packing's grains): that
+    value; none in the searched range: NaN."""
+    from mesoscales.network import density_mode
+
+    assert np.isnan(density_mode(np.array([]))) and np.isnan(density_mode(np.array([0.3])))
+    assert density_mode(np.full(50, 1.0)) == 1.0
+    assert np.isnan(density_mode(np.full(50, 3.0)))
+    assert np.isnan(density_mode(np.array([5.0, 6.0, 7.0])))  # beyond hi = 2
+
+
+def test_radius_modes_of_new_and_old_network_stats():
+    """radius_pdfs gives each quantity's density_mode; radius_modes reads them, and for a
+    network_stats written before they existed falls back to the fullest bin's centre."""
+    from mesoscales.network import density_mode, radius_modes, radius_pdfs
+
+    pos, rad = _packing(400, seed=2)
+    net = build_network(pos, rad)
+    st = radius_pdfs(net, rad)
+    assert float(st["radius_mode"].sel(quantity="grain")) == density_mode(rad / net.attrs["r_mean"])
+    assert (radius_modes(st) == st["radius_mode"]).all()
+    old = radius_modes(st.drop_vars("radius_mode"))
+    fullest = st["bin_centre"].values[st["radius_pdf"].values.argmax(1)]
+    assert old.dims == ("quantity",) and np.array_equal(old.values, fullest)

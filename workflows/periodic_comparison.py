@@ -72,6 +72,7 @@ def _minutes(seconds: float) -> str:
 def load_study(d: Path) -> dict:
     """The products of one study and its per-sample key numbers."""
     from mesoscales.dem.study import open_macro
+    from mesoscales.network import radius_modes
 
     chains = xr.load_dataset(d / "chains.nc")
     ac = xr.load_dataset(d / "autocorr.nc")
@@ -79,7 +80,7 @@ def load_study(d: Path) -> dict:
     paths = xr.load_dataset(d / "paths.nc")
     macro = open_macro(d)
     prep = xr.load_dataset(d / "preparation.nc")
-    x = stats["bin_centre"].values
+    modes = radius_modes(stats).isel(strain=0)
     out = {"dir": str(d), "boundary": chains.attrs.get("boundary", "walls"), "n": int(chains.sizes["particle"]),
            "prep_s": _attr_float(prep, "dem_wall_time_s"), "samples": {}}
     out["command"], out["total_s"] = run_all_log(d / "run_all.log")
@@ -101,8 +102,8 @@ def load_study(d: Path) -> dict:
             "L_prime": L.values.tolist(),  # (strain, axis)
             "pdf_pore": pdf.sel(quantity="pore").isel(strain=0).values.tolist(),
             "pdf_constriction": pdf.sel(quantity="constriction").isel(strain=0).values.tolist(),
-            "pore_mode": float(x[int(np.argmax(pdf.sel(quantity="pore").isel(strain=0).values))]),
-            "constriction_mode": float(x[int(np.argmax(pdf.sel(quantity="constriction").isel(strain=0).values))]),
+            "pore_mode": float(modes.sel(sample=s, quantity="pore")),
+            "constriction_mode": float(modes.sel(sample=s, quantity="constriction")),
             "radius": m["radius_normalized"].values.tolist(),
             "D_bar": D.isel(strain=0).values.tolist(),
             "D_bar_end": D.isel(strain=-1).values.tolist(),
@@ -116,7 +117,7 @@ def load_study(d: Path) -> dict:
         row["D_bar_max"] = float(np.nanmax(row["D_bar"])) if np.isfinite(row["D_bar"]).any() else float("nan")
         row["q_peak"] = float(np.max(row["q"]))
         out["samples"][s] = row
-    out["bin_centre"] = x.tolist()
+    out["bin_centre"] = stats["bin_centre"].values.tolist()
     return out
 
 

@@ -65,6 +65,8 @@ schema.register("network", {
     "pore_vertex_shift": Var(("pore", "vertex", "component"), "1", "periodic cell only: cell shifts of the tetrahedron's "
                              "vertices (vertex = particle_position + shift * cell edge)"),
     "radius_pdf": Var(("sample", "strain", "quantity", "bin"), "1", "probability density of radius / r_mean"),
+    "radius_mode": Var(("sample", "strain", "quantity"), "1", "most probable radius / r_mean: the peak of a Gaussian "
+                       "kernel density estimate (Silverman's bandwidth; NaN for fewer than 2 values)"),
     "component": Var(("component",), None, "Cartesian component"),
     "sample": Var(("sample",), None, "sample name"),
     "strain": Var(("strain",), "1", "nominal axial strain |eps_zz|"),
@@ -720,10 +722,50 @@ def build_network(positions: np.ndarray, radii: np.ndarray, *, box: np.ndarray |
     return ds
 
 
+def density_mode(values: np.ndarray, *, lo: float = 0.0, hi: float = 2.0, points: int = 2000) -> float:
+    """The most probable value of a sample: the peak of its Gaussian kernel density estimate.
+
+    The bandwidth is Silverman's rule, 0.9 min(sd, IQR / 1.34) n^(-1/5): robust to the long tail
+    of the constriction radii, which inflates the standard deviation. The estimate is binned: a
+    histogram on ``points`` bins over [``lo``, ``hi``] convolved with the kernel (O(n), against
+    O(n x points) for the kernel sum), which places the peak to within half a bin (5e-4 on the
+    default [0, 2]). A histogram's fullest bin, the earlier estimate, is only as fine as its bins
+    (0.05 r_mean for 40 bins over [0, 2]).
+
+    Parameters
+    ----------
+    values : ndarray of shape (n,)
+    lo, hi : float
+        The range searched; values outside still count in the bandwidth, not in the density.
+
+    Returns
+    -------
+    float, NaN for fewer than 2 values or none in [lo, hi]; the value itself where all are equal.
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if v.size < 2:
+        return float("nan")
+    q75, q25 = np.percentile(v, [75, 25])
+    spread = min(float(v.std()), float(q75 - q25) / 1.34) or float(v.std())
+    if not spread > 0:  # all equal (a monodisperse packing's grains): that value
+        return float(v[0]) if lo <= v[0] <= hi else float("nan")
+    h = 0.9 * spread * v.size ** -0.2
+    counts, edges = np.histogram(v, points, range=(lo, hi))
+    if not counts.any():
+        return float("nan")
+    dens = gaussian_filter1d(counts.astype(float), h / (edges[1] - edges[0]), mode="constant", truncate=5.0)
+    k = int(np.argmax(dens))
+    return float(0.5 * (edges[k] + edges[k + 1]))
+
+
 def radius_pdfs(net: xr.Dataset, radii: np.ndarray, *, non_chained: np.ndarray | None = None, bins: int = 40,
                 r_max: float = 2.0) -> xr.Dataset:
     """Probability densities of pore (core pores), constriction (interior facets of core pores,
-    open throats), grain and non-chained grain radii, in units of r_mean; each integrates to 1."""
+    open throats), grain and non-chained grain radii, in units of r_mean; each integrates to 1.
+    With each its most probable radius, ``radius_mode`` (:func:`density_mode`)."""
     rm = float(net.attrs["r_mean"])
     edges = np.linspace(0, r_max, bins + 1)
     core = net["pore_in_core"].values.astype(bool)
@@ -737,5 +779,15 @@ def radius_pdfs(net: xr.Dataset, radii: np.ndarray, *, non_chained: np.ndarray |
     if non_chained is not None:
         data["non_chained_grain"] = radii[np.asarray(non_chained, bool)]
     pdf = np.array([np.histogram(v / rm, edges, density=True)[0] if v.size else np.zeros(bins) for v in data.values()])
-    return xr.Dataset({"radius_pdf": (("quantity", "bin"), pdf)},
+    mode = [density_mode(v / rm, hi=r_max) for v in data.values()]
+    return xr.Dataset({"radius_pdf": (("quantity", "bin"), pdf), "radius_mode": (("quantity",), mode)},
                       coords={"quantity": list(data), "bin_centre": ("bin", 0.5 * (edges[1:] + edges[:-1]))})
+
+
+def radius_modes(stats: xr.Dataset) -> xr.DataArray:
+    """The most probable radii / r_mean of a ``network_stats`` dataset (``radius_mode``, over its
+    other dimensions and ``quantity``); for one written before it had them, the centres of the
+    fullest bins of ``radius_pdf`` (0.05 r_mean wide by default)."""
+    if "radius_mode" in stats:
+        return stats["radius_mode"]
+    return stats["bin_centre"].isel(bin=stats["radius_pdf"].argmax("bin")).drop_vars("bin_centre")

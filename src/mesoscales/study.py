@@ -564,13 +564,14 @@ def summary(out: str | Path) -> dict:
     means = xr.load_dataset(out / "paths.nc")
     stats = xr.load_dataset(out / "network_stats.nc")
     res = {}
-    x = stats["bin_centre"].values
+    from .network import radius_modes
+
+    modes = radius_modes(stats).isel(strain=0)
     for s in chains["sample"].values:
         s = str(s)
         cf = chains["chained_fraction"].sel(sample=s).values
         L = ac["autocorrelation_length_normalized"].sel(sample=s, phase="chained")
         m = means.sel(sample=s)
-        pdf = stats["radius_pdf"].sel(sample=s).isel(strain=0)
         D = m["mean_travel_distance_normalized"].isel(strain=0).values
         if "n_non_percolating" in m:  # means over fewer than MIN_PATHS paths are noise: left out
             D = np.where(m["n_non_percolating"].isel(strain=0).values >= MIN_PATHS, D, np.nan)
@@ -578,8 +579,8 @@ def summary(out: str | Path) -> dict:
             "chained_fraction_start": float(cf[0]), "chained_fraction_end": float(cf[-1]),
             "L_prime_chained_start": [float(v) for v in L.isel(strain=0).values],
             "L_prime_chained_end": [float(v) for v in L.isel(strain=-1).values],
-            "pore_mode": float(x[int(np.argmax(pdf.sel(quantity="pore").values))]),
-            "constriction_mode": float(x[int(np.argmax(pdf.sel(quantity="constriction").values))]),
+            "pore_mode": float(modes.sel(sample=s, quantity="pore")),
+            "constriction_mode": float(modes.sel(sample=s, quantity="constriction")),
             "arrest_radius_start": float(m["arrest_radius"].isel(strain=0)) / float(chains["radius"].sel(sample=s).isel(strain=0).mean()),
             # the radius above which a particle travels on average less than one mean radius
             "transport_cutoff_start": (cutoff_radius(m["radius_normalized"].values,
