@@ -204,6 +204,32 @@ def test_triaxial_of_an_external_packing(ci_study, tmp_path):
         assert s.sizes["strain"] == 2
 
 
+def test_triaxial_of_a_snapshot(ci_study, tmp_path, capsys):
+    """`mesoscales triaxial` on a snapshot file takes the snapshot that --sample / --at-strain
+    name (the shape of a sheared sample is kept) and names the test after its sample; a strain or
+    sample the file does not hold, and the options with a text packing, are one-line errors."""
+    from mesoscales.cli import _main
+
+    out, _ = ci_study
+    snap = out / "snapshots_medium.nc"
+    d = tmp_path / "re"
+    for argv, words in [([str(snap), "--at-strain", "0.5"], "--at-strain 0.5: strain 0.5 not among the saved strains [0.0, "),
+                        ([str(snap), "--sample", "loose"], f"--sample 'loose': {snap} holds medium"),
+                        ([str(out / "prepared_medium.txt"), "--sample", "medium"], "not of a text packing")]:
+        assert _main(["triaxial", *argv, "--out", str(d), "--preset", "ci"]) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and words in err, (argv, err)
+    assert _main(["triaxial", str(snap), "--at-strain", "0.1", "--strain", "0.02", "--out", str(d), "--preset", "ci"]) == 0
+    aspect = lambda box: (box[2, 1] - box[2, 0]) / (box[0, 1] - box[0, 0])  # height / width of the walls
+    with xr.open_dataset(d / "snapshots_medium.nc") as s, xr.open_dataset(snap) as src:  # named after its sample
+        assert s.sizes["strain"] == 2
+        new = aspect(s["wall_position"].isel(strain=0).values.reshape(3, 2))
+        at = {e: aspect(src["wall_position"].sel(strain=e).values.reshape(3, 2)) for e in (0.0, 0.1)}
+    # the sample sheared to 10 % is ~17 % squatter than at 0; the isotropic consolidation keeps most
+    # of that shape (unloading the deviator gives back its elastic part: 0.035 of the 0.166 here)
+    assert at[0.1] < 0.9 * at[0.0] and abs(new - at[0.1]) < 0.5 * abs(new - at[0.0])
+
+
 def test_products_of_another_dem_model_are_not_reused(ci_study, tmp_path):
     """The DEM products carry their DEM model (``dem_model``); a finished test of the same config
     made by another model (the products of mesoscales 0.1.0 have none: model 1) is not taken as

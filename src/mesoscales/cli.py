@@ -89,10 +89,16 @@ def cmd_triaxial(args):
     if args.confining is not None:
         extra["triaxial.confining"] = args.confining
     cfg = _config(args, extra)
-    packing = read_packing(args.packing)
+    if str(args.packing).endswith(".nc"):  # one snapshot of a snapshot file: named by its sample
+        packing, sample = _snapshot_packing(args)
+        name = args.name or sample
+    else:
+        if args.sample is not None or args.at_strain is not None:
+            raise InputError("--sample and --at-strain select a snapshot of a snapshot .nc file, not of a text packing")
+        packing = read_packing(args.packing)
+        name = args.name or Path(args.packing).stem.replace("prepared_", "")
     if packing.box is None:
         raise InputError(f"{args.packing}: the packing needs a '# box xlo xhi ylo yhi zlo zhi' line giving the walls")
-    name = args.name or Path(args.packing).stem.replace("prepared_", "")
     try:
         check_sample_name("--name" if args.name else f"the sample name from {args.packing} (give --name)", name)
     except ConfigError as exc:
@@ -104,6 +110,31 @@ def cmd_triaxial(args):
 
     if is_root():  # under mpiexec
         print(f"wrote {snap} and {macro}")
+
+
+def _snapshot_packing(args):
+    """The packing of the snapshot of ``args.packing`` that ``--sample`` and ``--at-strain`` name
+    (defaults: the file's only sample, its first snapshot), and its sample's name."""
+    from .io import read_packing
+
+    p = Path(args.packing)
+    ds = _load_nc(p) if p.exists() else None
+    if ds is None:
+        raise InputError(f"{p}: no such file")
+    if "contact_count" not in ds:
+        raise InputError(f"{p}: not a snapshot file (no contact_count variable)")
+    names = [str(s) for s in np.atleast_1d(ds["sample"].values)] if "sample" in ds.coords else []
+    sample = args.sample
+    if sample is None and len(names) > 1:
+        raise InputError(f"{p} holds the samples {', '.join(names)}: give --sample")
+    if sample is not None and sample not in names:
+        raise InputError(f"--sample {sample!r}: {p} holds {', '.join(names) or 'no sample names'}")
+    sample = sample or (names[0] if names else p.stem.replace("snapshots_", ""))
+    try:
+        packing = read_packing(p, sample=sample if "sample" in ds["contact_count"].dims else None, strain=args.at_strain)
+    except KeyError as exc:
+        raise InputError(f"--at-strain {args.at_strain}: {exc.args[0]}") from None
+    return packing, sample
 
 
 def cmd_dem(args):
@@ -417,7 +448,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="results directory")
     p.add_argument("--strain", type=float, help="final axial strain |eps_zz| (default: the preset's)")
     p.add_argument("--confining", type=float, help="confining stress [Pa] (default: the preset's)")
-    p.add_argument("--name", help="sample name (default: from the file name)")
+    p.add_argument("--name", help="sample name (default: from the file name; of a snapshot file, its sample's)")
+    p.add_argument("--sample", help="with a snapshot .nc of several samples: the one to take")
+    p.add_argument("--at-strain", type=float, help="with a snapshot .nc: the snapshot at this strain |eps_zz| "
+                   "(default: the first, 0)")
     p.add_argument("--force", action="store_true")
     p.set_defaults(func=cmd_triaxial, outputs={"out": "dir"})
 
