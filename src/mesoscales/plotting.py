@@ -294,14 +294,22 @@ def fig9(ac: xr.Dataset, path=None):
 # ---------------------------------------------------------------------------------------------
 # pore network, flow and paths (Figs. 11, 12, 14, 15)
 
-def plot_radius_pdfs(pdfs: xr.Dataset, *, ax=None, lw: float = 1.5, alpha: float = 1.0, label_suffix: str = ""):
-    """Fig. 12 panel: PDFs of pore, constriction, grain and non-chained grain radius (r / r_mean)."""
+def plot_radius_pdfs(pdfs: xr.Dataset, *, ax=None, lw: float = 1.5, alpha: float = 1.0, label_suffix: str = "",
+                     modes: bool = True):
+    """Fig. 12 panel: PDFs of pore, constriction, grain and non-chained grain radius (r / r_mean);
+    with ``modes``, a triangle marks the most probable pore and constriction radii
+    (``radius_mode``, where the dataset has it)."""
     ax = ax or plt.gca()
     colors = {"pore": "tab:blue", "constriction": "tab:red", "grain": "k", "non_chained_grain": "tab:green"}
     x = pdfs["bin_centre"].values
     for q in pdfs["quantity"].values:
-        ax.plot(x, pdfs["radius_pdf"].sel(quantity=q), color=colors.get(str(q), None), lw=lw, alpha=alpha,
+        y = pdfs["radius_pdf"].sel(quantity=q).values
+        ax.plot(x, y, color=colors.get(str(q), None), lw=lw, alpha=alpha,
                 ls="--" if "grain" in str(q) else "-", label=f"{q}{label_suffix}")
+        if modes and "radius_mode" in pdfs and "grain" not in str(q):  # the most probable radius (network.density_mode)
+            m = float(pdfs["radius_mode"].sel(quantity=q))
+            if np.isfinite(m):
+                ax.plot([m], [np.interp(m, x, y)], "v", color=colors.get(str(q), None), alpha=alpha, ms=5)
     ax.set_xlabel(r"$r / r_{mean}$")
     ax.set_ylabel("probability density")
     ax.grid(alpha=0.3)
@@ -351,7 +359,8 @@ def fig12(pdfs_by_sample: dict, path=None):
         items = pdfs_by_sample[name]
         for k, (e, pdf) in enumerate(items):
             w = 0.6 + 2.4 * k / max(len(items) - 1, 1)
-            plot_radius_pdfs(pdf, ax=ax, lw=w, alpha=0.8, label_suffix=f" {e * 100:.0f}%" if k in (0, len(items) - 1) else "")
+            ends = k in (0, len(items) - 1)  # the labelled first and last strains, with their modes
+            plot_radius_pdfs(pdf, ax=ax, lw=w, alpha=0.8, label_suffix=f" {e * 100:.0f}%" if ends else "", modes=ends)
         handles, labels = ax.get_legend_handles_labels()
         keep = [(h, l) for h, l in zip(handles, labels) if l and "%" in l]
         if keep:
