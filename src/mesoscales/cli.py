@@ -118,9 +118,9 @@ def _snapshot_packing(args):
     from .io import read_packing
 
     p = Path(args.packing)
-    ds = _load_nc(p) if p.exists() else None
-    if ds is None:
+    if not p.exists():
         raise InputError(f"{p}: no such file")
+    ds = _load_nc(p)
     if "contact_count" not in ds:
         raise InputError(f"{p}: not a snapshot file (no contact_count variable)")
     names = [str(s) for s in np.atleast_1d(ds["sample"].values)] if "sample" in ds.coords else []
