@@ -1,6 +1,7 @@
 """Autocorrelation: estimator against closed forms (Boolean model, single sphere, lattice), the
 non-periodic vs circular estimator, the fit and the REV formula (paper's own example)."""
 import math
+import re
 
 import numpy as np
 import pytest
@@ -257,3 +258,29 @@ def test_periodic_images_cover_the_cell_once():
     assert sorted(np.bincount(of)) == [1, 2, 8]
     g = rasterize(p, r, np.zeros(3), 0.05, (200, 200, 200))
     assert g.sum() * 0.05**3 == pytest.approx((4 / 3 * np.pi * rad**3).sum(), rel=2e-3)
+
+
+def test_chains_of_other_snapshots_are_refused():
+    """The chained / non-chained phases come from a chains product: one of other snapshots (another
+    sample, strain or particle count) is a ValueError naming what does not match, before any
+    voxel is drawn (it was a KeyError from xarray's .sel, or phases of the wrong particles)."""
+    from mesoscales.autocorr import autocorr_dataset, check_chains
+    from mesoscales.chains import chains_dataset
+    from mesoscales.snapshots import concat_samples, concat_strains, from_arrays
+
+    rng = np.random.default_rng(3)
+    box = np.array([[0.0, 10.0]] * 3)
+    z = np.zeros(0, np.int64)
+
+    def snap(n, e):
+        s = from_arrays(rng.uniform(1, 9, (n, 3)), np.full(n, 0.5), box, z, z, np.zeros((0, 3)), np.zeros((0, 3)))
+        return s.assign_coords(strain=[e])
+
+    snaps = concat_samples([concat_strains([snap(50, 0.0), snap(50, 0.01)])], ["dense"])
+    chains = chains_dataset(snaps)
+    check_chains(snaps, chains)  # its own: taken
+    for other, words in [(chains.assign_coords(sample=["loose"]), "chains: no sample 'dense' (it has loose)"),
+                         (chains.isel(strain=[0]), "chains: no strain 0.01 (it has [0.0])"),
+                         (chains.isel(particle=slice(0, 40)), "chains: 40 particles, the snapshots 50")]:
+        with pytest.raises(ValueError, match=re.escape(words)):
+            autocorr_dataset(snaps, other)

@@ -497,15 +497,42 @@ def periodic_images(positions: np.ndarray, radii: np.ndarray, box: np.ndarray) -
     return img[s_idx, p_idx], radii[p_idx], p_idx
 
 
-def autocorr_dataset(snaps: xr.Dataset, chains: xr.Dataset | None = None, **kw) -> xr.Dataset:
-    """:func:`analyse_phases` on every snapshot: phases ``chained``/``non_chained`` from a chains
-    Dataset, or one phase ``all`` without it. Returns dims (sample, strain, phase, axis, lag)."""
-    from .snapshots import select
-
+def _snapshot_grid(snaps: xr.Dataset) -> tuple[bool, bool, list[str], np.ndarray]:
     has_s = "sample" in snaps.dims
     has_e = "strain" in snaps.dims
     samples = [str(s) for s in snaps["sample"].values] if has_s else ["sample"]
     strains = snaps["strain"].values if has_e else np.array([0.0])
+    return has_s, has_e, samples, strains
+
+
+def check_chains(snaps: xr.Dataset, chains: xr.Dataset) -> None:
+    """Raise ``ValueError`` where ``chains`` is not the chains product of ``snaps``: a sample or
+    strain of the snapshots that it lacks (strains matched within 1e-6), or another particle count."""
+    _, _, samples, strains = _snapshot_grid(snaps)
+    have = [str(s) for s in np.atleast_1d(chains["sample"].values)]
+    missing = [s for s in samples if s not in have]
+    if missing:
+        raise ValueError(f"chains: no sample {', '.join(map(repr, missing))} (it has {', '.join(have)}): "
+                         "not the chains of these snapshots")
+    cs = np.atleast_1d(chains["strain"].values)
+    off = [float(e) for e in strains if np.min(np.abs(cs - e)) > 1e-6]
+    if off:
+        raise ValueError(f"chains: no strain {off[0]:g} (it has {cs.tolist()}): not the chains of these snapshots")
+    n = int(snaps.sizes["particle"])
+    if chains.sizes.get("particle") != n:
+        raise ValueError(f"chains: {chains.sizes.get('particle')} particles, the snapshots {n}: "
+                         "not the chains of these snapshots")
+
+
+def autocorr_dataset(snaps: xr.Dataset, chains: xr.Dataset | None = None, **kw) -> xr.Dataset:
+    """:func:`analyse_phases` on every snapshot: phases ``chained``/``non_chained`` from a chains
+    Dataset (:func:`check_chains`: those of these snapshots), or one phase ``all`` without it.
+    Returns dims (sample, strain, phase, axis, lag)."""
+    from .snapshots import select
+
+    has_s, has_e, samples, strains = _snapshot_grid(snaps)
+    if chains is not None:
+        check_chains(snaps, chains)
     # one voxel, lag grid and r_mean for the whole study, so that the snapshots line up
     first = select(snaps, sample=samples[0] if has_s else None, strain=float(strains[0]) if has_e else None)
     r0 = first["radius"].values

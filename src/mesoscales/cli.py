@@ -278,6 +278,13 @@ def cmd_autocorr(args):
         snaps = from_arrays(pk.positions, pk.radii, pk.bounding_box(), z, z, np.zeros((0, 3)), np.zeros((0, 3)),
                             periodic=args.periodic)
     chains = _open_product(args.chains, "chains") if args.chains else None
+    if chains is not None:
+        from .autocorr import check_chains
+
+        try:
+            check_chains(snaps, chains)
+        except ValueError as exc:
+            raise InputError(f"{args.chains}: {exc}") from None
     ds = autocorr_dataset(snaps, chains, voxel=args.voxel, line_spacing=args.line_spacing, core=args.core,
                           variance=args.variance)
     ds.attrs.update(provenance({"voxel": args.voxel, "line_spacing": args.line_spacing, "core": args.core, "variance": args.variance,
