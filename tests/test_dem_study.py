@@ -225,6 +225,15 @@ def test_triaxial_of_a_snapshot(ci_study, tmp_path, capsys):
         assert s.sizes["strain"] == 2
         new = aspect(s["wall_position"].isel(strain=0).values.reshape(3, 2))
         at = {e: aspect(src["wall_position"].sel(strain=e).values.reshape(3, 2)) for e in (0.0, 0.1)}
+    # `mesoscales network` takes the same options: the network of the snapshot at 10 %, not of the first
+    from mesoscales.io import read_packing
+    from mesoscales.network import build_network
+
+    assert _main(["network", str(snap), "--at-strain", "0.1", "--out", str(tmp_path / "n.nc")]) == 0
+    pk = read_packing(snap, strain=0.1)
+    with xr.open_dataset(tmp_path / "n.nc") as n:
+        assert np.array_equal(n["pore_radius"].values, build_network(pk.positions, pk.radii, box=pk.box)["pore_radius"].values)
+        assert not np.array_equal(n["particle_position"].values, read_packing(snap).positions)
     # the sample sheared to 10 % is ~17 % squatter than at 0; the isotropic consolidation keeps most
     # of that shape (unloading the deviator gives back its elastic part: 0.035 of the 0.166 here)
     assert at[0.1] < 0.9 * at[0.0] and abs(new - at[0.1]) < 0.5 * abs(new - at[0.0])

@@ -81,7 +81,6 @@ def cmd_prepare(args):
 
 def cmd_triaxial(args):
     from .dem.study import run_triaxial
-    from .io import read_packing
 
     extra = {}
     if args.strain is not None:
@@ -89,14 +88,8 @@ def cmd_triaxial(args):
     if args.confining is not None:
         extra["triaxial.confining"] = args.confining
     cfg = _config(args, extra)
-    if str(args.packing).endswith(".nc"):  # one snapshot of a snapshot file: named by its sample
-        packing, sample = _snapshot_packing(args)
-        name = args.name or sample
-    else:
-        if args.sample is not None or args.at_strain is not None:
-            raise InputError("--sample and --at-strain select a snapshot of a snapshot .nc file, not of a text packing")
-        packing = read_packing(args.packing)
-        name = args.name or Path(args.packing).stem.replace("prepared_", "")
+    packing, name = _packing_of(args)
+    name = args.name or name
     if packing.box is None:
         raise InputError(f"{args.packing}: the packing needs a '# box xlo xhi ylo yhi zlo zhi' line giving the walls")
     try:
@@ -110,6 +103,25 @@ def cmd_triaxial(args):
 
     if is_root():  # under mpiexec
         print(f"wrote {snap} and {macro}")
+
+
+def _packing_of(args):
+    """The packing ``args.packing`` names, and a sample name for it: of a snapshot file, the
+    snapshot that ``--sample`` / ``--at-strain`` choose and its sample; of a text file, the file
+    and its name (``prepared_`` dropped)."""
+    from .io import read_packing
+
+    if str(args.packing).endswith(".nc"):
+        return _snapshot_packing(args)
+    if args.sample is not None or args.at_strain is not None:
+        raise InputError("--sample and --at-strain select a snapshot of a snapshot .nc file, not of a text packing")
+    return read_packing(args.packing), Path(args.packing).stem.replace("prepared_", "")
+
+
+def _snapshot_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--sample", help="with a snapshot .nc of several samples: the one to take")
+    p.add_argument("--at-strain", type=float, help="with a snapshot .nc: the snapshot at this strain |eps_zz| "
+                   "(default: the first, 0)")
 
 
 def _snapshot_packing(args):
@@ -305,13 +317,13 @@ def cmd_autocorr(args):
 
 def cmd_network(args):
     from . import plotting
-    from .io import provenance, read_packing, write_dataset
+    from .io import provenance, write_dataset
     from .network import build_network
     from .vtk import write_polydata
 
     if not 0 < args.core <= 1:
         raise InputError(f"--core {args.core} must be in (0, 1]")
-    pk = read_packing(args.packing)
+    pk, _ = _packing_of(args)
     periodic = _is_periodic(args.packing, args.periodic)
     if periodic:
         _need_cell(args.packing, pk)
@@ -456,9 +468,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--strain", type=float, help="final axial strain |eps_zz| (default: the preset's)")
     p.add_argument("--confining", type=float, help="confining stress [Pa] (default: the preset's)")
     p.add_argument("--name", help="sample name (default: from the file name; of a snapshot file, its sample's)")
-    p.add_argument("--sample", help="with a snapshot .nc of several samples: the one to take")
-    p.add_argument("--at-strain", type=float, help="with a snapshot .nc: the snapshot at this strain |eps_zz| "
-                   "(default: the first, 0)")
+    _snapshot_args(p)
     p.add_argument("--force", action="store_true")
     p.set_defaults(func=cmd_triaxial, outputs={"out": "dir"})
 
@@ -508,6 +518,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--figures", help="directory for Figs. 11-12")
     p.add_argument("--periodic", action="store_true", help="triangulate the packing as a periodic cell (its box line; "
                    "a periodic snapshot .nc says so itself)")
+    _snapshot_args(p)
     p.set_defaults(func=cmd_network, outputs={"out": "file", "vtk": "file", "figures": "dir"})
 
     p = sub.add_parser("flow", help="steady pressure field of a pore network")
