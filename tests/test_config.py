@@ -167,3 +167,22 @@ def test_a_sample_test_is_current_for_its_own_keys(tmp_path):
                                                    "triaxial_by_sample.loose.strain_rate": 1.0}), tmp_path, "dense")
     assert not _triaxial_current(load("ci"), tmp_path, "dense")
     assert not _triaxial_current(load("ci", overrides={"triaxial_by_sample.dense.strain_rate": 1.0}), tmp_path, "dense")
+
+
+@pytest.mark.parametrize("strain, every, grid", [
+    (0.2, 0.01, [round(0.01 * k, 10) for k in range(21)]),  # the presets: 21 snapshots, the last at 0.2
+    (0.3, 0.1, [0.0, 0.1, 0.2, 0.3]),  # 0.3 / 0.1 = 2.9999999999999996 in floating point: still 3 steps
+    (0.042, 0.01, [0.0, 0.01, 0.02, 0.03, 0.04, 0.042]),  # the test ended at 0.04 before
+    (0.2, 0.03, [0.0, 0.03, 0.06, 0.09, 0.12, 0.15, 0.18, 0.2]),  # and this one at 0.21
+    (0.02, 0.05, [0.0, 0.02]),  # and this one at 0: no shear at all
+])
+def test_snapshot_strains_end_at_the_strain(strain, every, grid):
+    """The snapshot grid is every snapshot_every from 0 and ends at the configured strain, where the
+    test stops; a strain off the grid adds a last snapshot instead of being rounded to it."""
+    from mesoscales.config import from_dict
+
+    tc = from_dict({"triaxial": {"strain": strain, "snapshot_every": every, "log_every": min(every, 0.001)}}).triaxial
+    assert tc.snapshot_strains() == grid
+    logs = tc.log_strains()
+    assert logs[0] == 0.0 and logs[-1] == pytest.approx(strain, abs=1e-12) and set(grid) <= set(logs) | {strain}
+

@@ -191,17 +191,21 @@ def test_fig3_from_files(ci_study, tmp_path):
 
 
 def test_triaxial_of_an_external_packing(ci_study, tmp_path):
-    """`mesoscales triaxial` on a plain-text packing (as from another DEM code) gives the same products."""
+    """`mesoscales triaxial` on a plain-text packing (as from another DEM code) gives the same
+    products. The strain, 3 %, is off the preset's 2 % snapshot grid: the test ends at 3 % with
+    a last snapshot there (it stopped at the rounded grid's end, 4 %, before)."""
     src = ci_study[0] / "prepared_dense.txt"
     out = tmp_path / "ext"
     r = subprocess.run([sys.executable, "-m", "mesoscales.cli", "triaxial", str(src), "--out", str(out), "--preset", "ci",
-                        "--strain", "0.02", "--name", "external"], capture_output=True, text=True)
+                        "--strain", "0.03", "--name", "external"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     with xr.open_dataset(out / "macro_external.nc") as m:
         schema.validate(m)
-        assert m["axial_strain"].values.ravel()[-1] == pytest.approx(0.02, abs=1e-3)
+        eps = m["axial_strain"].values.ravel()
+        assert eps[-1] == pytest.approx(0.03, abs=1e-6) and eps.max() < 0.03 + 1e-6
     with xr.open_dataset(out / "snapshots_external.nc") as s:
-        assert s.sizes["strain"] == 2
+        assert s["strain"].values.tolist() == [0.0, 0.02, 0.03]
+        assert s["axial_strain"].values.ravel()[-1] == pytest.approx(0.03, abs=1e-6)
 
 
 def test_triaxial_of_a_snapshot(ci_study, tmp_path, capsys):

@@ -54,6 +54,15 @@ def check_sample_name(what: str, name: object) -> None:
                           "or digit (it names the sample's files)")
 
 
+def _grid(end: float, every: float) -> list[float]:
+    """0, every, 2 every, ... up to ``end``, and ``end`` itself where the grid misses it (within 1e-9)."""
+    n = int(math.floor(end / every + 1e-9))
+    pts = [round(k * every, 10) for k in range(n + 1)]
+    if end - pts[-1] > 1e-9:
+        pts.append(round(end, 10))
+    return pts
+
+
 def _check_per_sample_key(name: str, key: str) -> None:
     if key not in PER_SAMPLE_TRIAXIAL:
         raise ConfigError(f"triaxial_by_sample.{name}.{key}: a sample may set only {', '.join(PER_SAMPLE_TRIAXIAL)} "
@@ -268,6 +277,15 @@ class TriaxialConfig:
             f = [pair[1] for pair in self.rate_schedule]
             return self.strain_rate * min(f), self.strain_rate * max(f)
         return self.strain_rate, (self.max_strain_rate or 4.0 * self.strain_rate)
+
+    def snapshot_strains(self) -> list[float]:
+        """The strains |eps_zz| of the snapshots: every ``snapshot_every`` from 0, and ``strain``,
+        where the test ends, if it is not one of them (0.042 every 0.01: 0, 0.01, ..., 0.04, 0.042)."""
+        return _grid(self.strain, self.snapshot_every)
+
+    def log_strains(self) -> list[float]:
+        """The strains of the macroscopic records: every ``log_every`` from 0, and ``strain``."""
+        return _grid(self.strain, self.log_every)
 
     def scheduled_rate(self, eps: float) -> float:
         """Axial strain rate [1/s] at axial strain ``eps`` under ``rate_control = "schedule"``

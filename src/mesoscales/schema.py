@@ -276,7 +276,7 @@ the paper's set-up and the default) or `"periodic"` (a fully periodic cell, `bou
 |---|---|---|
 | `preparation.nc` | preparation | targets, void ratios reached (box and core), friction at target, stage log, c_u |
 | `prepared_<sample>.txt` | text packing | prepared packing at the growth pressure |
-| `snapshots_<sample>.nc` | snapshots | particles and contacts every `triaxial.snapshot_every` of strain |
+| `snapshots_<sample>.nc` | snapshots | particles and contacts every `triaxial.snapshot_every` of strain, and at `triaxial.strain` (where the test ends) |
 | `macro_<sample>.nc` | macro | stress, strain, void ratio, coordination, quasi-static indicators vs strain |
 | `restart/<sample>/strain_*.restart` | LAMMPS restart | state at every snapshot |
 

@@ -586,8 +586,9 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
              progress: Callable[[float], None] | None = None, restart_dir: str | None = None) -> TriaxialResult:
     """Consolidate ``packing`` isotropically, then shear it (drained triaxial along z).
 
-    Returns the snapshots (every ``triaxial.snapshot_every`` of |eps_zz|, 0 included) and the
-    macroscopic records (every ``triaxial.log_every``).
+    Returns the snapshots (every ``triaxial.snapshot_every`` of |eps_zz|, 0 included, and at
+    ``triaxial.strain``, where the test ends: :meth:`~mesoscales.config.TriaxialConfig.snapshot_strains`)
+    and the macroscopic records (every ``triaxial.log_every``, and at the end).
 
     With ``restart_dir``, a LAMMPS restart file and a checkpoint of the Python state (records,
     servo, snapshots so far) are written at every snapshot, and a test of the same packing and
@@ -610,10 +611,10 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
         log.info("triaxial: resuming from %s", ck["restart"])
         eng = _engine_from_checkpoint(ck, cfg)
     try:
-        n_snap = int(round(tc.strain / tc.snapshot_every))
-        snap_targets = [round(k * tc.snapshot_every, 10) for k in range(n_snap + 1)]
-        n_log = int(round(tc.strain / tc.log_every))
-        log_targets = [k * tc.log_every for k in range(n_log + 1)]
+        # the test ends at the last snapshot, tc.strain (before, the grid was rounded: 0.042 every
+        # 0.01 ended at 0.04, and 0.2 every 0.03 at 0.21)
+        snap_targets = tc.snapshot_strains()
+        log_targets = tc.log_strains()
         M = servo_chunk(cfg)
         servo = _servo(cfg, (0, 1))
         if ck is None:

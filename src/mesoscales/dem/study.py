@@ -346,7 +346,7 @@ def estimate_cost(cfg: Config, *, ranks: int = 1, speed: float = 1.0) -> dict[st
     dt = t.timestep_factor * math.sqrt(m_min / (2 * cfg.material.young_modulus * s.r_min)) * t.mass_scaling
     tri_steps = t.shear_time() / dt
     n_samples = len(cfg.preparation.names)
-    n_snap = int(round(t.strain / t.snapshot_every)) + 1
+    n_snap = len(t.snapshot_strains())
     rate = RATE_ATOM_STEPS * speed * (ranks * MPI_EFFICIENCY if ranks > 1 else 1.0)
     return {
         "timestep_s": dt,
