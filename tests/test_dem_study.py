@@ -372,6 +372,8 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
              (["network", str(text), "--out", str(tmp_path / "n.nc"), "--figures", str(text)],
               f"--figures {text}: exists and is not a directory"),
              (["flow", str(other), "--out", str(other)], "is an input of this command: give another file name"),
+             # an analysis' refusal of its parameters (a ValueError from the library)
+             (["autocorr", str(text), "--out", str(tmp_path / "a.nc"), "--voxel", "1"], "voxel = 1.0 larger than the box"),
              (["dem", "--preset", "ci", "--out", str(text / "sub")], f"--out {text / 'sub'}: {text} is a file")]
     for argv, words in cases:
         assert _main(argv) == 2, argv

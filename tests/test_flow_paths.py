@@ -201,6 +201,9 @@ def test_flow_errors(real_network):
         flow_dataset(net, pos, r, conductance="magic")
     with pytest.raises(FlowError, match="solver"):
         flow_dataset(net, pos, r, solver="amg")
+    for clamp in [(10.0, 0.1), (-1.0, 10.0), (0.1, np.inf)]:  # were taken: an inverted clamp set every conductance
+        with pytest.raises(FlowError, match=r"clamp = .* must be \(lo, hi\) with 0 < lo <= hi"):
+            flow_dataset(net, pos, r, clamp=clamp)
     # another packing than the network's: named, not an IndexError while finding the wall pores
     with pytest.raises(FlowError, match=f"positions, radii: 100 particles, but the network was built on {r.size}"):
         flow_dataset(net, pos[:100], r[:100])

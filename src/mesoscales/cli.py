@@ -26,6 +26,16 @@ def _add_config_args(p: argparse.ArgumentParser, default_preset: str = "quick") 
 
 
 @contextmanager
+def _input_errors():
+    """An analysis' refusal of its input or parameters (a ``ValueError``: the analyses' own
+    errors, NetworkError, FlowError, PathError, derive from it) as a one-line error of the command."""
+    try:
+        yield
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+
+
+@contextmanager
 def _results_held(args, *, sample: str | None = None):
     """Hold the lock of the results directory ``args.out`` (:class:`~mesoscales.io.ResultsLock`),
     or of its sample ``sample`` only, while a DEM command writes there: a second run of the same
@@ -220,7 +230,8 @@ def cmd_chains(args):
     if args.min_length < 2:
         raise InputError(f"--min-length {args.min_length} must be >= 2")
     snaps = _load_snapshots(args.packing, args.contacts, args.periodic)
-    ds = chains_dataset(snaps, angle_deg=args.angle, min_length=args.min_length, branching=args.branching)
+    with _input_errors():
+        ds = chains_dataset(snaps, angle_deg=args.angle, min_length=args.min_length, branching=args.branching)
     ds.attrs.update(provenance({"angle_deg": args.angle, "min_length": args.min_length, "branching": args.branching,
                                 "source": str(args.packing)}), product="chains")
     write_dataset(ds, args.out)
@@ -297,8 +308,9 @@ def cmd_autocorr(args):
             check_chains(snaps, chains)
         except ValueError as exc:
             raise InputError(f"{args.chains}: {exc}") from None
-    ds = autocorr_dataset(snaps, chains, voxel=args.voxel, line_spacing=args.line_spacing, core=args.core,
-                          variance=args.variance)
+    with _input_errors():
+        ds = autocorr_dataset(snaps, chains, voxel=args.voxel, line_spacing=args.line_spacing, core=args.core,
+                              variance=args.variance)
     ds.attrs.update(provenance({"voxel": args.voxel, "line_spacing": args.line_spacing, "core": args.core, "variance": args.variance,
                                 "source": str(args.packing), "chains": args.chains}), product="autocorr")
     write_dataset(ds, args.out)
@@ -327,7 +339,8 @@ def cmd_network(args):
     periodic = _is_periodic(args.packing, args.periodic)
     if periodic:
         _need_cell(args.packing, pk)
-    net = build_network(pk.positions, pk.radii, box=pk.bounding_box(), core=args.core, periodic=periodic)
+    with _input_errors():
+        net = build_network(pk.positions, pk.radii, box=pk.bounding_box(), core=args.core, periodic=periodic)
     net.attrs.update(provenance({"core": args.core, "source": str(args.packing)}), product="network")
     write_dataset(net, args.out)
     a = net.attrs
@@ -356,15 +369,13 @@ def cmd_network(args):
 
 
 def cmd_flow(args):
-    from .flow import FlowError, flow_dataset
+    from .flow import flow_dataset
     from .io import provenance, write_dataset
 
     net = _open_product(args.network, "network")
-    try:
+    with _input_errors():
         fl = flow_dataset(net, net["particle_position"].values, net["particle_radius"].values, axis=args.axis, dp=args.dp,
                           conductance=args.conductance, clamp=tuple(args.clamp) if args.clamp else None)
-    except FlowError as exc:
-        raise InputError(str(exc)) from None
     fl.attrs.update(provenance(vars_of(args)), product="flow")
     write_dataset(fl, args.out)
     print(f"wrote {args.out}: permeability {float(fl['permeability']):.4g} m2, mass imbalance "
@@ -373,16 +384,14 @@ def cmd_flow(args):
 
 def cmd_paths(args):
     from .io import provenance, write_dataset
-    from .paths import PathError, paths_dataset
+    from .paths import paths_dataset
 
     net = _open_product(args.network, "network")
     fl = _open_product(args.flow, "flow")
     if fl.sizes.get("pore") != net.sizes["pore"]:
         raise InputError(f"{args.flow}: {fl.sizes.get('pore')} pores, but {args.network} has {net.sizes['pore']}: not its flow")
-    try:
+    with _input_errors():
         pa = paths_dataset(net, fl, rule=args.rule)
-    except PathError as exc:
-        raise InputError(str(exc)) from None
     pa.attrs.update(provenance(vars_of(args)), product="paths")
     write_dataset(pa, args.out)
     d = pa["mean_travel_distance_normalized"].values

@@ -237,6 +237,8 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
         raise FlowError(f"solver = {solver!r} must be one of {', '.join(map(repr, SOLVERS))}")
     if conductance not in ("pfv", "poiseuille"):
         raise FlowError(f"conductance = {conductance!r} must be 'pfv' or 'poiseuille'")
+    if clamp is not None and not (len(clamp) == 2 and np.isfinite(clamp).all() and 0 < clamp[0] <= clamp[1]):
+        raise FlowError(f"clamp = {tuple(clamp)!r} must be (lo, hi) with 0 < lo <= hi, factors of the median conductance")
     positions, radii = _checks.packing(positions, radii)
     if "particle_radius" in net and radii.shape != net["particle_radius"].shape:
         raise FlowError(f"positions, radii: {radii.size} particles, but the network was built on "
