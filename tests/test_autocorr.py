@@ -215,6 +215,13 @@ def test_bad_autocorr_parameters():
         analyse_phases(pos, r, box, {"all": np.ones(len(r), bool)}, line_spacing=0.0)
     with pytest.raises(ValueError, match="stride"):
         rasterize_lines(pos, r, np.zeros(3), 0.1, (10, 10, 10), stride=0)
+    # these divided by zero, or fitted nothing (a floor above 1 ends the window at once)
+    with pytest.raises(ValueError, match="variance = 0 must be > 0"):
+        analyse_phases(pos, r, box, {"all": np.ones(len(r), bool)}, variance=0)
+    with pytest.raises(ValueError, match="variance = -1"):
+        rev_box(0.3, np.ones(3), variance=-1)
+    with pytest.raises(ValueError, match="floor = 2 must be in \\(0, 1\\)"):
+        fit_exponential(np.arange(10.0), np.exp(-np.arange(10.0)), floor=2)
 
 
 def test_periodic_boolean_model_in_a_periodic_cell():

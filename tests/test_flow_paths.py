@@ -127,6 +127,9 @@ def test_paths_on_a_real_network(real_network):
     assert (pa["moving_fraction"].values[:-1] >= pa["moving_fraction"].values[1:] - 1e-12).all()
     T = pa["mean_tortuosity"].values
     assert np.nanmin(T) >= 1.0 - 1e-12
+    for kw in ({"r_max": -1.0}, {"dr": 0.0}, {"dr": 1.0}):  # dr = 0 divided by zero; r_max < 0 gave no radii
+        with pytest.raises(PathError, match="the radius grid needs 0 < dr <= r_max"):
+            paths_dataset(net, fl, **kw)
 
 
 @pytest.mark.parametrize("model", ["pfv", "poiseuille"])
@@ -201,6 +204,11 @@ def test_flow_errors(real_network):
         flow_dataset(net, pos, r, conductance="magic")
     with pytest.raises(FlowError, match="solver"):
         flow_dataset(net, pos, r, solver="amg")
+    for kw, words in [({"viscosity": 0.0}, "viscosity = 0.0 must be > 0"),  # was "non-finite conductances"
+                      ({"min_length": -1.0}, "min_length = -1.0 must be >= 0"),
+                      ({"boundary_tol": -1.0}, "boundary_tol = -1.0 must be >= 0")]:  # was "no inlet or outlet pores"
+        with pytest.raises(FlowError, match=words):
+            flow_dataset(net, pos, r, **kw)
     for clamp in [(10.0, 0.1), (-1.0, 10.0), (0.1, np.inf)]:  # were taken: an inverted clamp set every conductance
         with pytest.raises(FlowError, match=r"clamp = .* must be \(lo, hi\) with 0 < lo <= hi"):
             flow_dataset(net, pos, r, clamp=clamp)

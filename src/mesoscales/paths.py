@@ -354,6 +354,8 @@ def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None
                             "not this network's flow")
     rm = float(net.attrs["r_mean"])
     if radii is None:
+        if not (np.isfinite(r_max) and r_max > 0 and np.isfinite(dr) and 0 < dr <= r_max):
+            raise PathError(f"r_max = {r_max!r}, dr = {dr!r}: the radius grid needs 0 < dr <= r_max (in r_mean)")
         radii = np.round(np.arange(0, r_max + dr / 2, dr), 10) * rm
     radii = np.asarray(radii, float)
     if (radii < 0).any() or not np.isfinite(radii).all():
