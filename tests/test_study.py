@@ -2,6 +2,7 @@
 validates against the schema; every figure is a non-empty PNG; a second run recomputes nothing."""
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -127,6 +128,15 @@ def test_open_study_and_accessor(analysed):
         tree["network_stats"].to_dataset().meso.plot(ax=axs[3], sampel="dense")  # not the default panel, silently
     with pytest.raises(ValueError, match="no standard plot for product 'snapshots'"):
         tree["snapshots"].to_dataset().meso.plot()
+    # a strain that was not saved (xarray's nearest match drew another one, silently), a sample or
+    # phase that is not there (a KeyError from xarray): named, with what there is
+    for g, kw, words in [("network_stats", {"strain": 0.55}, "strain = 0.55 is not a saved strain (0, 0.02, "),
+                         ("paths", {"strain": 0.01}, "strain = 0.01 is not a saved strain"),
+                         ("network_stats", {"sample": "nope"}, "sample = 'nope' is not one of loose, medium, dense"),
+                         ("autocorr", {"phase": "all"}, "phase = 'all' is not one of chained, non_chained")]:
+        with pytest.raises(ValueError, match=re.escape(words)):
+            tree[g].to_dataset().meso.plot(ax=axs[0], **kw)
+    assert tree["paths"].to_dataset().meso.plot(ax=axs[0], strain=0.2) is axs[0]
     plotting.plt.close(fig)
     nets = mesoscales.open_network(out, "dense", 0.0)
     assert set(nets) == {"network", "flow", "paths"}

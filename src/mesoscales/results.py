@@ -149,6 +149,8 @@ class MesoAccessor:
         autocorr: L'_``axis`` (default z) / r_mean vs strain, ``phase`` (default chained);
         network_stats: the four radius PDFs of ``sample`` at ``strain`` (default: first of each);
         paths: D-bar / r_mean vs r / r_mean at ``strain`` (default the first), per sample.
+        A ``strain`` must be a saved one (within 1e-6), a ``sample``, ``phase`` or ``axis`` one
+        the product has: else a ValueError lists them.
         """
         from . import plotting
 
@@ -178,15 +180,15 @@ class MesoAccessor:
             return self._per_sample(ax, ds["strain"] * 100, ds[var] * (100 if var == "chained_fraction" else 1),
                                     r"$|\varepsilon_{zz}|$ [%]", var + (" [%]" if var == "chained_fraction" else ""))
         if p == "autocorr":
-            d = ds["autocorrelation_length_normalized"].sel(phase=kw.get("phase", "chained"), axis=kw.get("axis", "z"))
+            d = ds["autocorrelation_length_normalized"].sel(phase=self._at("phase", kw.get("phase", "chained")),
+                                                            axis=self._at("axis", kw.get("axis", "z")))
             return self._per_sample(ax, ds["strain"] * 100, d, r"$|\varepsilon_{zz}|$ [%]",
                                     rf"$L'_{kw.get('axis', 'z')} / r_{{mean}}$ ({kw.get('phase', 'chained')})")
         if p == "paths":
-            d = ds["mean_travel_distance_normalized"].sel(strain=kw.get("strain", float(ds["strain"][0])), method="nearest")
+            d = ds["mean_travel_distance_normalized"].sel(strain=self._at("strain", kw.get("strain")))
             return self._per_sample(ax, ds["radius_normalized"], d, r"$r / r_{mean}$", r"$\bar D / r_{mean}$")
         if p == "network_stats":
-            d = ds.sel(sample=kw.get("sample", ds["sample"].values[0])).sel(strain=kw.get("strain", float(ds["strain"][0])),
-                                                                             method="nearest")
+            d = ds.sel(sample=self._at("sample", kw.get("sample")), strain=self._at("strain", kw.get("strain")))
             n_real = d.sizes.get("realization", 1)
             if "realization" in d.dims:
                 d = d.mean("realization")
@@ -196,6 +198,22 @@ class MesoAccessor:
             ax.legend(fontsize=8)
             return ax
         raise AssertionError(f"_PLOT_KEYS names {p!r}, which plot() does not draw")
+
+    def _at(self, dim: str, value):
+        """``value`` of coordinate ``dim`` (default: the first); a name that is not there, or a
+        strain not within 1e-6 of a saved one, is a ValueError listing what there is (xarray's
+        nearest match would draw another strain without a word)."""
+        have = self._ds[dim].values
+        if value is None:
+            return have[0]
+        if dim == "strain":
+            k = int(np.argmin(np.abs(have - float(value))))
+            if abs(have[k] - float(value)) > 1e-6:
+                raise ValueError(f"strain = {value!r} is not a saved strain ({', '.join(f'{v:g}' for v in have)})")
+            return have[k]
+        if str(value) not in [str(v) for v in have]:
+            raise ValueError(f"{dim} = {value!r} is not one of {', '.join(str(v) for v in have)}")
+        return value
 
     def _per_sample(self, ax, x, y: xr.DataArray, xlabel: str, ylabel: str):
         from . import plotting
