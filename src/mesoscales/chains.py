@@ -87,11 +87,20 @@ def particle_stress(n: int, i: np.ndarray, j: np.ndarray, force: np.ndarray, poi
         For arrays of the wrong shape, a contact index out of range or of a particle with
         itself, and a force, contact point, branch, position or radius that is not finite.
     """
+    return _stress(*_checked(n, i, j, force, point, positions, radii, branch))
+
+
+def _checked(n, i, j, force, point, positions, radii, branch) -> tuple:
+    """The arguments of :func:`particle_stress`, checked (mesoscales._checks) and as arrays."""
     positions, radii = _checks.packing(positions, radii)
     if positions.shape[0] != n:
         raise ValueError(f"n = {n} particles, but positions has {positions.shape[0]} rows")
     i, j, v = _checks.contacts(n, i, j, force=force, point=point, branch=branch)
-    force, point, branch = v["force"], v["point"], v["branch"]
+    return n, i, j, v["force"], v["point"], positions, radii, v["branch"]
+
+
+def _stress(n, i, j, force, point, positions, radii, branch) -> np.ndarray:
+    """:func:`particle_stress` of checked arrays."""
     pp = j >= 0
     # contributions to i (force f, lever x_c - x_i) and to j (force -f, lever x_c - x_j)
     owner = np.concatenate([i, j[pp]])
@@ -134,10 +143,18 @@ def find_links(i: np.ndarray, j: np.ndarray, positions: np.ndarray, sigma1: np.n
     -------
     link_i, link_j : ndarray of shape (n_link,)
     """
+    _check_angle(angle_deg)
+    i, j, v = _checks.contacts(np.asarray(positions).shape[0], i, j, branch=branch)
+    return _links(i, j, positions, sigma1, direction, angle_deg, branching, threshold, v["branch"])
+
+
+def _check_angle(angle_deg: float) -> None:
     if not 0 < angle_deg < 90:
         raise ValueError(f"angle_deg = {angle_deg!r} must be in (0, 90)")
-    i, j, v = _checks.contacts(np.asarray(positions).shape[0], i, j, branch=branch)
-    branch = v["branch"]
+
+
+def _links(i, j, positions, sigma1, direction, angle_deg, branching, threshold, branch) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`find_links` of checked contacts."""
     m = j >= 0
     i, j = i[m], j[m]
     br = None if branch is None else np.asarray(branch)[m]
@@ -202,10 +219,13 @@ def find_chains(n: int, i: np.ndarray, j: np.ndarray, force: np.ndarray, point: 
     dict with ``sigma`` (n, 3, 3), ``sigma1`` (n,), ``direction`` (n, 3), ``chain_id`` (n,),
     ``link_i``, ``link_j`` (n_link,) (only links inside chains), ``threshold`` (float).
     """
-    sigma = particle_stress(n, i, j, force, point, positions, radii, branch=branch)
+    _check_angle(angle_deg)
+    # checked once, for both steps
+    n, i, j, force, point, positions, radii, branch = _checked(n, i, j, force, point, positions, radii, branch)
+    sigma = _stress(n, i, j, force, point, positions, radii, branch)
     s1, v = principal(sigma)
     thr = float(s1.mean())
-    li, lj = find_links(i, j, positions, s1, v, angle_deg=angle_deg, branching=branching, threshold=thr, branch=branch)
+    li, lj = _links(i, j, positions, s1, v, angle_deg, branching, thr, branch)
     cid = chains_from_links(n, li, lj, min_length=min_length)
     inchain = cid[li] >= 0
     return {"sigma": sigma, "sigma1": s1, "direction": v, "chain_id": cid, "link_i": li[inchain], "link_j": lj[inchain],
