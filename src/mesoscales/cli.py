@@ -142,10 +142,11 @@ def _snapshot_packing(args):
     p = Path(args.packing)
     if not p.exists():
         raise InputError(f"{p}: no such file")
-    ds = _load_nc(p)
-    if "contact_count" not in ds:
-        raise InputError(f"{p}: not a snapshot file (no contact_count variable)")
-    names = [str(s) for s in np.atleast_1d(ds["sample"].values)] if "sample" in ds.coords else []
+    with _load_nc(p, lazy=True) as ds:  # its names only: read_packing reads the one snapshot
+        if "contact_count" not in ds:
+            raise InputError(f"{p}: not a snapshot file (no contact_count variable)")
+        names = [str(s) for s in np.atleast_1d(ds["sample"].values)] if "sample" in ds.coords else []
+        by_sample = "sample" in ds["contact_count"].dims
     sample = args.sample
     if sample is None and len(names) > 1:
         raise InputError(f"{p} holds the samples {', '.join(names)}: give --sample")
@@ -153,7 +154,7 @@ def _snapshot_packing(args):
         raise InputError(f"--sample {sample!r}: {p} holds {', '.join(names) or 'no sample names'}")
     sample = sample or (names[0] if names else p.stem.replace("snapshots_", ""))
     try:
-        packing = read_packing(p, sample=sample if "sample" in ds["contact_count"].dims else None, strain=args.at_strain)
+        packing = read_packing(p, sample=sample if by_sample else None, strain=args.at_strain)
     except KeyError as exc:
         raise InputError(f"--at-strain {args.at_strain}: {exc.args[0]}") from None
     return packing, sample
@@ -403,12 +404,13 @@ def cmd_paths(args):
           f"{float(pa['percolating_fraction'][0]):.2f}; arrest radius {arrest}")
 
 
-def _load_nc(p: Path):
-    """The netCDF file ``p`` read into memory; an InputError where it is not one."""
+def _load_nc(p: Path, *, lazy: bool = False):
+    """The netCDF file ``p`` read into memory (``lazy``: opened, to be closed by the caller); an
+    InputError where it is not one."""
     import xarray as xr
 
     try:
-        return xr.load_dataset(p)
+        return xr.open_dataset(p) if lazy else xr.load_dataset(p)
     except (OSError, ValueError) as exc:  # xarray finds no engine for it, or netCDF-C cannot read it
         raise InputError(f"{p}: not a readable netCDF file ({str(exc).splitlines()[0]})") from None
 

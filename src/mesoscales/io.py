@@ -433,13 +433,14 @@ class ResultsLock:
         of them), or ``None`` where no process does; creates nothing (``run_all.py --dry-run``
         asks)."""
         out = Path(out)
-        if _held(out / LOCK_NAME) is None:
+        whole = _held(out / LOCK_NAME)
+        if whole is None:
             return None
         tests = [f"{f.name[len('.triaxial_'):-len('.lock')]}: {who}" for f in sorted(out.glob(SAMPLE_LOCK_NAME.format("*")))
                  if (who := _held(f)) is not None]
         if tests:  # the directory's lock is shared by these (its text names an earlier holder)
             return "mesoscales triaxial of " + "; ".join(tests)
-        return _held(out / LOCK_NAME)
+        return whole
 
     def release(self) -> None:
         """Drop the lock (closing its files drops it)."""
