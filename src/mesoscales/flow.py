@@ -237,10 +237,11 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
         raise FlowError(f"solver = {solver!r} must be one of {', '.join(map(repr, SOLVERS))}")
     if conductance not in ("pfv", "poiseuille"):
         raise FlowError(f"conductance = {conductance!r} must be 'pfv' or 'poiseuille'")
-    for name, v, lo in (("viscosity", viscosity, "> 0 [Pa s]"), ("min_length", min_length, ">= 0 (in r_mean)"),
-                        ("boundary_tol", boundary_tol, ">= 0 (in r_mean)")):
-        if not (np.isfinite(v) and (v > 0 if name == "viscosity" else v >= 0)):
-            raise FlowError(f"{name} = {v!r} must be {lo}")
+    if not (np.isfinite(viscosity) and viscosity > 0):
+        raise FlowError(f"viscosity = {viscosity!r} must be > 0 [Pa s]")
+    for name, v in (("min_length", min_length), ("boundary_tol", boundary_tol)):
+        if not (np.isfinite(v) and v >= 0):
+            raise FlowError(f"{name} = {v!r} must be >= 0 (in r_mean)")
     if clamp is not None and not (len(clamp) == 2 and np.isfinite(clamp).all() and 0 < clamp[0] <= clamp[1]):
         raise FlowError(f"clamp = {tuple(clamp)!r} must be (lo, hi) with 0 < lo <= hi, factors of the median conductance")
     positions, radii = _checks.packing(positions, radii)
