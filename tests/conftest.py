@@ -1,6 +1,7 @@
 """Shared fixtures. In CI (CI=true) a missing LAMMPS is a failure, not a skip."""
 import os
 
+import numpy as np
 import pytest
 
 
@@ -112,3 +113,19 @@ def check_resume(pk, cfg, tmp_path, caplog, variables=("position", "velocity", "
         for v in variables:
             assert np.array_equal(sa[v].values, sb[v].values), v
     return ref, res
+
+
+def touching_lattice(kind: str, m: int, a: float = 1e-3):
+    """Equal spheres of radius ``a`` [m] on a simple cubic (``"sc"``, m^3 spheres) or
+    face-centred cubic (``"fcc"``, 4 m^3) lattice, touching their nearest neighbours, in a box
+    whose walls touch the outer layers. Returns positions (n, 3), radii (n,), box (3, 2)."""
+    if kind == "sc":
+        cell, base = 2 * a, np.zeros((1, 3))
+    elif kind == "fcc":
+        cell, base = 2 * np.sqrt(2) * a, np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
+    else:
+        raise ValueError(kind)
+    ijk = np.stack(np.meshgrid(*[np.arange(m)] * 3, indexing="ij"), -1).reshape(-1, 1, 3)
+    pos = ((ijk + base) * cell).reshape(-1, 3) + a
+    hi = pos.max(0) + a
+    return pos, np.full(len(pos), a), np.stack([np.zeros(3), hi], 1)

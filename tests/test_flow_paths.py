@@ -283,3 +283,43 @@ def test_restricted_mean_recovers_censored_exponential_distances():
     assert s[0] == pytest.approx(np.exp(-1.5), abs=0.02)
     naive = np.minimum(obs[~cens], 15.0).mean()
     assert naive < 0.8 * truth  # dropping the censored paths biases the mean low
+
+
+def test_flow_and_paths_on_an_exact_cubic_lattice():
+    """Touching equal spheres (radius a) on a simple cubic lattice, exactly: without the network's
+    generic re-triangulation (test_network) flat tetrahedra left 260 conductances non-finite and
+    the flow refused. Now the flow conserves mass (inlet = outlet flux to round-off) and its
+    pressure falls from cube layer to cube layer; and the paths have exact answers: every pore
+    of a cube sits at its centre, the cubes join only through their faces, whose constrictions
+    are (sqrt 2 - 1) a, so a particle below that radius travels in steps of exactly 2 a (the
+    cubes' spacing) and one above it cannot leave its cube: D = 0 (to round-off, 1e-9 a)."""
+    from conftest import touching_lattice
+
+    a = 1e-3
+    pos, rad, box = touching_lattice("sc", 5, a)
+    net = build_network(pos, rad, box=box)
+    fl = flow_dataset(net, pos, rad)
+    assert float(fl["inlet_flux"]) == pytest.approx(float(fl["outlet_flux"]), rel=1e-10)
+    p = fl["pore_pressure"].values
+    assert np.isfinite(p).all() and float(fl["permeability"]) > 0
+    layer = np.round((net["pore_position"].values[:, 0] - 2 * a) / (2 * a)).astype(int)  # cube layers 0-3 along x
+    mean = [p[layer == k].mean() for k in range(4)]
+    assert mean[0] == 10.0 and mean[3] == 0.0 and mean[0] > mean[1] > mean[2] > mean[3]
+    pa = paths_dataset(net, fl, radii=np.array([0.3, 0.5]) * a)
+    D = pa["travel_distance"].values / (2 * a)
+    assert np.abs(D[0] - np.round(D[0])).max() < 1e-9 and D[0].max() >= 1
+    assert np.abs(D[1]).max() < 1e-9
+
+
+def test_flat_tetrahedra_left_in_a_network_are_named(monkeypatch):
+    """Where flat tetrahedra remain (here: the generic re-triangulation switched off, as on the
+    exact lattice before it), the flow refuses with an error naming them, not a NaN field."""
+    import mesoscales.network as network
+    from conftest import touching_lattice
+
+    monkeypatch.setattr(network, "perturbed_radii", lambda radii, perturb: radii)
+    pos, rad, box = touching_lattice("sc", 5)
+    net = build_network(pos, rad, box=box)
+    assert net.attrs["n_degenerate"] > 0 and net.attrs["weight_perturbation"] == 0.0
+    with pytest.raises(FlowError, match=r"non-finite conductances: the links of the network's \d+ flat"):
+        flow_dataset(net, pos, rad)

@@ -234,3 +234,42 @@ def test_radius_modes_of_new_and_old_network_stats():
     old = radius_modes(st.drop_vars("radius_mode"))
     fullest = st["bin_centre"].values[st["radius_pdf"].values.argmax(1)]
     assert old.dims == ("quantity",) and np.array_equal(old.values, fullest)
+
+
+@pytest.mark.parametrize("kind", ["sc", "fcc"])
+def test_lattices_triangulate_without_flat_tetrahedra(kind):
+    """Touching equal spheres (radius a) on a simple cubic or FCC lattice: each cube's 8 centres
+    (SC), each octahedral hole's 6 (FCC), are cospherical, and qhull's own split of such a cell
+    leaves flat tetrahedra without a power centre (no flow could cross them). The network
+    triangulates again with weights made generic (1e-4 r_mean, for the combinatorics only) and
+    then has none. The geometry keeps the true radii, so the closed forms hold to round-off (rel
+    1e-9): SC pores centred on their cube's centre, pore radius (sqrt 3 - 1) a where the tetrahedron
+    holds that centre, each half of a cube face a constriction of (sqrt 2 - 1) a (its circle tangent
+    to the three spheres is centred on the face's centre); FCC tetrahedral holes (sqrt(3/2) - 1) a,
+    octahedral ones (sqrt 2 - 1) a, each octahedron split into 4 pieces with one power centre."""
+    from conftest import touching_lattice
+
+    a = 1e-3
+    pos, rad, box = touching_lattice(kind, 5 if kind == "sc" else 3, a)
+    plain = regular_triangulation(pos, rad)
+    assert plain["degenerate"].any()  # what the retry is for: qhull's split of the cospherical cells
+    net = build_network(pos, rad, box=box)
+    assert net.attrs["n_degenerate"] == 0 and net.attrs["weight_perturbation"] == 1e-4
+    pc = net["pore_position"].values
+    assert np.isfinite(pc).all()
+    prad = net["pore_radius"].values / a
+    crad = net["constriction_radius"].values / a
+    if kind == "sc":
+        assert np.abs((pc - a) / (2 * a) - np.round((pc - a) / (2 * a) - 0.5) - 0.5).max() < 1e-9
+        assert np.unique(pc.round(9), axis=0).shape[0] == 4**3  # one power centre per cube
+        assert np.isclose(prad, np.sqrt(3) - 1, rtol=1e-9).any()
+        # every face triangle of a cube: 2 per face, 6 faces per cube, interior faces shared
+        n_face = 2 * (3 * 4 * 4 * 3 + 6 * 4 * 4)
+        assert np.isclose(crad, np.sqrt(2) - 1, rtol=1e-9).sum() == n_face
+    else:
+        tet, octa = np.sqrt(1.5) - 1, np.sqrt(2) - 1
+        assert (np.isclose(prad, tet, rtol=1e-9) | np.isclose(prad, octa, rtol=1e-9)).all()
+        assert np.isclose(prad, tet, rtol=1e-9).any() and np.isclose(prad, octa, rtol=1e-9).any()
+        oct_centres = pc[np.isclose(prad, octa, rtol=1e-9)]
+        _, pieces = np.unique(oct_centres.round(9), axis=0, return_counts=True)
+        assert set(pieces) <= {1, 2, 4} and 4 in pieces  # 4 inside, fewer where the hull cuts one

@@ -273,7 +273,10 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
     else:
         g = conductance_poiseuille(net["constriction_radius"].values[inner], L, viscosity)
     if not np.isfinite(g).all():
-        raise FlowError(f"{int((~np.isfinite(g)).sum())} non-finite conductances (degenerate facets)")
+        flat = int(net["pore_degenerate"].sum()) if "pore_degenerate" in net else 0
+        raise FlowError(f"{int((~np.isfinite(g)).sum())} non-finite conductances"
+                        + (f": the links of the network's {flat} flat (degenerate) tetrahedra, which have no power centre"
+                           if flat else " (degenerate facets)"))
     n_clamped = 0
     if clamp is not None:
         med = float(np.median(g[g > 0]))

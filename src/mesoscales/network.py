@@ -169,6 +169,21 @@ def _group(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return order, first
 
 
+def perturbed_radii(radii: np.ndarray, perturb: float) -> np.ndarray:
+    """The radii shifted by a fixed pseudo-random fraction in [-perturb / 2, perturb / 2) of r_mean
+    per sphere (Knuth's multiplicative hash of its index: no random state, the same every time).
+
+    Degenerate input (a lattice: 8 cospherical centres per cube) has no unique regular
+    triangulation; qhull then triangulates each non-simplicial facet of the lifted hull in its own
+    way, with flat (zero-volume) tetrahedra among the pieces. Triangulating with these weights
+    makes the input generic; the geometry is computed with the true radii.
+    """
+    if not perturb:
+        return radii
+    u = ((np.arange(radii.size, dtype=np.uint64) * np.uint64(2654435761)) % np.uint64(2**32)).astype(float) / 2**32
+    return radii + perturb * float(radii.mean()) * (u - 0.5)
+
+
 def periodic_triangulation(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, *,
                            margin: float | None = None, perturb: float = 0.0) -> dict[str, np.ndarray]:
     """Regular triangulation of a periodic packing (a 3-torus).
@@ -205,12 +220,10 @@ def periodic_triangulation(positions: np.ndarray, radii: np.ndarray, box: np.nda
     pos = wrap(positions, box)
     rmax = float(radii.max())
     margin = 3 * rmax if margin is None else float(margin)
-    # degenerate input (a lattice: 8 cospherical centres per cube) has no unique triangulation, and
-    # qhull may split the images of one cube differently; ``perturb`` shifts each sphere's radius
-    # by a fixed pseudo-random fraction of r_mean (the same for all its images), which makes the
-    # choice generic and the same in every image. The geometry uses the true radii.
-    u = ((np.arange(radii.size, dtype=np.uint64) * np.uint64(2654435761)) % np.uint64(2**32)).astype(float) / 2**32
-    rt = radii + perturb * float(radii.mean()) * (u - 0.5)
+    # degenerate input (a lattice) has no unique triangulation, and qhull may split the images of
+    # one cube differently; ``perturb`` (perturbed_radii: the same shift for all images of a
+    # sphere) makes the choice generic and the same in every image. The geometry uses the true radii.
+    rt = perturbed_radii(radii, perturb)
     for _ in range(5):
         if margin >= Lc.min():
             raise NetworkError(f"periodic cell too small for its spheres: an image layer of {margin:.3g} m is needed, "
@@ -656,7 +669,15 @@ def build_network(positions: np.ndarray, radii: np.ndarray, *, box: np.ndarray |
         p = positions[tets] + vsh * Lc
         q = positions[fv] + fsh * Lc
     else:
+        perturb = 0.0
         tri = regular_triangulation(positions, radii)
+        if tri["degenerate"].any():
+            # flat tetrahedra (no power centre, no flow through them) from exactly cospherical
+            # centres: triangulate again with weights made generic (perturbed_radii; 1e-4 r_mean,
+            # as the periodic cell needs), and keep that if it has fewer
+            alt = regular_triangulation(positions, perturbed_radii(radii, 1e-4))
+            if alt["degenerate"].sum() < tri["degenerate"].sum():
+                tri, perturb = alt, 1e-4
         tets = tri["tets"]
         p = positions[tets]
         fv, fp = facets(tets)
@@ -718,7 +739,7 @@ def build_network(positions: np.ndarray, radii: np.ndarray, *, box: np.ndarray |
         ds["constriction_shift"] = (("constriction", "component"), pshift.astype(np.int8))
         ds["pore_vertex_shift"] = (("pore", "vertex", "component"), vsh.astype(np.int8))
         ds.attrs["image_margin"] = float(tri["margin"])
-        ds.attrs["weight_perturbation"] = perturb
+    ds.attrs["weight_perturbation"] = perturb
     return ds
 
 
