@@ -291,3 +291,19 @@ def test_chains_of_other_snapshots_are_refused():
                          (chains.isel(particle=slice(0, 40)), "chains: 40 particles, the snapshots 50")]:
         with pytest.raises(ValueError, match=re.escape(words)):
             autocorr_dataset(snaps, other)
+
+
+def test_an_empty_phase_is_flagged_not_fitted():
+    """A phase without particles (a snapshot without chains) has nothing to correlate: its lengths
+    are NaN with fit_ok = 0 (what the report and the CLI mark), its volume fraction 0, and the
+    other phase's numbers are those it has alone."""
+    rng = np.random.default_rng(3)
+    pos, r = rng.uniform(0, 20, (300, 3)), np.full(300, 0.8)
+    box = np.array([[0, 20.0]] * 3)
+    alone = analyse_phases(pos, r, box, {"all": np.ones(300, bool)})
+    out = analyse_phases(pos, r, box, {"chained": np.zeros(300, bool), "all": np.ones(300, bool)})
+    e = out["fit_ok"].sel(phase="chained").values
+    assert (e == 0).all() and np.isnan(out["autocorrelation_length"].sel(phase="chained").values).all()
+    assert float(out["volume_fraction"].sel(phase="chained")) == 0.0
+    for k in ("autocorrelation_length", "volume_fraction", "fit_residual"):
+        assert np.array_equal(out[k].sel(phase="all").values, alone[k].sel(phase="all").values)

@@ -56,6 +56,10 @@ def test_report_and_summary(analysed):
         # a particle that travels one mean radius on average can move: the cutoff is at most the
         # radius above which no pore passes, and the mean travel falls to 1 r_mean inside the grid
         assert 0 < v["transport_cutoff_start"] <= v["arrest_radius_start"] and v["transport_cutoff_start"] < 0.6
+        with xr.open_dataset(out / "autocorr.nc") as ac:
+            ok = ac["fit_ok"].sel(sample=name, phase="chained").values
+        assert v["L_prime_chained_fit_ok_start"] == list(ok[0] == 1) and v["L_prime_chained_fit_ok_end"] == list(ok[-1] == 1)
+    assert ("a flagged fit" in text) == any(not all(s[n][f"L_prime_chained_fit_ok_{at}"]) for n in s for at in ("start", "end"))
 
 
 def test_report_cell_flags_unestimated_ratio():
@@ -64,6 +68,29 @@ def test_report_cell_flags_unestimated_ratio():
     from mesoscales.study import _ratio_cell
 
     assert _ratio_cell(float("nan")) == "-" and _ratio_cell(2.345) == "2.3" and _ratio_cell(0.0) == "0.0"
+
+
+def test_report_marks_flagged_autocorrelation_fits():
+    """An L' whose exponential fit autocorr flagged (fit_ok = 0) is marked in the report's table,
+    with the note saying why; the lengths of a summary made before the flags stay unmarked."""
+    from mesoscales.study import _lengths
+
+    v = {"L_prime_chained_start": [3.4, 35.1, 4.0], "L_prime_chained_fit_ok_start": [True, False, True]}
+    assert _lengths(v, "start") == "3.40, 35.10\\*, 4.00"
+    assert _lengths({"L_prime_chained_end": [3.4, 3.4, 4.1]}, "end") == "3.40, 3.40, 4.10"
+
+
+def test_realization_means_leave_flagged_fits_out():
+    """The realizations' report averages L' over the fits that autocorr did not flag, and says how
+    many it left out; with one value left there is no spread (nan), never a warning or a crash."""
+    from mesoscales.study import _mean_sd_cell
+
+    v = np.array([3.0, 4.0, 50.0])
+    assert _mean_sd_cell(v) == "19 +- 27"
+    assert _mean_sd_cell(v, [True, True, False]) == "3.5 +- 0.71 (1 flagged fits left out)"
+    assert _mean_sd_cell(v, [True, False, False]) == "3 +- nan (2 flagged fits left out)"
+    assert _mean_sd_cell(v, [False] * 3) == "nan +- nan (3 flagged fits left out)"
+    assert _mean_sd_cell(np.array([0.6, np.inf])) == "inf +- nan"  # infinite arrest radii
 
 
 def test_report_footnote_only_where_a_ratio_is_unestimated():
@@ -148,6 +175,10 @@ def test_open_study_and_accessor(analysed):
         mesoscales.open_study(out / "macro_dense.nc")
     with pytest.raises(FileNotFoundError, match="results directory .*absent does not exist"):
         mesoscales.open_study(out / "absent")
+    from mesoscales.dem.study import open_macro  # mesoscales fig3 FILE said "results directory FILE does not exist"
+
+    with pytest.raises(FileNotFoundError, match="macro_dense.nc is a file, not a results directory"):
+        open_macro(out / "macro_dense.nc")
 
 
 def test_realizations_stack_and_report(analysed, tmp_path):

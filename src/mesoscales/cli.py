@@ -318,8 +318,12 @@ def cmd_autocorr(args):
     print(f"wrote {args.out}")
     for s in ds["sample"].values:
         for ph in ds["phase"].values:
-            v = ds["autocorrelation_length_normalized"].sel(sample=s, phase=ph).isel(strain=0).values
-            print(f"{s} {ph}: L'/r_mean (x, y, z) at the first strain = " + ", ".join(f"{x:.2f}" for x in v))
+            at = ds.sel(sample=s, phase=ph).isel(strain=0)
+            v, ok = at["autocorrelation_length_normalized"].values, at["fit_ok"].values
+            res = at["fit_residual"].values
+            print(f"{s} {ph}: L'/r_mean (x, y, z) at the first strain = "
+                  + ", ".join(f"{x:.2f}" + ("" if good else f" (fit flagged: rms residual {e:.2f})" if np.isfinite(e) else " (no fit)")
+                              for x, good, e in zip(v, ok, res)))
     if args.figures:
         fdir = Path(args.figures)
         fdir.mkdir(parents=True, exist_ok=True)

@@ -11,6 +11,7 @@ import hashlib
 import json
 import logging
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -571,6 +572,7 @@ def summary(out: str | Path) -> dict:
         s = str(s)
         cf = chains["chained_fraction"].sel(sample=s).values
         L = ac["autocorrelation_length_normalized"].sel(sample=s, phase="chained")
+        ok = ac["fit_ok"].sel(sample=s, phase="chained")
         m = means.sel(sample=s)
         D = m["mean_travel_distance_normalized"].isel(strain=0).values
         if "n_non_percolating" in m:  # means over fewer than MIN_PATHS paths are noise: left out
@@ -579,6 +581,9 @@ def summary(out: str | Path) -> dict:
             "chained_fraction_start": float(cf[0]), "chained_fraction_end": float(cf[-1]),
             "L_prime_chained_start": [float(v) for v in L.isel(strain=0).values],
             "L_prime_chained_end": [float(v) for v in L.isel(strain=-1).values],
+            # a fit flagged in autocorr (residual too large, no decay: fit_ok 0) is marked in the report
+            "L_prime_chained_fit_ok_start": [bool(v) for v in ok.isel(strain=0).values],
+            "L_prime_chained_fit_ok_end": [bool(v) for v in ok.isel(strain=-1).values],
             "pore_mode": float(modes.sel(sample=s, quantity="pore")),
             "constriction_mode": float(modes.sel(sample=s, quantity="constriction")),
             "arrest_radius_start": float(m["arrest_radius"].isel(strain=0)) / float(chains["radius"].sel(sample=s).isel(strain=0).mean()),
@@ -658,6 +663,24 @@ def _triaxial_lines(out: Path) -> list[str]:
             "|---|---|---|---|---|---|", *rows, ""]
 
 
+def _mean_sd_cell(v: np.ndarray, ok: np.ndarray | None = None) -> str:
+    """'mean +- sd' over realizations, NaNs left out (sd NaN below two values; the spread of
+    infinite arrest radii is NaN too); with ``ok``, the values it flags False (an autocorrelation
+    fit flagged by autocorr: no length) are left out and counted."""
+    ok = np.ones(v.shape, bool) if ok is None else np.asarray(ok, bool)
+    v = np.where(ok, v, np.nan)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # nothing left to average: nan
+        mean, sd = np.nanmean(v), (np.nanstd(v, ddof=1) if np.isfinite(v).sum() > 1 else float("nan"))
+    return f"{mean:.3g} +- {sd:.2g}" + ("" if ok.all() else f" ({int((~ok).sum())} flagged fits left out)")
+
+
+def _lengths(v: dict, at: str) -> str:
+    """The summary's L'_x, L'_y, L'_z at ``at`` ("start" or "end"), a flagged fit marked \\*."""
+    ok = v.get(f"L_prime_chained_fit_ok_{at}", [True] * 3)  # summaries of before the flags: unmarked
+    return ", ".join(f"{x:.2f}" + ("" if good else "\\*") for x, good in zip(v[f"L_prime_chained_{at}"], ok))
+
+
 def report(out: str | Path) -> Path:
     """``report.md``: the figures and a table of our numbers next to the paper's."""
     out = Path(out)
@@ -678,10 +701,13 @@ def report(out: str | Path) -> Path:
     for name, v in s.items():
         lines.append(
             f"| {name} | {100 * v['chained_fraction_start']:.1f} % / {100 * v['chained_fraction_end']:.1f} % | "
-            f"{', '.join(f'{x:.2f}' for x in v['L_prime_chained_start'])} / {', '.join(f'{x:.2f}' for x in v['L_prime_chained_end'])} | "
+            f"{_lengths(v, 'start')} / {_lengths(v, 'end')} | "
             f"{v['pore_mode']:.2f} / {v['constriction_mode']:.2f} | {_radius_words(v['transport_cutoff_start'], grid_max)} / "
             f"{_radius_words(v['arrest_radius_start'], grid_max)} | {_ratio_cell(v['max_mean_travel_start'])} | "
             f"{v['restricted_mean_travel_03_start']:.1f} |")
+    if any(not all(v.get(f"L_prime_chained_fit_ok_{at}", [True])) for v in s.values() for at in ("start", "end")):
+        lines += ["", "\\* a flagged fit (autocorr.nc `fit_ok` = 0: the autocorrelation does not decay like exp(-h/L) "
+                  "within the core, rms residual >= 0.05): not a length to compare."]
     lines += ["", "D-bar is the mean over the paths that stop inside the core (periodic: before the cap), so it depends on "
               "where the censoring happens; the Kaplan-Meier restricted mean E[min(D, H)] counts the censored paths "
               "too and is comparable across samples and boundary modes. No transport above: the radius where "
@@ -762,15 +788,14 @@ def realization_report(out: str | Path) -> Path:
     for key, f, lab in keys:
         cells = []
         for n in names:
-            v = np.array([s[n][key] for s in sums], float) * f
-            with np.errstate(invalid="ignore"):  # the spread of infinite arrest radii: nan
-                cells.append(f"{np.nanmean(v):.3g} +- {np.nanstd(v, ddof=1) if v.size > 1 else float('nan'):.2g}")
+            cells.append(_mean_sd_cell(np.array([s[n][key] for s in sums], float) * f))
         lines.append(f"| {lab} | " + " | ".join(cells) + " |")
     for ax_i, ax_n in enumerate("xyz"):
         cells = []
         for n in names:
             v = np.array([s[n]["L_prime_chained_start"][ax_i] for s in sums], float)
-            cells.append(f"{np.nanmean(v):.3g} +- {np.nanstd(v, ddof=1) if v.size > 1 else float('nan'):.2g}")
+            ok = np.array([s[n].get("L_prime_chained_fit_ok_start", [True] * 3)[ax_i] for s in sums], bool)
+            cells.append(_mean_sd_cell(v, ok))
         lines.append(f"| L'_{ax_n} / r_mean, chained, 0 % | " + " | ".join(cells) + " |")
     lines += ["", "## Figures", "", "![realizations](figures/realizations.png)", ""]
     p = out / "report.md"

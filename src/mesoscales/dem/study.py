@@ -284,6 +284,8 @@ def _ordered(out: Path, prefix: str) -> list[Path]:
 
 def _need(out: Path, files: list[Path], prefix: str) -> None:
     """FileNotFoundError naming the directory and the files expected, where some are missing."""
+    if out.exists() and not out.is_dir():  # FileNotFoundError still: the callers' one case of a missing input
+        raise FileNotFoundError(f"{out} is a file, not a results directory (give the directory that holds {prefix}_<sample>.nc)")
     if not out.is_dir():
         raise FileNotFoundError(f"results directory {out} does not exist")
     missing = [f.name for f in files if not f.exists()]
