@@ -63,6 +63,24 @@ def test_bad_box(entry, box, words):
     assert words in str(exc.value)
 
 
+@pytest.mark.parametrize("entry", ["network", "snapshot"])
+def test_walls_must_hold_the_centres(entry):
+    """Walls beside the packing (here shifted by 2 edges) gave a network without one core pore,
+    silently: every sphere centre must lie between its walls. The autocorrelation takes its box
+    as a window into which spheres beyond it may cut, and a periodic cell its spheres unwrapped:
+    neither is held to it."""
+    far = BOX + 2.0
+    calls = {"network": lambda b, **kw: build_network(P, R, box=b, **kw),
+             "snapshot": lambda b, **kw: from_arrays(P, R, b, I, J, F, C, **kw)}
+    with pytest.raises(ValueError, match=r"positions: row 0 \(and 59 more\) at .* lies outside the box \[\[2.0, 3.0\]"):
+        calls[entry](far)
+    one = _with(P, 4, [0.5, 0.5, 1.2])
+    with pytest.raises(ValueError, match=r"positions: row 4 at \[0.5, 0.5, 1.2\] lies outside"):
+        (build_network(one, R, box=BOX) if entry == "network" else from_arrays(one, R, BOX, I, J, F, C))
+    calls[entry](far, periodic=True)  # unwrapped spheres of a periodic cell
+    analyse_phases(P, R, far, {"all": np.ones(60, bool)})
+
+
 @pytest.mark.parametrize("i, j, f, c, words", [
     (I, [1, 2, 70], F, C, "j: contact 2 names particle 70: must be in [0, 60) or < 0 (a wall)"),
     ([0, -1, 2], J, F, C, "i: contact 1 names particle -1: must be in [0, 60)"),
@@ -72,6 +90,10 @@ def test_bad_box(entry, box, words):
     (I, J, _with(F, 1, np.nan), C, "force: contact 1 is not finite"),
     (I, J, F[:, :2], C, "force has shape (3, 2): must be (3, 3)"),
     (I, J, F, _with(C, 2, np.inf), "point: contact 2 is not finite"),
+    # each contact listed twice (its i-j and j-i rows): stresses doubled and no chains, silently
+    ([0, 1, 2, 1, 2], [1, 2, 3, 0, 1], _with(np.ones((5, 3)), [3, 4], -1), np.ones((5, 3)),
+     "contacts 0 and 3 both join particles 0 and 1 (1 more such pairs): list each contact once"),
+    ([0, 4, 1, 4], [1, -2, 2, -2], np.ones((4, 3)), np.ones((4, 3)), "contacts 1 and 3 both join particle 4 and wall -2: list"),
 ])
 @pytest.mark.parametrize("entry", ["stress", "snapshot"])
 def test_bad_contacts(entry, i, j, f, c, words):
@@ -87,6 +109,8 @@ def test_good_contacts_are_taken_as_they_are():
     """Wall contacts (j < 0) and whole-number float indices (a text table's columns) pass, and
     give the same stresses as int64 indices."""
     j = np.array([1, -3, 3])
+    # one sphere on two walls, and two spheres on one wall, are no duplicates
+    particle_stress(60, np.array([0, 0, 1, 5]), np.array([-1, -3, -1, 6]), np.ones((4, 3)), np.ones((4, 3)), P, R)
     a = particle_stress(60, I, j, F, C, P, R)
     b = particle_stress(60, I.astype(float), j.astype(float), F, C, P, R)
     assert np.array_equal(a, b) and np.abs(a[[0, 1, 2, 3]]).sum() > 0

@@ -61,7 +61,8 @@ def test_contacts_default_point_and_errors(tmp_path):
     assert np.allclose(c["point"][0], [0.95, 0, 0])
     assert c["j"][1] == -1
     for text, w in [("0 9 1 0 0\n", "index j"), ("7 1 1 0 0\n", "index i"), ("0 1 nan 0 0\n", "non-finite"),
-                    ("0 -1 1 0 0\n", "contact point"), ("0 1 1\n", "5 or 8 columns"), ("0.5 1 1 0 0\n", "integers")]:
+                    ("0 -1 1 0 0\n", "contact point"), ("0 1 1\n", "5 or 8 columns"), ("0.5 1 1 0 0\n", "integers"),
+                    ("# both rows of a contact\n0 1 1 0 0\n2 3 1 0 0\n1 0 -1 0 0\n", "lines 2 and 4 both join particles 0 and 1")]:
         with pytest.raises(InputError, match=w):
             read_contacts_text(_write(tmp_path, text, "c.txt"), pk)
 

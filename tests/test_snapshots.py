@@ -39,3 +39,23 @@ def test_ragged_roundtrip(tmp_path):
     assert one["position"].dims == ("particle", "component")
     with pytest.raises(KeyError):
         select(back, sample="dense", strain=0.5)
+
+
+def test_from_arrays_without_contact_points():
+    """A contact table without points (``point=None``; it was a TypeError) gets them on the lines
+    of centres, at r_i - delta/2 from i (two spheres of radii 1 and 2 at distance 2.7: delta 0.3,
+    the point 0.85 from i); in a periodic cell along the minimum image across the face. A wall
+    contact has no line of centres: it needs its point."""
+    from mesoscales.snapshots import from_arrays
+
+    pos, rad = np.array([[1.0, 5, 5], [3.7, 5, 5]]), np.array([1.0, 2.0])
+    box = np.array([[0, 10.0]] * 3)
+    one = contact_table(from_arrays(pos, rad, box, [0], [1], [[-1.0, 0, 0]]))
+    assert one.point == pytest.approx(np.array([[1.85, 5, 5]]), abs=1e-12)
+    assert one.branch == pytest.approx(np.array([[2.7, 0, 0]]), abs=1e-12)
+    # across the periodic x face: the image of sphere 1 at x = 8.7 - 10 = -1.3 is 2.7 from x = 1.4
+    per = np.array([[1.4, 5, 5], [8.7, 5, 5]])
+    across = contact_table(from_arrays(per, rad, box, [0], [1], [[1.0, 0, 0]], periodic=True))
+    assert across.point == pytest.approx(np.array([[0.55, 5, 5]]), abs=1e-12)
+    with pytest.raises(ValueError, match="point: none given, but contact 1 is on a wall"):
+        from_arrays(pos, rad, box, [0, 1], [1, -2], np.ones((2, 3)))

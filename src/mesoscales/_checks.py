@@ -1,8 +1,8 @@
 """Checks of the plain arrays that the analyses take from any DEM code (a packing, its box, a
 contact list): one ``ValueError`` naming the parameter and what is wrong with it, instead of a
 broadcast error, an ``IndexError`` or a ``LinAlgError`` deep inside, or a silent NaN. Each is
-one pass over the arrays (a 10,000-sphere snapshot's ~25,000 contacts: well under a
-millisecond)."""
+one pass over the arrays, and one sort of the contact pairs (a 10,000-sphere snapshot's ~25,000
+contacts: about 3 ms)."""
 from __future__ import annotations
 
 import numpy as np
@@ -36,15 +36,46 @@ def packing(positions, radii) -> tuple[np.ndarray, np.ndarray]:
     return p, r
 
 
-def box(b, *, what: str = "box") -> np.ndarray:
+def box(b, *, what: str = "box", centres: np.ndarray | None = None) -> np.ndarray:
     """``b`` as a float array of shape (3, 2), ``[[xlo, xhi], [ylo, yhi], [zlo, zhi]]``, finite,
-    with hi > lo on every axis."""
+    with hi > lo on every axis; with ``centres`` (checked positions, (n, 3)), walls that hold
+    every sphere centre (a sphere touching a wall has its centre inside: a box beside the packing
+    gave a network without a core pore, silently). Not for a periodic cell, whose spheres may be
+    given unwrapped, nor for the autocorrelation's window, into which spheres beyond it may cut."""
     a = np.asarray(b, float)
     if a.shape != (3, 2):
         raise ValueError(f"{what} has shape {a.shape}: must be (3, 2), [[xlo, xhi], [ylo, yhi], [zlo, zhi]] [m]")
     if not (np.isfinite(a).all() and (a[:, 1] > a[:, 0]).all()):
         raise ValueError(f"{what} = {a.tolist()}: must be finite, with hi > lo on every axis [m]")
+    if centres is not None:
+        bad = ((centres < a[:, 0]) | (centres > a[:, 1])).any(1)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"positions: row {_first(bad)} at {centres[k].tolist()} lies outside the {what} {a.tolist()}: "
+                             f"the walls must hold every sphere centre (for a periodic cell, say periodic)")
     return a
+
+
+def first_duplicate(n: int, i: np.ndarray, j: np.ndarray) -> tuple[int, int, str] | None:
+    """The first pair that a contact list of ``n`` particles names twice: its two rows and the
+    rest of the error message ("both join ..."), or None. Two spheres touch once, and a sphere touches a
+    wall (j < 0) once: a list with both the i-j and the j-i row of each contact, as some exports
+    write them, would count each force twice in the stresses and break the chains (two aligned
+    "contacts" on one side of a sphere), silently."""
+    if i.size < 2:
+        return None
+    w = int(max(-j.min(), 0))  # walls j = -1 .. -w
+    a = np.where(j >= 0, np.minimum(i, j), i)
+    b = np.where(j >= 0, np.maximum(i, j), j) + w
+    key = a * (n + w) + b  # n < 3e9 keeps this inside int64
+    order = np.argsort(key, kind="stable")
+    same = np.flatnonzero(key[order][1:] == key[order][:-1])
+    if not same.size:
+        return None
+    r0, r1 = (int(x) for x in order[[same[0], same[0] + 1]])
+    what = f"particles {a[r0]} and {b[r0] - w}" if j[r0] >= 0 else f"particle {i[r0]} and wall {j[r0]}"
+    return r0, r1, (f"both join {what}" + (f" ({same.size - 1} more such pairs)" if same.size > 1 else "")
+                    + ": list each contact once (not both its i-j and j-i rows)")
 
 
 def contacts(n: int, i, j, *, walls: bool = True, **vectors) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
@@ -75,6 +106,9 @@ def contacts(n: int, i, j, *, walls: bool = True, **vectors) -> tuple[np.ndarray
     bad = i == j
     if bad.any():
         raise ValueError(f"contact {_first(bad)} joins particle {i[bad][0]} to itself")
+    dup = first_duplicate(n, i, j)
+    if dup:
+        raise ValueError(f"contacts {dup[0]} and {dup[1]} {dup[2]}")
     out = {}
     for name, a in vectors.items():
         if a is None:

@@ -384,7 +384,7 @@ def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, ph
         direct integral range.
     """
     positions, radii = _checks.packing(positions, radii)
-    box = _checks.box(box)
+    box = _checks.box(box)  # an observation window: spheres beyond it may cut into it (a Boolean model's window)
     for name, mask in phases.items():
         if np.shape(mask) != radii.shape:
             raise ValueError(f"phases[{name!r}] has shape {np.shape(mask)}: must be ({radii.size},), one flag per particle")

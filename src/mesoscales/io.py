@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from . import __version__, schema
+from . import __version__, _checks, schema
 
 
 class InputError(ValueError):
@@ -202,6 +202,9 @@ def read_contacts_text(path: str | os.PathLike[str], packing: Packing) -> dict[s
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
         raise InputError(f"{path}: line {lines[k]}: non-finite force")
+    dup = _checks.first_duplicate(n, i, j)
+    if dup:
+        raise InputError(f"{path}: lines {lines[dup[0]]} and {lines[dup[1]]} {dup[2]}")
     point = arr[:, 5:8].copy()
     missing = ~np.isfinite(point).all(1)
     bad = missing & (j < 0)
@@ -209,12 +212,11 @@ def read_contacts_text(path: str | os.PathLike[str], packing: Packing) -> dict[s
         k = int(np.flatnonzero(bad)[0])
         raise InputError(f"{path}: line {lines[k]}: a wall contact needs its contact point cx cy cz")
     if missing.any():
+        from .snapshots import centre_line_points
+
         m = np.flatnonzero(missing)
-        xi, xj = packing.positions[i[m]], packing.positions[j[m]]
-        d = xj - xi
-        dist = np.linalg.norm(d, axis=1)
-        delta = packing.radii[i[m]] + packing.radii[j[m]] - dist
-        point[m] = xi + d / dist[:, None] * (packing.radii[i[m]] - delta / 2)[:, None]
+        xi = packing.positions[i[m]]
+        point[m] = centre_line_points(packing.radii[i[m]], packing.radii[j[m]], xi, packing.positions[j[m]] - xi)
     return {"i": i, "j": j, "force": arr[:, 2:5].copy(), "point": point}
 
 

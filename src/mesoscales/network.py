@@ -647,7 +647,7 @@ def build_network(positions: np.ndarray, radii: np.ndarray, *, box: np.ndarray |
         raise ValueError(f"core = {core!r} must be in (0, 1]")
     positions, radii = _checks.packing(positions, radii)
     if box is not None:
-        box = _checks.box(box)
+        box = _checks.box(box, centres=None if periodic else positions)
     if periodic:
         if box is None:
             raise NetworkError("a periodic network needs its cell: give box")

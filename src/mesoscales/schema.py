@@ -295,8 +295,9 @@ fewer than 4 spheres are rejected with a one-line error naming the line; nothing
 One contact per row: `i`, `j` 0-based rows of the packing, `f` the force on i exerted by j [N],
 optional contact point `c` [m] (default: on the line of centres inside the overlap, at distance
 r_i - delta/2 from i). `j = -1 .. -6` are the walls xlo, xhi, ylo, yhi, zlo, zhi (contact point
-then required). Malformed rows, unknown indices and non-finite forces give a one-line error
-naming the line.
+then required). Each contact once: a pair (or a sphere and a wall) on two rows, e.g. a contact's
+i-j and j-i rows, is refused. Malformed rows, unknown indices, non-finite forces and such
+doubled pairs give a one-line error naming the line.
 
 """
 

@@ -176,17 +176,28 @@ def contact_table(ds: xr.Dataset, *, sample: str | None = None, strain: float | 
     return contacts_of(select(ds, sample=sample, strain=strain))
 
 
+def centre_line_points(ri: np.ndarray, rj: np.ndarray, xi: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Contact points of sphere pairs where a table gives none: on the line of centres inside the
+    overlap, at r_i - delta/2 from the centre x_i (delta = r_i + r_j - |d|, d the branch vector
+    x_j - x_i [m], shape (m, 3))."""
+    dist = np.linalg.norm(d, axis=1)
+    delta = ri + rj - dist
+    return xi + d / dist[:, None] * (ri - delta / 2)[:, None]
+
+
 def from_arrays(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, i: np.ndarray, j: np.ndarray,
-                force: np.ndarray, point: np.ndarray, *, periodic: bool = False) -> xr.Dataset:
+                force: np.ndarray, point: np.ndarray | None = None, *, periodic: bool = False) -> xr.Dataset:
     """A single-snapshot Dataset from plain arrays (a packing and a contact list from another code).
 
     The force is stored as ``contact_normal_force`` (other codes' tables need not split it);
     wall contacts (j < 0) get the mirror-image branch 2 (x_c - x_i). With ``periodic`` the box
     is a periodic cell: branch vectors are minimum images and the Dataset says so
-    (``attrs["boundary"]``), so that the analyses treat it as periodic.
+    (``attrs["boundary"]``), so that the analyses treat it as periodic. Without ``point``
+    (ndarray of shape (n_contact, 3) [m]) the contact points are on the lines of centres
+    (:func:`centre_line_points`, as for the text format); a wall contact then needs its own.
     """
     positions, radii = _checks.packing(positions, radii)
-    box = _checks.box(box)
+    box = _checks.box(box, centres=None if periodic else positions)
     i, j, v = _checks.contacts(radii.size, i, j, force=force, point=point)
     force, point = v["force"], v["point"]
     d = positions[np.maximum(j, 0)] - positions[i]
@@ -194,6 +205,11 @@ def from_arrays(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, i: np
         from .cell import lengths, minimum_image
 
         d = minimum_image(d, lengths(box))
+    if point is None:
+        if (j < 0).any():
+            raise ValueError(f"point: none given, but contact {_checks._first(j < 0)} is on a wall: "
+                             "a wall contact needs its contact point")
+        point = centre_line_points(radii[i], radii[j], positions[i], d)
     branch = np.where((j >= 0)[:, None], d, 2 * (point - positions[i]))
     c = Contacts(i, j, np.asarray(force, float), np.zeros_like(force, dtype=float), branch, np.asarray(point, float))
     n = radii.shape[0]
