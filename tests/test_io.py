@@ -65,6 +65,11 @@ def test_contacts_default_point_and_errors(tmp_path):
                     ("# both rows of a contact\n0 1 1 0 0\n2 3 1 0 0\n1 0 -1 0 0\n", "lines 2 and 4 both join particles 0 and 1")]:
         with pytest.raises(InputError, match=w):
             read_contacts_text(_write(tmp_path, text, "c.txt"), pk)
+    # two spheres with one centre have no line of centres for a default point (it was NaN)
+    one = Packing(pk.positions[[0, 0, 2, 3]], pk.radii, pk.box)
+    with pytest.raises(InputError, match="line 1: spheres 0 and 1 have one centre: no line of centres"):
+        read_contacts_text(_write(tmp_path, "0 1 1 0 0\n", "c.txt"), one)
+    assert read_contacts_text(_write(tmp_path, "0 1 1 0 0 0 0 0\n", "c.txt"), one)["point"].tolist() == [[0, 0, 0]]
 
 
 def test_write_dataset_atomic_and_validated(tmp_path):

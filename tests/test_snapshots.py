@@ -59,3 +59,5 @@ def test_from_arrays_without_contact_points():
     assert across.point == pytest.approx(np.array([[0.55, 5, 5]]), abs=1e-12)
     with pytest.raises(ValueError, match="point: none given, but contact 1 is on a wall"):
         from_arrays(pos, rad, box, [0, 1], [1, -2], np.ones((2, 3)))
+    with pytest.raises(ValueError, match="contact 0 joins two spheres with one centre"):
+        from_arrays(pos[[0, 0]], rad, box, [0], [1], np.ones((1, 3)))

@@ -217,7 +217,10 @@ def _load_snapshots(packing: str, contacts: str | None, periodic: bool = False):
     c = read_contacts_text(contacts, pk)
     if periodic:
         _need_cell(p, pk)
-    return from_arrays(pk.positions, pk.radii, pk.bounding_box(), c["i"], c["j"], c["force"], c["point"], periodic=periodic)
+    try:
+        return from_arrays(pk.positions, pk.radii, pk.bounding_box(), c["i"], c["j"], c["force"], c["point"], periodic=periodic)
+    except ValueError as exc:
+        raise InputError(f"{p}, {contacts}: {exc}") from None
 
 
 def cmd_chains(args):

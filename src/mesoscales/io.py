@@ -217,6 +217,11 @@ def read_contacts_text(path: str | os.PathLike[str], packing: Packing) -> dict[s
         m = np.flatnonzero(missing)
         xi = packing.positions[i[m]]
         point[m] = centre_line_points(packing.radii[i[m]], packing.radii[j[m]], xi, packing.positions[j[m]] - xi)
+        bad = ~np.isfinite(point).all(1)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise InputError(f"{path}: line {lines[k]}: spheres {i[k]} and {j[k]} have one centre: "
+                             "no line of centres for the contact point (give cx cy cz)")
     return {"i": i, "j": j, "force": arr[:, 2:5].copy(), "point": point}
 
 

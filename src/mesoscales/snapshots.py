@@ -179,10 +179,11 @@ def contact_table(ds: xr.Dataset, *, sample: str | None = None, strain: float | 
 def centre_line_points(ri: np.ndarray, rj: np.ndarray, xi: np.ndarray, d: np.ndarray) -> np.ndarray:
     """Contact points of sphere pairs where a table gives none: on the line of centres inside the
     overlap, at r_i - delta/2 from the centre x_i (delta = r_i + r_j - |d|, d the branch vector
-    x_j - x_i [m], shape (m, 3))."""
+    x_j - x_i [m], shape (m, 3)). NaN rows where the centres coincide (no line of centres)."""
     dist = np.linalg.norm(d, axis=1)
     delta = ri + rj - dist
-    return xi + d / dist[:, None] * (ri - delta / 2)[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return xi + d / np.where(dist > 0, dist, np.nan)[:, None] * (ri - delta / 2)[:, None]
 
 
 def from_arrays(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, i: np.ndarray, j: np.ndarray,
@@ -210,6 +211,10 @@ def from_arrays(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, i: np
             raise ValueError(f"point: none given, but contact {_checks._first(j < 0)} is on a wall: "
                              "a wall contact needs its contact point")
         point = centre_line_points(radii[i], radii[j], positions[i], d)
+        bad = ~np.isfinite(point).all(1)
+        if bad.any():
+            raise ValueError(f"point: none given, and contact {_checks._first(bad)} joins two spheres with one centre: "
+                             "no line of centres to put it on")
     branch = np.where((j >= 0)[:, None], d, 2 * (point - positions[i]))
     c = Contacts(i, j, np.asarray(force, float), np.zeros_like(force, dtype=float), branch, np.asarray(point, float))
     n = radii.shape[0]
