@@ -1,0 +1,58 @@
+"""Against YADE (Debian's yade 2023.02a), code we did not write: a 200-sphere packing between six
+walls at 100 kPa, made and exported by docs/yade/export_packing.py (tests/data/yade_200; rerun
+``yade -n -x docs/yade/export_packing.py tests/data/yade_200 200 1`` to regenerate it). The
+export's contacts, read by mesoscales' text reader, must give back YADE's own numbers: the sum
+of the contact forces on each sphere (``O.forces.f``) and its stress tensor
+(``utils.bodyStressTensors``: (1 / V) sum x f, tension positive). Both are sums of the same
+terms in another order, so they agree to round-off (1e-12 of the largest value; measured
+2e-14 and 3e-16)."""
+from pathlib import Path
+
+import numpy as np
+
+from mesoscales.chains import chains_dataset, particle_stress
+from mesoscales.io import read_contacts_text, read_packing_text
+from mesoscales.network import build_network
+from mesoscales.snapshots import from_arrays
+
+DATA = Path(__file__).resolve().parent / "data" / "yade_200"
+
+
+def _export():
+    pk = read_packing_text(DATA / "packing.txt")
+    return pk, read_contacts_text(DATA / "contacts.txt", pk)
+
+
+def test_contact_forces_sum_to_yades_body_forces():
+    """The sign convention of the text format (f: the force on i exerted by j, -f on j) is
+    YADE's: each sphere's summed contact forces are O.forces.f, walls included."""
+    pk, c = _export()
+    f = np.zeros((pk.n, 3))
+    np.add.at(f, c["i"], c["force"])
+    pp = c["j"] >= 0
+    np.add.at(f, c["j"][pp], -c["force"][pp])
+    ref = np.loadtxt(DATA / "yade_forces.txt")
+    assert (c["j"] < 0).sum() == 111 and pp.sum() == 286  # the export: wall and sphere contacts both checked
+    assert np.abs(f - ref).max() < 1e-12 * np.abs(c["force"]).max()
+
+
+def test_particle_stress_is_yades_body_stress():
+    """mesoscales' particle stress (compression positive, symmetrised) is minus the symmetric
+    part of YADE's bodyStressTensors, sphere by sphere."""
+    pk, c = _export()
+    ours = particle_stress(pk.n, c["i"], c["j"], c["force"], c["point"], pk.positions, pk.radii)
+    y = np.loadtxt(DATA / "yade_body_stress.txt").reshape(-1, 3, 3)
+    ref = -0.5 * (y + y.transpose(0, 2, 1))
+    assert np.abs(ours - ref).max() < 1e-12 * np.abs(ref).max()
+    # at 100 kPa the mean of the spheres' own stresses is compressive, of the order of 100 kPa / (1 - n)
+    assert 5e4 < np.trace(ref.mean(0)) / 3 < 1e6
+
+
+def test_the_export_analyses():
+    """The export goes through the analyses as it is: chains and a network with core pores."""
+    pk, c = _export()
+    snap = from_arrays(pk.positions, pk.radii, pk.bounding_box(), c["i"], c["j"], c["force"], c["point"])
+    ch = chains_dataset(snap)
+    assert 0.05 < float(ch["chained_fraction"].squeeze()) < 0.5
+    net = build_network(pk.positions, pk.radii, box=pk.bounding_box())
+    assert net.attrs["n_degenerate"] == 0 and int(net["pore_in_core"].sum()) > 100
