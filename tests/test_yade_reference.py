@@ -5,11 +5,16 @@ export's contacts, read by mesoscales' text reader, must give back YADE's own nu
 of the contact forces on each sphere (``O.forces.f``) and its stress tensor
 (``utils.bodyStressTensors``: (1 / V) sum x f, tension positive). Both are sums of the same
 terms in another order, so they agree to round-off (1e-12 of the largest value; measured
-2e-14 and 3e-16)."""
+2e-14 and 3e-16). And the flow: YADE's FlowEngine (DEM-PFV, docs/yade/flow_reference.py:
+``yade_flow.json``) on that packing and on the `quick` preset's medium sample (2,000 spheres,
+tests/data/yade_2000)."""
+import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
+import mesoscales.flow as flow
 from mesoscales.chains import chains_dataset, particle_stress
 from mesoscales.io import read_contacts_text, read_packing_text
 from mesoscales.network import build_network
@@ -56,3 +61,27 @@ def test_the_export_analyses():
     assert 0.05 < float(ch["chained_fraction"].squeeze()) < 0.5
     net = build_network(pk.positions, pk.radii, box=pk.bounding_box())
     assert net.attrs["n_degenerate"] == 0 and int(net["pore_in_core"].sum()) > 100
+
+
+@pytest.mark.parametrize("name, tol", [("yade_2000", 0.08), ("yade_200", 0.35)])
+def test_permeability_against_yades_flow_engine(name, tol, monkeypatch):
+    """The apparent permeability along x, y and z against FlowEngine's on the same packing (no
+    clamping, no-slip walls). The two share the regular triangulation (the same cells, power
+    centres to 1e-12 r_mean at N = 10,000) and the DEM-PFV conductance A_f (2 R_h)^2 / (8 mu L),
+    but not R_h (YADE's of each facet's share of the two cells, ours of the two whole cells) nor
+    the walls: YADE's cells along a wall have the wall as a vertex, ours stop at the spheres'
+    hull, and the inlet and outlet are its wall cells, ours the tetrahedra with a sphere within
+    0.1 r_mean of the wall. Those matter less the larger the sample: measured -2.0 to -5.9 % at
+    N = 2,000 (tolerance 8 %), +15 to +31 % at N = 200 (35 %), -1.9 to -2.4 % at 10,000 (README).
+    Left in, the tetrahedra beyond the walls (flow.beyond_walls) short-circuited the flow along
+    the side walls: 4.2 to 9.4 times YADE's at N = 2,000, 1.7 to 190 at 200, 16 to 24 at 10,000."""
+    pk = read_packing_text(DATA.parent / name / "packing.txt")
+    ref = json.loads((DATA.parent / name / "yade_flow.json").read_text())
+    net = build_network(pk.positions, pk.radii, box=pk.bounding_box())
+    ours = {ax: float(flow.flow_dataset(net, pk.positions, pk.radii, axis=ax)["permeability"]) for ax in "xyz"}
+    for ax in "xyz":
+        assert ours[ax] == pytest.approx(ref[ax]["permeability"], rel=tol), ax
+    monkeypatch.setattr(flow, "beyond_walls", lambda net: np.zeros(net.sizes["pore"], bool))
+    short = [float(flow.flow_dataset(net, pk.positions, pk.radii, axis=ax)["permeability"]) / ref[ax]["permeability"]
+             for ax in "xyz"]
+    assert max(short) > 1 + 2 * tol  # what the test guards against

@@ -387,7 +387,8 @@ def cmd_flow(args):
     fl.attrs.update(provenance(vars_of(args)), product="flow")
     write_dataset(fl, args.out)
     print(f"wrote {args.out}: permeability {float(fl['permeability']):.4g} m2, mass imbalance "
-          f"{float(fl['max_mass_imbalance']):.2g}, {fl.attrs['n_dropped_pores']} pores in dropped clusters, solver {fl.attrs['solver']}")
+          f"{float(fl['max_mass_imbalance']):.2g}, {fl.attrs['n_dropped_pores']} pores in dropped clusters, "
+          f"{fl.attrs.get('n_beyond_walls', 0)} beyond the walls left out, solver {fl.attrs['solver']}")
 
 
 def cmd_paths(args):

@@ -4,6 +4,14 @@ sum_j g_ij (p_i - p_j) = 0 at every interior pore, Dirichlet pressures on the po
 inlet and outlet faces (the hull facets facing -axis / +axis), no flow through the other faces.
 Conductance models are pure functions; lengths are floored and conductances optionally clamped,
 and the output says by how many.
+
+Between walls, the tetrahedra whose power centre lies beyond a wall are left out of the flow
+(:func:`beyond_walls`): they span the gaps between the outermost spheres along the walls, where
+the triangulation of the centres alone has no cell bounded by the wall, and their conduits (power
+centres up to 1e5 r_mean away, hydraulic radii of tens of r_mean) carried 95 % of the flux of a
+10,000-sphere sample along its side walls, a permeability 16-24x YADE's FlowEngine's on the same
+packing. Without them the permeability is within 2.5 % of YADE's, and the core pores' pressures
+within 0.33 Pa rms of a 10 Pa drop (README, "The flow against YADE").
 """
 from __future__ import annotations
 
@@ -18,11 +26,11 @@ from .schema import Var
 
 #: the version of the method behind this module's product: raise it with any change that alters
 #: the product's values, and the study (mesoscales.study) recomputes the products made before it
-METHOD_VERSION = 1
+METHOD_VERSION = 2  # 2: pores beyond the walls left out (beyond_walls)
 
 schema.register("flow", {
-    "pore_pressure": Var(("pore",), "Pa", "pore pressure (NaN for pores of dropped clusters)"),
-    "pore_boundary": Var(("pore",), "1", "boundary condition: 1 inlet, 2 outlet, 0 interior, -1 dropped cluster (periodic cell: 0, or -1 without a conducting link)"),
+    "pore_pressure": Var(("pore",), "Pa", "pore pressure (NaN for pores of dropped clusters and beyond the walls)"),
+    "pore_boundary": Var(("pore",), "1", "boundary condition: 1 inlet, 2 outlet, 0 interior, -1 dropped cluster, -2 power centre beyond the walls, left out (periodic cell: 0, or -1 without a conducting link)"),
     "constriction_conductance": Var(("constriction",), "m3 Pa-1 s-1", "hydraulic conductance of the facet (0 on the hull)"),
     "constriction_flux": Var(("constriction",), "m3 s-1", "volume flux from side 0 to side 1"),
     "constriction_length": Var(("constriction",), "m", "conduit length (distance of the power centres, floored)"),
@@ -48,6 +56,20 @@ def conductance_pfv(fluid_area: np.ndarray, hydraulic_radius: np.ndarray, length
 def conductance_poiseuille(radius: np.ndarray, length: np.ndarray, viscosity: float = 1.0) -> np.ndarray:
     """Hagen-Poiseuille conductance pi R_c^4 / (8 mu L) [m3 / (Pa s)]."""
     return np.pi * radius**4 / (8 * viscosity * length)
+
+
+def beyond_walls(net: xr.Dataset) -> np.ndarray:
+    """Pores of a walled network whose power centre lies beyond a wall (1e-9 of the box edge
+    allowed), shape (n_pore,) bool; none in a periodic cell. Such a tetrahedron joins outermost
+    spheres across a gap along a wall; its orthosphere is cut by the wall, so it is no pore of the
+    sample (YADE's FlowEngine has cells with a wall vertex there)."""
+    pc = net["pore_position"].values
+    if net.attrs.get("boundary") == "periodic":
+        return np.zeros(pc.shape[0], bool)
+    box = np.asarray(net.attrs["box"]).reshape(3, 2)
+    eps = 1e-9 * (box[:, 1] - box[:, 0])
+    with np.errstate(invalid="ignore"):
+        return ((pc < box[:, 0] - eps) | (pc > box[:, 1] + eps)).any(1)
 
 
 def boundary_pores(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, axis: int, *,
@@ -272,6 +294,9 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
         g = conductance_pfv(net["constriction_fluid_area"].values[inner], rh, L, viscosity)
     else:
         g = conductance_poiseuille(net["constriction_radius"].values[inner], L, viscosity)
+    beyond = beyond_walls(net)
+    excluded = beyond[i] | beyond[j]
+    g = np.where(excluded, 0.0, g)  # a NaN conductance of a flat tetrahedron beyond the walls too
     if not np.isfinite(g).all():
         flat = int(net["pore_degenerate"].sum()) if "pore_degenerate" in net else 0
         raise FlowError(f"{int((~np.isfinite(g)).sum())} non-finite conductances"
@@ -281,8 +306,8 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
     if clamp is not None:
         med = float(np.median(g[g > 0]))
         lo, hi = clamp[0] * med, clamp[1] * med
-        n_clamped = int(((g < lo) | (g > hi)).sum())
-        g = np.clip(g, lo, hi)
+        n_clamped = int((((g < lo) | (g > hi)) & ~excluded).sum())
+        g = np.where(excluded, 0.0, np.clip(g, lo, hi))
     method = {"auto": "cholmod", "direct": "superlu"}.get(solver, solver)
     if periodic:
         return _periodic_flow(net, i, j, g, L, d, shift, inner, a, dp, method, attrs={
@@ -290,6 +315,7 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
             "n_length_floored": n_floored, "n_clamped": n_clamped,
             "clamp": "none" if clamp is None else f"[{clamp[0]:g}, {clamp[1]:g}] x median"})
     inlet, outlet = boundary_pores(net, positions, radii, a, tol=boundary_tol)
+    inlet, outlet = inlet[~beyond[inlet]], outlet[~beyond[outlet]]
     both = np.intersect1d(inlet, outlet)
     if inlet.size == 0 or outlet.size == 0:
         raise FlowError(f"no inlet or outlet pores found along {axis} ({inlet.size} inlet, {outlet.size} outlet)")
@@ -304,12 +330,15 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
     has_out[lab[outlet]] = True
     keep_comp = has_in | has_out
     dropped = ~keep_comp[lab]
+    lost = np.zeros(ncomp, bool)  # the clusters dropped, pores beyond the walls aside
+    lost[lab[dropped & ~beyond]] = True
     if not (has_in & has_out).any():
         raise FlowError(f"no cluster of the network connects the inlet to the outlet along {axis}")
     bc = np.zeros(n, np.int64)
     bc[inlet] = 1
     bc[outlet] = 2
     bc[dropped] = -1
+    bc[beyond] = -2
     keep_e = ~dropped[i] & ~dropped[j]
     fixed = np.r_[inlet, outlet]
     vals = np.r_[np.full(inlet.size, dp), np.zeros(outlet.size)]
@@ -349,7 +378,8 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
         attrs={"axis": axis, "dp": dp, "conductance": conductance, "viscosity": viscosity,
                "length_floor": min_length * rm, "n_length_floored": n_floored,
                "clamp": "none" if clamp is None else f"[{clamp[0]:g}, {clamp[1]:g}] x median", "n_clamped": n_clamped,
-               "n_dropped_clusters": int((~keep_comp).sum()), "n_dropped_pores": int(dropped.sum()),
+               "n_dropped_clusters": int(lost.sum()), "n_dropped_pores": int((dropped & ~beyond).sum()),
+               "n_beyond_walls": int(beyond.sum()),
                "n_inlet": int(inlet.size), "n_outlet": int(outlet.size), "solver": used,
                "boundary_rule": f"inlet/outlet: pores with a sphere within {boundary_tol:g} r_mean of the wall"},
     )
