@@ -11,7 +11,9 @@ six ``utils.wall`` planes at the box faces, and solves the steady flow along x, 
 (``clampKValues=False``: mesoscales clamps none by default) and no-slip walls
 (``slipBoundary=False``: the walls count in the solid surfaces, as the spheres do). It writes
 ``DIR/yade_flow.json``: per axis the flux through the outlet wall and the apparent permeability
-k = Q mu L / (A dp) [m2], L and A those of the wall box.
+k = Q mu L / (A dp) [m2], L and A those of the wall box; and ``DIR/yade_constrictions.txt``:
+``i j k r`` per facet of three spheres (rows of packing.txt, sorted) with YADE's constriction
+radius (``getConstrictionsFull``: the circle in the facet tangent to its three spheres).
 """
 import json
 import os
@@ -37,6 +39,16 @@ def read_packing(path):
     if box is None:
         raise SystemExit(f"{path}: no '# box xlo xhi ylo yhi zlo zhi' line: the walls are needed")
     return box, rows
+
+
+def _constrictions(flow, n_walls, path):
+    """The facets of three spheres: their sphere rows and YADE's constriction radius."""
+    with open(path, "w") as f:
+        for c in flow.getConstrictionsFull():
+            a, b, radius = c[0], c[1], c[2]
+            facet = sorted(set(flow.getVertices(a)) & set(flow.getVertices(b)))
+            if len(facet) == 3 and min(facet) >= n_walls:  # the walls are bodies 0-5
+                f.write(" ".join(str(v - n_walls) for v in facet) + f" {radius:.17g}\n")
 
 
 def main(d):
@@ -69,6 +81,8 @@ def main(d):
         out[name] = {"outlet_flux": q, "permeability": abs(q) * MU * L[a] / (L[(a + 1) % 3] * L[(a + 2) % 3] * DP),
                      "n_cells": flow.nCells()}
         print(name, out[name])
+        if a == 0:
+            _constrictions(flow, len(walls), os.path.join(d, "yade_constrictions.txt"))
     with open(os.path.join(d, "yade_flow.json"), "w") as f:
         json.dump(out, f, indent=1)
 
