@@ -500,17 +500,22 @@ def test_products_of_changed_inputs_are_recomputed(analysed, tmp_path, monkeypat
     import mesoscales.flow
     from mesoscales.study import _digest, _product_digest
 
+    import mesoscales.network
+
     # version 1 adds nothing to the digest: the products made before methods had versions stay current
-    assert _product_digest("flow", "x", 2.0) == _digest("flow", "x", 2.0)
-    assert xr.open_dataset(out / "network" / f"flow_{key}.nc").attrs["method_version"] == 1
-    monkeypatch.setattr(mesoscales.flow, "METHOD_VERSION", 2)  # a change to the flow method that alters flows
+    assert mesoscales.network.METHOD_VERSION == 1
+    assert _product_digest("network", "x", 2.0) == _digest("network", "x", 2.0)
+    v = mesoscales.flow.METHOD_VERSION  # 2 since the pores beyond the walls are left out
+    assert v >= 2 and _product_digest("flow", "x", 2.0) != _digest("flow", "x", 2.0)
+    assert xr.open_dataset(out / "network" / f"flow_{key}.nc").attrs["method_version"] == v
+    monkeypatch.setattr(mesoscales.flow, "METHOD_VERSION", v + 1)  # a change to the flow method that alters flows
     before = mtimes()
     analyse_study(out, params={"dp": 20.0}, progress=None)
     after = mtimes()
     redone = {n for n in before if after[n] != before[n]} - {"network_stats.nc", "paths.nc"}
     assert redone == {p.name for k in ("flow", "paths") for p in (out / "network").glob(f"{k}_*.nc")}
     with xr.open_dataset(out / "network" / f"flow_{key}.nc") as ds:
-        assert ds.attrs["method_version"] == 2
+        assert ds.attrs["method_version"] == v + 1
 
     before = mtimes()  # a misspelt key is an error naming it, not a run that silently keeps the default
     with pytest.raises(ValueError, match="params: unknown key\\(s\\) 'angle'; the analyses take angle_deg, "):
