@@ -968,9 +968,11 @@ if (res / "speed_accuracy_size.json").exists():
 
     lines += ["", "Each N is a preset with its own targets (box void ratios: ci 0.84 / 0.80 / 0.78, quick 0.78 / 0.74 / "
               "0.71, paper 0.80 / 0.70 / 0.60, whose loose one stops at 0.74), so a row is not the same state at "
-              "another size: read the trends. The pore and constriction modes are peaks of histograms with bins of "
-              "0.05 r_mean and move by whole bins (these runs predate the summaries' kernel density modes, "
-              "network.density_mode, of 2026-12-24). Chained fraction at 0 % [%]: " + _span("chained_fraction_start", 100)
+              "another size: read the trends. The pore and constriction modes are those of the studies' "
+              "summaries: kernel density peaks (network.density_mode) since 2026-12-24, peaks of histograms with "
+              "0.05 r_mean bins before; the travel distances are those of the flow since 2026-12-24 (its pores "
+              "beyond the walls left out; before, they short-circuited it along the walls: max D-bar 14.5 / 31.3 / "
+              "35.6 r_mean at N = 10,000 in the studies of then). Chained fraction at 0 % [%]: " + _span("chained_fraction_start", 100)
               + "; L'_z / r_mean (chained, 0 %): " + _span("L_prime_chained_start", idx=2) + "; max D-bar / r_mean: "
               + _span("max_mean_travel_start") + ". The largest mean travel distance keeps growing with N, so it is "
               "not converged in the sample size: compare it only between samples of one size.", "",
