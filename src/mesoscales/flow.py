@@ -296,7 +296,7 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
         g = conductance_poiseuille(net["constriction_radius"].values[inner], L, viscosity)
     beyond = beyond_walls(net)
     excluded = beyond[i] | beyond[j]
-    g = np.where(excluded, 0.0, g)  # a NaN conductance of a flat tetrahedron beyond the walls too
+    g = np.where(excluded, 0.0, g)  # (the NaN conductance of a flat tetrahedron beyond them as well)
     if not np.isfinite(g).all():
         flat = int(net["pore_degenerate"].sum()) if "pore_degenerate" in net else 0
         raise FlowError(f"{int((~np.isfinite(g)).sum())} non-finite conductances"
