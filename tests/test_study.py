@@ -60,6 +60,16 @@ def test_report_and_summary(analysed):
             ok = ac["fit_ok"].sel(sample=name, phase="chained").values
         assert v["L_prime_chained_fit_ok_start"] == list(ok[0] == 1) and v["L_prime_chained_fit_ok_end"] == list(ok[-1] == 1)
     assert ("a flagged fit" in text) == any(not all(s[n][f"L_prime_chained_fit_ok_{at}"]) for n in s for at in ("start", "end"))
+    # the permeability of the summary and the report is the one of each snapshot's flow file
+    with xr.open_dataset(out / "paths.nc") as pa:
+        k = pa["permeability"]
+        strains = pa["strain"].values
+        assert k.attrs["flow_axis"] == "x" and (k.values > 0).all()
+    for name in ("loose", "medium", "dense"):
+        for at, e in (("start", strains[0]), ("end", strains[-1])):
+            with xr.open_dataset(out / "network" / f"flow_{name}_{e:.3f}.nc") as fl:
+                assert s[name][f"permeability_{at}"] == float(fl["permeability"])
+    assert "## Permeability (the flow along x, 10 Pa across)" in text
 
 
 def test_report_cell_flags_unestimated_ratio():
@@ -78,6 +88,14 @@ def test_report_marks_flagged_autocorrelation_fits():
     v = {"L_prime_chained_start": [3.4, 35.1, 4.0], "L_prime_chained_fit_ok_start": [True, False, True]}
     assert _lengths(v, "start") == "3.40, 35.10\\*, 4.00"
     assert _lengths({"L_prime_chained_end": [3.4, 3.4, 4.1]}, "end") == "3.40, 3.40, 4.10"
+
+
+def test_report_of_a_study_without_permeabilities():
+    """A study analysed before the permeability joined its paths.nc: the summary says nan and the
+    report has no permeability section (it does not read the files for one)."""
+    from mesoscales.study import _permeability_lines
+
+    assert _permeability_lines({"loose": {"permeability_start": float("nan")}, "dense": {}}, Path("/nonexistent")) == []
 
 
 def test_realization_means_leave_flagged_fits_out():

@@ -44,6 +44,8 @@ schema.register("paths", {
     "travel_beyond_horizon": Var(("sample", "strain", "radius"), "1", "Kaplan-Meier estimate of P(D > H) (NaN if no path is observed up to H)"),
     "moving_fraction": Var(("sample", "strain", "radius"), "1", "fraction of the core pores from which a particle of radius r moves"),
     "arrest_radius": Var(("sample", "strain"), "m", "smallest radius on the grid for which no core pore lets a particle move"),
+    "permeability": Var(("sample", "strain"), "m2", "apparent Darcy permeability of the snapshot's flow along its axis "
+                        "(the flow product's; the study's paths only)"),
 })
 schema.DIMENSIONS.setdefault("start", "core pore where a path starts")
 schema.DIMENSIONS.setdefault("radius", "particle radius of the travel-path grid")

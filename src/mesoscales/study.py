@@ -456,7 +456,9 @@ def analyse_study(out: str | Path, *, params: dict | None = None, progress=print
             mrow.append(pa[["mean_travel_distance", "mean_travel_distance_normalized", "mean_tortuosity",
                             *[v for v in ("restricted_mean_travel_distance", "restricted_mean_travel_distance_normalized",
                                           "travel_beyond_horizon") if v in pa],
-                            "percolating_fraction", "n_non_percolating", "moving_fraction", "arrest_radius"]])
+                            "percolating_fraction", "n_non_percolating", "moving_fraction", "arrest_radius"]]
+                        .assign(permeability=xr.DataArray(float(fl["permeability"]),
+                                                          attrs={"flow_axis": fl.attrs["axis"], "flow_dp": fl.attrs["dp"]})))
             n_done += 1
             if progress and (tn + tf + tp) > 0:
                 el = time.perf_counter() - t0
@@ -596,6 +598,9 @@ def summary(out: str | Path) -> dict:
             "restricted_mean_travel_03_start": (float(np.interp(0.3, m["radius_normalized"].values,
                                                              m["restricted_mean_travel_distance_normalized"].isel(strain=0).values))
                                                 if "restricted_mean_travel_distance_normalized" in m else float("nan")),
+            # the flow's apparent permeability [m2] (a study's paths.nc of before 2026-12-24 has none: nan)
+            "permeability_start": float(m["permeability"].isel(strain=0)) if "permeability" in m else float("nan"),
+            "permeability_end": float(m["permeability"].isel(strain=-1)) if "permeability" in m else float("nan"),
             "rev_size_chained_start": [float(v) for v in (ac["rev_size"].sel(sample=s, phase="chained").isel(strain=0).values
                                                           / float(ac.attrs.get("r_mean", 1.0)))],
         }
@@ -636,6 +641,21 @@ def _scale_separation_lines(s: dict[str, dict]) -> list[str]:
         lines += [f"'-': fewer than {MIN_PATHS} paths stop inside the core at that radius (nearly all of them cross it), "
                   "so D-bar is not estimated there; the Kaplan-Meier mean above counts those paths.", ""]
     return lines
+
+
+def _permeability_lines(s: dict[str, dict], out: Path) -> list[str]:
+    """The report's table of the flows' apparent permeability per sample at 0 % and at the end
+    (none for a summary without it: a study analysed before 2026-12-24)."""
+    if not any(np.isfinite(v.get("permeability_start", np.nan)) for v in s.values()):
+        return []
+    with xr.open_dataset(out / "paths.nc") as pa:
+        end = float(pa["strain"].values[-1])
+        axis, dp = pa["permeability"].attrs.get("flow_axis", "?"), pa["permeability"].attrs.get("flow_dp", float("nan"))
+    lines = [f"## Permeability (the flow along {axis}, {dp:g} Pa across)", "",
+             f"| sample | k at 0 % [m2] | k at {100 * end:.0f} % [m2] |", "|---|---|---|"]
+    lines += [f"| {name} | {v['permeability_start']:.3g} | {v['permeability_end']:.3g} |" for name, v in s.items()]
+    return lines + ["", "Apparent Darcy permeability k = Q mu L / (A dp) of the whole box (walled: within 2-6 % of "
+                    "YADE's FlowEngine on the same packings from 2,000 spheres on, README 'The flow against YADE').", ""]
 
 
 def _triaxial_lines(out: Path) -> list[str]:
@@ -718,7 +738,7 @@ def report(out: str | Path) -> Path:
                    "only at paper scale." if boundary == "walls" else
                    "Periodic cell: every pore is a start, and a path that travels 3 cell lengths along the flow is capped "
                    "there and, like a percolating one in a walled sample, left out of D-bar."), "",
-              *_scale_separation_lines(s)]
+              *_scale_separation_lines(s), *_permeability_lines(s, out)]
     if (out / "preparation.nc").exists():
         with xr.open_dataset(out / "preparation.nc") as prep:
             lines += ["## Preparation", "", "| sample | target e | box e reached | core e | friction at target | reached |",
