@@ -223,6 +223,8 @@ def test_realizations_stack_and_report(analysed, tmp_path):
         mesoscales.open_network(tmp_path, "dense", 0.0)
     rep = realization_report(tmp_path)
     assert "+-" in rep.read_text()
+    k = json.loads((tmp_path / "realization_0" / "summary.json").read_text())["loose"]["permeability_start"]
+    assert f"| permeability at 0 % [m2] | {k:.3g} +- 0 |" in rep.read_text()  # two copies: no spread
     png = tmp_path / "figures" / "realizations.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
 

@@ -799,7 +799,8 @@ def realization_report(out: str | Path) -> Path:
             ("chained_fraction_end", 100, "chained fraction at the end [%]"),
             ("pore_mode", 1, "pore radius mode / r_mean"), ("constriction_mode", 1, "constriction radius mode / r_mean"),
             ("transport_cutoff_start", 1, "no transport above r / r_mean (travel < 1 r_mean)"),
-            ("arrest_radius_start", 1, "no pore passes r / r_mean"), ("max_mean_travel_start", 1, "max D-bar / r_mean")]
+            ("arrest_radius_start", 1, "no pore passes r / r_mean"), ("max_mean_travel_start", 1, "max D-bar / r_mean"),
+            ("permeability_start", 1, "permeability at 0 % [m2]"), ("permeability_end", 1, "permeability at the end [m2]")]
     names = list(sums[0])
     lines = ["# mesoscales study report: realizations", "", f"Results directory: `{out}`; {len(reals)} realizations "
              f"({', '.join(d.name for d in reals)}), each with its own report.", "",
@@ -808,7 +809,7 @@ def realization_report(out: str | Path) -> Path:
     for key, f, lab in keys:
         cells = []
         for n in names:
-            cells.append(_mean_sd_cell(np.array([s[n][key] for s in sums], float) * f))
+            cells.append(_mean_sd_cell(np.array([s[n].get(key, np.nan) for s in sums], float) * f))  # nan: an older summary
         lines.append(f"| {lab} | " + " | ".join(cells) + " |")
     for ax_i, ax_n in enumerate("xyz"):
         cells = []
