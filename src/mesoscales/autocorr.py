@@ -333,11 +333,15 @@ def integral_range_direct(ct3: np.ndarray, voxel: float) -> float:
     return float(np.nansum(ct3) * voxel**3)
 
 
+def _check_variance(variance: float) -> None:
+    if not (np.isfinite(variance) and variance > 0):
+        raise ValueError(f"variance = {variance!r} must be > 0 (the target variance D^2 of the volume fraction)")
+
+
 def rev_box(phi: float, L_prime: np.ndarray, *, variance: float = 1e-4) -> np.ndarray:
     """REV box edges for a target variance ``variance`` of the volume fraction (eq. 6):
     V = phi (1 - phi) A3 / D^2 with A3 = L'x L'y L'z, edges proportional to L'."""
-    if not (np.isfinite(variance) and variance > 0):
-        raise ValueError(f"variance = {variance!r} must be > 0 (the target variance D^2 of the volume fraction)")
+    _check_variance(variance)
     L_prime = np.asarray(L_prime, float)
     a3 = float(np.prod(L_prime))
     V = phi * (1 - phi) * a3 / variance
@@ -399,8 +403,7 @@ def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, ph
     max_lag = 15 * r_mean if max_lag is None else float(max_lag)
     if not max_lag > 0:
         raise ValueError(f"max_lag = {max_lag!r} must be > 0")
-    if not (np.isfinite(variance) and variance > 0):
-        raise ValueError(f"variance = {variance!r} must be > 0 (the target variance D^2 of the volume fraction)")
+    _check_variance(variance)
     if periodic and full3d_voxel is not None:
         raise ValueError("full3d_voxel: over a whole periodic cell the circular C~(h) integrates to exactly 0, so the "
                          "direct integral range is not defined there; leave full3d_voxel = None with periodic = True")

@@ -26,13 +26,14 @@ def _add_config_args(p: argparse.ArgumentParser, default_preset: str = "quick") 
 
 
 @contextmanager
-def _input_errors():
+def _input_errors(prefix: str = ""):
     """An analysis' refusal of its input or parameters (a ``ValueError``: the analyses' own
-    errors, NetworkError, FlowError, PathError, derive from it) as a one-line error of the command."""
+    errors, NetworkError, FlowError, PathError, derive from it) as a one-line error of the command,
+    after ``prefix`` (e.g. the file it is about)."""
     try:
         yield
     except ValueError as exc:
-        raise InputError(str(exc)) from None
+        raise InputError(f"{prefix}{exc}") from None
 
 
 @contextmanager
@@ -217,10 +218,8 @@ def _load_snapshots(packing: str, contacts: str | None, periodic: bool = False):
     c = read_contacts_text(contacts, pk)
     if periodic:
         _need_cell(p, pk)
-    try:
+    with _input_errors(f"{p}, {contacts}: "):
         return from_arrays(pk.positions, pk.radii, pk.bounding_box(), c["i"], c["j"], c["force"], c["point"], periodic=periodic)
-    except ValueError as exc:
-        raise InputError(f"{p}, {contacts}: {exc}") from None
 
 
 def cmd_chains(args):
@@ -308,10 +307,8 @@ def cmd_autocorr(args):
     if chains is not None:
         from .autocorr import check_chains
 
-        try:
+        with _input_errors(f"{args.chains}: "):  # naming the file (autocorr_dataset checks it too)
             check_chains(snaps, chains)
-        except ValueError as exc:
-            raise InputError(f"{args.chains}: {exc}") from None
     with _input_errors():
         ds = autocorr_dataset(snaps, chains, voxel=args.voxel, line_spacing=args.line_spacing, core=args.core,
                               variance=args.variance)
