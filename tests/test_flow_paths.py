@@ -204,6 +204,13 @@ def test_flow_errors(real_network):
         flow_dataset(net, pos, r, conductance="magic")
     with pytest.raises(FlowError, match="solver"):
         flow_dataset(net, pos, r, solver="amg")
+    with pytest.raises(FlowError, match="hydraulic_radius = 'mean' must be 'facet' or 'cells'"):
+        flow_dataset(net, pos, r, hydraulic_radius="mean")
+    # a network file written before the facets' hydraulic radii: named, with the way out
+    old = net.drop_vars("constriction_hydraulic_radius")
+    with pytest.raises(FlowError, match="no constriction_hydraulic_radius .* build it again, or give hydraulic_radius='cells'"):
+        flow_dataset(old, pos, r)
+    assert float(flow_dataset(old, pos, r, hydraulic_radius="cells")["permeability"]) > 0
     for kw, words in [({"viscosity": 0.0}, "viscosity = 0.0 must be > 0"),  # was "non-finite conductances"
                       ({"min_length": -1.0}, "min_length = -1.0 must be >= 0"),
                       ({"boundary_tol": -1.0}, "boundary_tol = -1.0 must be >= 0")]:  # was "no inlet or outlet pores"
@@ -309,6 +316,33 @@ def test_flow_and_paths_on_an_exact_cubic_lattice():
     D = pa["travel_distance"].values / (2 * a)
     assert np.abs(D[0] - np.round(D[0])).max() < 1e-9 and D[0].max() >= 1
     assert np.abs(D[1]).max() < 1e-9
+
+
+def test_periodic_cubic_lattice_permeability_closed_form():
+    """Touching spheres (radius a) on a periodic simple cubic lattice (4^3 cubes of edge
+    s = 2a): every half of a cube face has the closed-form fluid area A_f = (2 - pi/2) a^2 and
+    facet hydraulic radius R_h = (4/pi - 2/3) a (test_network), here across the periodic faces
+    too (the second power centre's image), and the power centres of two cubes are s apart. With
+    the tetrahedra inside a cube joined without resistance, the cubes form a cubic network of
+    links 2 A_f R_h^2 / (8 mu s) (two triangles per face), whose permeability is
+    mu G / s = A_f R_h^2 / (4 s^2) = 9.87e-3 a^2. The links inside a cube have floored lengths
+    (their power centres coincide) and so a finite conductance, which can only lower it: measured
+    1.2 % below; tolerance 3 %. The whole cells' hydraulic radius (hydraulic_radius='cells') gave
+    34 % below."""
+    from conftest import touching_lattice
+
+    a = 1e-3
+    pos, rad, box = touching_lattice("sc", 4, a)
+    net = build_network(pos, rad, box=box, periodic=True)
+    face = np.isclose(net["constriction_radius"].values, (np.sqrt(2) - 1) * a, rtol=1e-9)
+    assert face.sum() == 4**3 * 3 * 2
+    assert np.allclose(net["constriction_hydraulic_radius"].values[face], (4 / np.pi - 2 / 3) * a, rtol=1e-6)
+    s = 2 * a
+    closed = (2 - np.pi / 2) * a**2 * ((4 / np.pi - 2 / 3) * a) ** 2 / (4 * s**2)
+    for axis in "xyz":
+        k = float(flow_dataset(net, pos, rad, axis=axis)["permeability"])
+        assert 0.97 * closed < k <= closed, axis
+    assert float(flow_dataset(net, pos, rad, hydraulic_radius="cells")["permeability"]) < 0.8 * closed
 
 
 def test_flat_tetrahedra_left_in_a_network_are_named(monkeypatch):

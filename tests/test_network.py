@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from mesoscales.network import (build_network, constriction_radii, facets, pore_radius, power_centres,
-                                regular_triangulation, solid_angles)
+from mesoscales.network import (barycentric, build_network, constriction_radii, facet_hydraulic_radii, facets,
+                                fluid_areas, pore_radius, power_centres, regular_triangulation, solid_angles)
 
 
 def regular_tet(edge=2.0):
@@ -38,8 +38,6 @@ def test_tangent_centre_outside_uses_constrained_radius():
     rad, cen, trad, inside = pore_radius(p, r)
     assert not inside[0]
     assert rad[0] < trad[0] or np.isnan(trad[0])
-    from mesoscales.network import barycentric
-
     assert (barycentric(p, cen)[0] >= -1e-9).all()
 
 
@@ -245,7 +243,8 @@ def test_lattices_triangulate_without_flat_tetrahedra(kind):
     then has none. The geometry keeps the true radii, so the closed forms hold to round-off (rel
     1e-9): SC pores centred on their cube's centre, pore radius (sqrt 3 - 1) a where the tetrahedron
     holds that centre, each half of a cube face a constriction of (sqrt 2 - 1) a (its circle tangent
-    to the three spheres is centred on the face's centre); FCC tetrahedral holes (sqrt(3/2) - 1) a,
+    to the three spheres is centred on the face's centre), with the closed-form fluid area and
+    hydraulic radius of a face triangle (below); FCC tetrahedral holes (sqrt(3/2) - 1) a,
     octahedral ones (sqrt 2 - 1) a, each octahedron split into 4 pieces with one power centre."""
     from conftest import touching_lattice
 
@@ -265,7 +264,17 @@ def test_lattices_triangulate_without_flat_tetrahedra(kind):
         assert np.isclose(prad, np.sqrt(3) - 1, rtol=1e-9).any()
         # every face triangle of a cube: 2 per face, 6 faces per cube, interior faces shared
         n_face = 2 * (3 * 4 * 4 * 3 + 6 * 4 * 4)
-        assert np.isclose(crad, np.sqrt(2) - 1, rtol=1e-9).sum() == n_face
+        face = np.isclose(crad, np.sqrt(2) - 1, rtol=1e-9)
+        assert face.sum() == n_face
+        # a face triangle between two cubes: its share is the double pyramid on the two cube
+        # centres, volume (2a)^3 / 6, and its spheres' solid angles in it sum to 2 pi / 3
+        # (pi / 6 at each end of the hypotenuse, pi / 3 at the right angle), so
+        # R_h = 2 (4/3 - 2 pi / 9) a^3 / (2 pi / 3 a^2) = (4 / pi - 2 / 3) a; its fluid area is
+        # (2 - pi / 2) a^2 (half a face less a quarter of each corner circle, twice)
+        inner = face & (net["constriction_pores"].values >= 0).all(1)
+        assert inner.sum() == 2 * 3 * 4 * 4 * 3
+        assert np.allclose(net["constriction_hydraulic_radius"].values[inner] / a, 4 / np.pi - 2 / 3, rtol=1e-6)
+        assert np.allclose(net["constriction_fluid_area"].values[face] / a**2, 2 - np.pi / 2, rtol=1e-9)
     else:
         tet, octa = np.sqrt(1.5) - 1, np.sqrt(2) - 1
         assert (np.isclose(prad, tet, rtol=1e-9) | np.isclose(prad, octa, rtol=1e-9)).all()
@@ -273,3 +282,59 @@ def test_lattices_triangulate_without_flat_tetrahedra(kind):
         oct_centres = pc[np.isclose(prad, octa, rtol=1e-9)]
         _, pieces = np.unique(oct_centres.round(9), axis=0, return_counts=True)
         assert set(pieces) <= {1, 2, 4} and 4 in pieces  # 4 inside, fewer where the hull cuts one
+
+
+def test_fluid_area_of_a_sphere_crossing_the_opposite_edge():
+    """Triangle (0, 0), (4, 0), (2, 1.2) with circles 0.5, 0.5, 1.5: the large circle crosses
+    the opposite edge (1.2 < 1.5, its chord from x = 1.1 to 2.9, clear of the small circles), so
+    its sector counts a segment the triangle does not hold; the three sectors then exceed the
+    triangle (2.4535 against 2.4). The fluid area adds the segment back (YADE's
+    checkSphereFacetOverlap) and is the triangle's area outside the circles, counted here on a
+    2,000 x 600 grid (error ~ 2e-3 of the area, well inside the 1 % tolerance)."""
+    q = np.array([[[0.0, 0, 0], [4, 0, 0], [2, 1.2, 0]]])
+    rq = np.array([[0.5, 0.5, 1.5]])
+    area, fluid = fluid_areas(q, rq)
+    assert area[0] == pytest.approx(2.4, rel=1e-12)
+    x, y = np.meshgrid(np.linspace(0, 4, 2001)[:-1] + 1e-3, np.linspace(0, 1.2, 601)[:-1] + 1e-3)
+    inside = (y <= 0.6 * x) & (y <= 0.6 * (4 - x))
+    free = inside & (x**2 + y**2 > 0.25) & ((x - 4) ** 2 + y**2 > 0.25) & ((x - 2) ** 2 + (y - 1.2) ** 2 > 2.25)
+    brute = free.sum() * (4 / 2000) * (1.2 / 600)
+    assert fluid[0] == pytest.approx(brute, rel=0.01)
+    assert fluid[0] == pytest.approx(0.3144, abs=1e-4)  # 2.4 - 2.4535 + the segment 0.3679
+
+
+def test_facet_hydraulic_radius_against_monte_carlo():
+    """Five disjoint spheres, a facet of three and one on each side: R_h = 2 V / S of the facet's
+    share of its two cells (the double pyramid on the two tetrahedra's power centres) against a
+    Monte Carlo count, V from 4e5 points in the double pyramid outside all five spheres, S from
+    2e6 points on the three facet spheres' surfaces inside it. The sectors that the formula
+    removes are exact for power centres (each sphere's cone stays inside its own edge
+    tetrahedra), so only the sampling errs: ~0.3 % in V and ~0.5 % in S (one sigma); tolerance
+    3 %."""
+    rng = np.random.default_rng(7)
+    x = np.array([[0.0, 0, 0], [3.0, 0.2, 0], [1.2, 2.8, 0.1], [1.3, 1.0, 2.2], [1.5, 1.1, -2.4]])
+    r = np.array([1.0, 0.9, 1.1, 0.8, 0.95])
+    d = np.linalg.norm(x[:, None] - x[None], axis=2) + np.eye(5) * 10
+    assert (d > r[:, None] + r[None]).all()  # disjoint
+    c1 = power_centres(x[[0, 1, 2, 3]][None], r[[0, 1, 2, 3]][None])[0]
+    c2 = power_centres(x[[0, 1, 2, 4]][None], r[[0, 1, 2, 4]][None])[0]
+    assert c1[2] > 0 > c2[2]  # on the two sides of the facet (nearly the plane z = 0)
+    rh, void = facet_hydraulic_radii(x[None, :3], r[None, :3], c1[None], c2[None])
+    tets = np.stack([np.vstack([x[:3], c1]), np.vstack([x[:3], c2])])
+    vols = np.abs(np.linalg.det(tets[:, 1:] - tets[:, :1])) / 6
+    m = 400_000
+    which = rng.random(m) < vols[0] / vols.sum()
+    w = rng.dirichlet(np.ones(4), m)
+    pts = np.einsum("mk,mkc->mc", w, tets[which.astype(int) ^ 1])
+    outside = (np.linalg.norm(pts[:, None] - x[None], axis=2) > r).all(1)
+    V = vols.sum() * outside.mean()
+    S = 0.0
+    for k in range(3):
+        u = rng.normal(size=(2_000_000 // 3, 3))
+        on = x[k] + r[k] * u / np.linalg.norm(u, axis=1)[:, None]
+        held = np.zeros(on.shape[0], bool)
+        for t in tets:
+            held |= (barycentric(np.repeat(t[None], on.shape[0], 0), on) >= 0).all(1)
+        S += 4 * np.pi * r[k] ** 2 * held.mean()
+    assert void[0] == pytest.approx(V, rel=0.03)
+    assert rh[0] == pytest.approx(2 * V / S, rel=0.03)

@@ -6,8 +6,8 @@ of the contact forces on each sphere (``O.forces.f``) and its stress tensor
 (``utils.bodyStressTensors``: (1 / V) sum x f, tension positive). Both are sums of the same
 terms in another order, so they agree to round-off (1e-12 of the largest value; measured
 2e-14 and 3e-16). And the flow: YADE's FlowEngine (DEM-PFV, docs/yade/flow_reference.py:
-``yade_flow.json``) on that packing and on the `quick` preset's medium sample (2,000 spheres,
-tests/data/yade_2000)."""
+``yade_flow.json``, ``yade_conductances.txt``) on that packing and on the `quick` preset's
+medium sample (2,000 spheres, tests/data/yade_2000)."""
 import json
 from pathlib import Path
 
@@ -63,18 +63,19 @@ def test_the_export_analyses():
     assert net.attrs["n_degenerate"] == 0 and int(net["pore_in_core"].sum()) > 100
 
 
-@pytest.mark.parametrize("name, tol", [("yade_2000", 0.08), ("yade_200", 0.35)])
+@pytest.mark.parametrize("name, tol", [("yade_2000", 0.05), ("yade_200", 0.6)])
 def test_permeability_against_yades_flow_engine(name, tol, monkeypatch):
     """The apparent permeability along x, y and z against FlowEngine's on the same packing (no
     clamping, no-slip walls). The two share the regular triangulation (the same cells, power
-    centres to 1e-12 r_mean at N = 10,000) and the DEM-PFV conductance A_f (2 R_h)^2 / (8 mu L),
-    but not R_h (YADE's of each facet's share of the two cells, ours of the two whole cells) nor
-    the walls: YADE's cells along a wall have the wall as a vertex, ours stop at the spheres'
-    hull, and the inlet and outlet are its wall cells, ours the tetrahedra with a sphere within
-    0.1 r_mean of the wall. Those matter less the larger the sample: measured -2.0 to -5.9 % at
-    N = 2,000 (tolerance 8 %), +15 to +31 % at N = 200 (35 %), -1.9 to -2.4 % at 10,000 (README).
-    Left in, the tetrahedra beyond the walls (flow.beyond_walls) short-circuited the flow along
-    the side walls: 4.2 to 9.4 times YADE's at N = 2,000, 1.7 to 190 at 200, 16 to 24 at 10,000."""
+    centres to 1e-12 r_mean at N = 10,000) and, away from the walls, every conductance
+    (test_facet_conductances_are_yades), but not the walls: YADE's cells along a wall have the
+    wall as a vertex, ours stop at the spheres' hull, and the inlet and outlet are its wall
+    cells, ours the tetrahedra with a sphere within 0.1 r_mean of the wall. That matters less the
+    larger the sample: measured -4.5 to +0.7 % at N = 2,000 (tolerance 5 %), +38 to +55 % at
+    N = 200 (60 %), +0.4 to +1.4 % at 10,000 (README). Left in, the tetrahedra beyond the walls
+    (flow.beyond_walls) short-circuit the flow along the side walls: 3e5 to 1.5e8 times YADE's
+    with the facets' hydraulic radii (their double pyramids reach power centres up to 1e5 r_mean
+    away), 1.7 to 190 times with the whole cells'."""
     pk = read_packing_text(DATA.parent / name / "packing.txt")
     ref = json.loads((DATA.parent / name / "yade_flow.json").read_text())
     net = build_network(pk.positions, pk.radii, box=pk.bounding_box())
@@ -87,6 +88,42 @@ def test_permeability_against_yades_flow_engine(name, tol, monkeypatch):
     assert max(short) > 1 + 2 * tol  # what the test guards against
 
 
+def _facet_keys(vertices, n):
+    v = np.sort(np.asarray(vertices, np.int64), 1)
+    return ((v[:, 0] * n + v[:, 1]) * n + v[:, 2]).tolist()
+
+
+def test_facet_conductances_are_yades():
+    """Every facet of three spheres between two of YADE's cells without a wall vertex (the 1,294
+    of the 200-sphere export: yade_conductances.txt, docs/yade/flow_reference.py
+    --conductances) is a link of our flow with YADE's DEM-PFV conductance A_f R_h^2 / (8 mu L):
+    the fluid area with YADE's segment beyond an edge, the hydraulic radius 2 V / S of the
+    facet's share of the two cells (the double pyramid on the two power centres) and the power
+    centres' distance. Without our length floor (min_length=0: YADE has none) they agree to
+    round-off (1e-9; measured 6e-12 here, 1e-6 over the 100,813 such facets at N = 10,000);
+    with it, only floored links differ. The whole cells' hydraulic radius (flow method 2 and
+    before, hydraulic_radius='cells') gave a median 0.75x YADE's conductance, 13 % of the links
+    within 10 % of it."""
+    pk = read_packing_text(DATA / "packing.txt")
+    ref = np.loadtxt(DATA / "yade_conductances.txt")
+    net = build_network(pk.positions, pk.radii, box=pk.bounding_box())
+    index = dict(zip(_facet_keys(net["constriction_vertices"].values, pk.n), range(net.sizes["constriction"])))
+    yk = _facet_keys(ref[:, :3], pk.n)
+    assert len(yk) == 1294 and all(k in index for k in yk)
+    c = np.array([index[k] for k in yk])
+
+    def ratio(**kw):
+        fl = flow.flow_dataset(net, pk.positions, pk.radii, axis="x", viscosity=1e-3, **kw)
+        return fl["constriction_conductance"].values[c] / ref[:, 3]
+
+    assert np.abs(ratio(min_length=0.0) - 1).max() < 1e-9
+    L = np.linalg.norm(np.diff(net["pore_position"].values[net["constriction_pores"].values[c]], axis=1)[:, 0], axis=1)
+    floored = L < 0.05 * float(net.attrs["r_mean"])
+    assert floored.any() and np.abs(ratio()[~floored] - 1).max() < 1e-9
+    old = ratio(min_length=0.0, hydraulic_radius="cells")
+    assert np.median(old) < 0.85 and np.mean(np.abs(old - 1) < 0.1) < 0.2
+
+
 def test_constriction_radii_are_yades():
     """Every facet of three spheres in YADE's triangulation (getConstrictionsFull: the circle in
     the facet tangent to the three spheres, YADE's Compute_EffectiveRadius) is a constriction of
@@ -96,10 +133,8 @@ def test_constriction_radii_are_yades():
     pk = read_packing_text(DATA / "packing.txt")
     ref = np.loadtxt(DATA / "yade_constrictions.txt")
     net = build_network(pk.positions, pk.radii, box=pk.bounding_box())
-    n = np.int64(pk.n)
-    key = lambda v: (v[:, 0] * n + v[:, 1]) * n + v[:, 2]  # noqa: E731
-    ours = dict(zip(key(np.sort(net["constriction_vertices"].values, 1)).tolist(), net["constriction_radius"].values))
-    yk = key(np.sort(ref[:, :3].astype(np.int64), 1)).tolist()
+    ours = dict(zip(_facet_keys(net["constriction_vertices"].values, pk.n), net["constriction_radius"].values))
+    yk = _facet_keys(ref[:, :3], pk.n)
     assert len(yk) == 1582 and all(k in ours for k in yk)
     got = np.array([ours[k] for k in yk])
     assert np.abs(got / ref[:, 3] - 1).max() < 1e-10

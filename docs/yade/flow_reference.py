@@ -3,7 +3,7 @@ tests/test_yade_reference.py holds mesoscales.flow to.
 
 Run with YADE (tested with Debian's yade 2023.02a):
 
-    yade -n -x docs/yade/flow_reference.py DIR
+    yade -n -x docs/yade/flow_reference.py DIR [--conductances]
 
 It reads ``DIR/packing.txt`` (``x y z r`` and its ``# box`` line), places the spheres between
 six ``utils.wall`` planes at the box faces, and solves the steady flow along x, y and z in turn:
@@ -13,7 +13,10 @@ six ``utils.wall`` planes at the box faces, and solves the steady flow along x, 
 ``DIR/yade_flow.json``: per axis the flux through the outlet wall and the apparent permeability
 k = Q mu L / (A dp) [m2], L and A those of the wall box; and ``DIR/yade_constrictions.txt``:
 ``i j k r`` per facet of three spheres (rows of packing.txt, sorted) with YADE's constriction
-radius (``getConstrictionsFull``: the circle in the facet tangent to its three spheres).
+radius (``getConstrictionsFull``: the circle in the facet tangent to its three spheres). With
+``--conductances``, also ``DIR/yade_conductances.txt``: ``i j k g`` per facet of three spheres
+between two cells without a wall vertex, with YADE's conductance g [m3 / (Pa s)]
+(``getConductivity``, at viscosity 1e-3 Pa s, unclamped).
 """
 import json
 import os
@@ -51,7 +54,21 @@ def _constrictions(flow, n_walls, path):
                 f.write(" ".join(str(v - n_walls) for v in facet) + f" {radius:.17g}\n")
 
 
-def main(d):
+def _conductances(flow, n_walls, path):
+    """YADE's conductance of each facet of three spheres between two cells without a wall vertex."""
+    with open(path, "w") as f:
+        for c in range(flow.nCells()):
+            vc = set(flow.getVertices(c))
+            if min(vc) < n_walls:
+                continue
+            for t, nb in enumerate(flow.getNeighbors(c)):
+                if nb <= c or min(flow.getVertices(nb)) < n_walls:
+                    continue
+                facet = sorted(vc & set(flow.getVertices(nb)))
+                f.write(" ".join(str(v - n_walls) for v in facet) + f" {flow.getConductivity(c, t):.17g}\n")
+
+
+def main(d, conductances=False):
     box, rows = read_packing(os.path.join(d, "packing.txt"))
     mat = O.materials.append(FrictMat(young=3.56e8, poisson=0.42, frictionAngle=0.61, density=3000))
     walls = []  # xlo, xhi, ylo, yhi, zlo, zhi: FlowEngine's wallIds order
@@ -83,11 +100,13 @@ def main(d):
         print(name, out[name])
         if a == 0:
             _constrictions(flow, len(walls), os.path.join(d, "yade_constrictions.txt"))
+            if conductances:
+                _conductances(flow, len(walls), os.path.join(d, "yade_conductances.txt"))
     with open(os.path.join(d, "yade_flow.json"), "w") as f:
         json.dump(out, f, indent=1)
 
 
 if __name__ == "__main__":
-    if len(sys.argv) < 2:
-        sys.exit("usage: yade -n -x flow_reference.py DIR")
-    main(sys.argv[1])
+    if len(sys.argv) < 2 or sys.argv[2:] not in ([], ["--conductances"]):
+        sys.exit("usage: yade -n -x flow_reference.py DIR [--conductances]")
+    main(sys.argv[1], conductances=sys.argv[2:] == ["--conductances"])

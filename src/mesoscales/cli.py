@@ -380,7 +380,8 @@ def cmd_flow(args):
     net = _open_product(args.network, "network")
     with _input_errors():
         fl = flow_dataset(net, net["particle_position"].values, net["particle_radius"].values, axis=args.axis, dp=args.dp,
-                          conductance=args.conductance, clamp=tuple(args.clamp) if args.clamp else None)
+                          conductance=args.conductance, hydraulic_radius=args.hydraulic_radius,
+                          clamp=tuple(args.clamp) if args.clamp else None)
     fl.attrs.update(provenance(vars_of(args)), product="flow")
     write_dataset(fl, args.out)
     print(f"wrote {args.out}: permeability {float(fl['permeability']):.4g} m2, mass imbalance "
@@ -543,6 +544,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--axis", default="x", choices=["x", "y", "z"])
     p.add_argument("--dp", type=float, default=10.0, help="pressure difference [Pa] (default 10)")
     p.add_argument("--conductance", default="pfv", choices=["pfv", "poiseuille"])
+    p.add_argument("--hydraulic-radius", default="facet", choices=["facet", "cells"],
+                   help="R_h of the pfv conductance: of each facet's share of its two cells (YADE's), or of the two whole cells")
     p.add_argument("--clamp", type=float, nargs=2, metavar=("LO", "HI"), help="clamp conductances to [LO, HI] x median")
     p.set_defaults(func=cmd_flow, outputs={"out": "file"})
 

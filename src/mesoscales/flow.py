@@ -26,7 +26,7 @@ from .schema import Var
 
 #: the version of the method behind this module's product: raise it with any change that alters
 #: the product's values, and the study (mesoscales.study) recomputes the products made before it
-METHOD_VERSION = 2  # 2: pores beyond the walls left out (beyond_walls)
+METHOD_VERSION = 3  # 2: pores beyond the walls left out (beyond_walls); 3: facet hydraulic radii (YADE's)
 
 schema.register("flow", {
     "pore_pressure": Var(("pore",), "Pa", "pore pressure (NaN for pores of dropped clusters and beyond the walls)"),
@@ -225,7 +225,8 @@ def _imbalance(p, i, j, g, n, interior) -> float:
 
 def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, axis: str = "x", dp: float = 10.0,
                  conductance: str = "pfv", viscosity: float = 1e-3, min_length: float = 0.05,
-                 clamp: tuple[float, float] | None = None, boundary_tol: float = 0.1, solver: str = "auto") -> xr.Dataset:
+                 clamp: tuple[float, float] | None = None, boundary_tol: float = 0.1, solver: str = "auto",
+                 hydraulic_radius: str = "facet") -> xr.Dataset:
     """Solve the flow on a network built by :func:`mesoscales.network.build_network`.
 
     Parameters
@@ -235,11 +236,20 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
     axis : {"x", "y", "z"}
         Mean flow direction; pressure ``dp`` [Pa] on the inlet pores, 0 on the outlet ones.
     conductance : {"pfv", "poiseuille"}
+        ``pfv``: YADE's DEM-PFV g = A_f R_h^2 / (8 mu L) (:func:`conductance_pfv`);
+        ``poiseuille``: pi R_c^4 / (8 mu L) on the constriction radius.
+    hydraulic_radius : {"facet", "cells"}
+        R_h of ``pfv``. ``facet`` (YADE's): 2 V / S of the facet's share of the two cells, the
+        double pyramid of the facet and the two power centres (the network's
+        ``constriction_hydraulic_radius``; the conductances equal YADE's FlowEngine's to 1e-6,
+        tests/test_yade_reference.py). ``cells``: 2 (V_1 + V_2) / (S_1 + S_2) of the two whole
+        tetrahedra (flow method 2 and before; per facet 0.33-1.57x YADE's, 10-90 %).
     viscosity : float
         mu [Pa s] (the paths depend only on the field's shape).
     min_length : float
         Conduit lengths are floored at ``min_length * r_mean`` (power centres of neighbouring
-        pores can nearly coincide).
+        pores can nearly coincide; 0 for none, as YADE). A floored conduit's ``facet`` hydraulic
+        radius is that of the two whole cells (``cells``): its share of the cells is a sliver.
     clamp : (lo, hi), optional
         Clamp conductances to [lo, hi] x their median.
     boundary_tol : float
@@ -259,6 +269,8 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
         raise FlowError(f"solver = {solver!r} must be one of {', '.join(map(repr, SOLVERS))}")
     if conductance not in ("pfv", "poiseuille"):
         raise FlowError(f"conductance = {conductance!r} must be 'pfv' or 'poiseuille'")
+    if hydraulic_radius not in ("facet", "cells"):
+        raise FlowError(f"hydraulic_radius = {hydraulic_radius!r} must be 'facet' or 'cells'")
     if not (np.isfinite(viscosity) and viscosity > 0):
         raise FlowError(f"viscosity = {viscosity!r} must be > 0 [Pa s]")
     for name, v in (("min_length", min_length), ("boundary_tol", boundary_tol)):
@@ -285,15 +297,25 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
         shift = net["constriction_shift"].values[inner].astype(np.int64)
         d = d + shift * ext
     L = np.linalg.norm(d, axis=1)
-    n_floored = int((L < min_length * rm).sum())
+    floored = L < min_length * rm
+    n_floored = int(floored.sum())
     L = np.maximum(L, min_length * rm)
     if conductance == "pfv":
         vv = net["pore_void_volume"].values
         ss = net["pore_solid_surface"].values
-        rh = 2 * (vv[i] + vv[j]) / np.maximum(ss[i] + ss[j], 1e-300)
+        rh = 2 * (vv[i] + vv[j]) / np.maximum(ss[i] + ss[j], 1e-300)  # of the two whole cells
+        if hydraulic_radius == "facet":
+            if "constriction_hydraulic_radius" not in net:
+                raise FlowError("the network has no constriction_hydraulic_radius (built before mesoscales' network "
+                                "method 2): build it again, or give hydraulic_radius='cells'")
+            # where the power centres (nearly) coincide, the facet's share is a sliver whose R_h
+            # is lost to round-off (in a lattice's cube, 0 or noise), and the two cells are one
+            # pore: there the floored length goes with the whole cells' R_h
+            rh = np.where(floored, rh, net["constriction_hydraulic_radius"].values[inner])
         g = conductance_pfv(net["constriction_fluid_area"].values[inner], rh, L, viscosity)
     else:
         g = conductance_poiseuille(net["constriction_radius"].values[inner], L, viscosity)
+    hr_rule = hydraulic_radius if conductance == "pfv" else "none"
     beyond = beyond_walls(net)
     excluded = beyond[i] | beyond[j]
     g = np.where(excluded, 0.0, g)  # (the NaN conductance of a flat tetrahedron beyond them as well)
@@ -311,7 +333,7 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
     method = {"auto": "cholmod", "direct": "superlu"}.get(solver, solver)
     if periodic:
         return _periodic_flow(net, i, j, g, L, d, shift, inner, a, dp, method, attrs={
-            "axis": axis, "dp": dp, "conductance": conductance, "viscosity": viscosity, "length_floor": min_length * rm,
+            "axis": axis, "dp": dp, "conductance": conductance, "hydraulic_radius": hr_rule, "viscosity": viscosity, "length_floor": min_length * rm,
             "n_length_floored": n_floored, "n_clamped": n_clamped,
             "clamp": "none" if clamp is None else f"[{clamp[0]:g}, {clamp[1]:g}] x median"})
     inlet, outlet = boundary_pores(net, positions, radii, a, tol=boundary_tol)
@@ -375,7 +397,7 @@ def flow_dataset(net: xr.Dataset, positions: np.ndarray, radii: np.ndarray, *, a
             "permeability": ((), k),
             "max_mass_imbalance": ((), imb),
         },
-        attrs={"axis": axis, "dp": dp, "conductance": conductance, "viscosity": viscosity,
+        attrs={"axis": axis, "dp": dp, "conductance": conductance, "hydraulic_radius": hr_rule, "viscosity": viscosity,
                "length_floor": min_length * rm, "n_length_floored": n_floored,
                "clamp": "none" if clamp is None else f"[{clamp[0]:g}, {clamp[1]:g}] x median", "n_clamped": n_clamped,
                "n_dropped_clusters": int(lost.sum()), "n_dropped_pores": int((dropped & ~beyond).sum()),

@@ -17,7 +17,10 @@ Definitions
 * constriction radius: the largest circle in the facet plane externally tangent to the three great
   circles (2x2 linear solve for the centre as a function of R, then a quadratic in R); 0 and
   flagged where the throat is closed;
-* fluid area of a facet: triangle area minus the three circular sectors 1/2 theta_i r_i^2;
+* fluid area of a facet: triangle area minus the three circular sectors 1/2 theta_i r_i^2, plus the
+  circular segment beyond the opposite edge where a sphere's circle crosses it (as YADE);
+* hydraulic radius of a facet: 2 V / S of its share of the two cells, the double pyramid of the
+  facet and the two power centres (YADE's DEM-PFV, :func:`facet_hydraulic_radii`);
 * pore void volume: tetrahedron volume minus the four spherical sectors Omega_i r_i^3 / 3
   (Omega_i the solid angle at vertex i); solid surface: sum Omega_i r_i^2. Overlaps of the spheres
   are neglected (a negative result is clipped to 0 and flagged).
@@ -36,7 +39,7 @@ from .schema import Var
 
 #: the version of the method behind this module's product: raise it with any change that alters
 #: the product's values, and the study (mesoscales.study) recomputes the products made before it
-METHOD_VERSION = 1
+METHOD_VERSION = 2  # 2: facet hydraulic radii; fluid areas add the segments beyond an edge (YADE's)
 
 schema.register("network", {
     "pore_position": Var(("pore", "component"), "m", "power centre of the tetrahedron"),
@@ -56,7 +59,10 @@ schema.register("network", {
     "constriction_vertices": Var(("constriction", "facet_vertex"), "1", "0-based particle indices of the facet"),
     "constriction_position": Var(("constriction", "component"), "m", "centre of the constriction circle (facet centroid if closed)"),
     "constriction_area": Var(("constriction",), "m2", "facet triangle area"),
-    "constriction_fluid_area": Var(("constriction",), "m2", "facet area minus the three circular sectors"),
+    "constriction_fluid_area": Var(("constriction",), "m2", "facet area minus the three circular sectors (plus the segment of a circle "
+                                   "beyond the opposite edge)"),
+    "constriction_hydraulic_radius": Var(("constriction",), "m", "hydraulic radius 2 V / S of the facet's share of its two cells "
+                                         "(YADE's DEM-PFV; V < 0 kept, as YADE does; NaN on the hull)"),
     "hidden_particles": Var(("hidden",), "1", "0-based indices of spheres that are not vertices of the triangulation"),
     "particle_position": Var(("particle", "component"), "m", "sphere centres of the packing"),
     "particle_radius": Var(("particle",), "m", "sphere radii of the packing"),
@@ -607,17 +613,78 @@ def triangle_angles(p: np.ndarray) -> np.ndarray:
     return out
 
 
+def trihedral_angle(o: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Solid angle (m,) [sr] at points o (m, 3) of the trihedra spanned by a, b, c (m, 3) each
+    (Van Oosterom & Strackee, IEEE Trans. Biomed. Eng. 30, 125, 1983)."""
+    a, b, c = a - o, b - o, c - o
+    la, lb, lc = (np.linalg.norm(v, axis=1) for v in (a, b, c))
+    num = np.abs(np.einsum("ij,ij->i", a, np.cross(b, c)))
+    den = la * lb * lc + (a * b).sum(1) * lc + (a * c).sum(1) * lb + (b * c).sum(1) * la
+    return 2 * np.arctan2(num, den)
+
+
 def solid_angles(p: np.ndarray) -> np.ndarray:
-    """Solid angle (m, 4) at each vertex of tetrahedra p (m, 4, 3) (Van Oosterom & Strackee)."""
+    """Solid angle (m, 4) at each vertex of tetrahedra p (m, 4, 3)."""
     out = np.empty(p.shape[:2])
     for k in range(4):
-        o = [j for j in range(4) if j != k]
-        a, b, c = (p[:, j] - p[:, k] for j in o)
-        la, lb, lc = (np.linalg.norm(v, axis=1) for v in (a, b, c))
-        num = np.abs(np.einsum("ij,ij->i", a, np.cross(b, c)))
-        den = la * lb * lc + (a * b).sum(1) * lc + (a * c).sum(1) * lb + (b * c).sum(1) * la
-        out[:, k] = 2 * np.arctan2(num, den)
+        a, b, c = (p[:, j] for j in range(4) if j != k)
+        out[:, k] = trihedral_angle(p[:, k], a, b, c)
     return out
+
+
+def fluid_areas(q: np.ndarray, rq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fluid area of facets q (m, 3, 3) of spheres rq (m, 3): the triangle area minus the three
+    circular sectors 1/2 theta_i r_i^2, plus, where a sphere's circle crosses the opposite edge
+    (its centre projecting between the edge's ends), the circular segment beyond that edge, which
+    the sector counted but the triangle does not hold (YADE's ``checkSphereFacetOverlap``).
+
+    Returns the triangle areas (m,) and the signed fluid areas (m,) [m2] (negative where
+    overlapping spheres' sectors cover more than the triangle)."""
+    area = 0.5 * np.linalg.norm(np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]), axis=1)
+    fluid = area - 0.5 * (triangle_angles(q) * rq**2).sum(1)
+    for k in range(3):
+        o, e1, e2 = q[:, k], q[:, (k + 1) % 3], q[:, (k + 2) % 3]
+        edge = e2 - e1
+        l2 = (edge**2).sum(1)
+        along = np.einsum("ij,ij->i", o - e1, edge)
+        m = (np.cross(o - e1, edge) ** 2).sum(1) / l2  # squared distance of the centre to the edge's line
+        r2 = rq[:, k] ** 2
+        cut = (along >= 0) & (along <= l2) & (m < r2)
+        theta = 2 * np.arccos(np.sqrt(np.minimum(m / r2, 1.0)))
+        chord = 2 * np.sqrt(np.maximum(r2 - m, 0.0))
+        fluid = fluid + np.where(cut, 0.5 * (theta * r2 - chord * np.sqrt(m)), 0.0)
+    return area, fluid
+
+
+def facet_hydraulic_radii(q: np.ndarray, rq: np.ndarray, c1: np.ndarray, c2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hydraulic radius R_h = 2 V / S of each facet's share of its two cells (YADE's DEM-PFV:
+    ``computeHydraulicRadius``, Chareyre et al., Transp. Porous Media 94, 2012).
+
+    The share is the double pyramid of the facet q (m, 3, 3) and the two power centres c1, c2
+    (m, 3), of volume |A . (c1 - c2)| / 3 (A the facet's area vector); it splits into the three
+    tetrahedra (x_k, x_l, c1, c2) of the facet's edges. S is the sphere surface inside them,
+    sum of Omega r_k^2 over the two tetrahedra at each facet sphere k (Omega the solid angle at
+    x_k), and V their volume minus the spherical sectors, sum of Omega r_k^3 / 3.
+
+    Returns R_h (m,) [m] and the void volumes V (m,) [m3]: V < 0 where the spheres fill more than
+    the share (the power centres close to the facet), which YADE keeps (its conductance squares
+    R_h). NaN where a power centre is (flat tetrahedra); 0 where S is 0.
+    """
+    area_vec = 0.5 * np.cross(q[:, 0] - q[:, 2], q[:, 1] - q[:, 2])
+    vol = np.abs(np.einsum("ij,ij->i", area_vec, c1 - c2)) / 3
+    solid_v = np.zeros(q.shape[0])
+    solid_s = np.zeros(q.shape[0])
+    for k in range(3):
+        for o in range(3):
+            if o != k:
+                om = trihedral_angle(q[:, k], q[:, o], c1, c2)
+                solid_v += om * rq[:, k] ** 3 / 3
+                solid_s += om * rq[:, k] ** 2
+    void = vol - solid_v
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rh = np.where(solid_s > 0, 2 * void / solid_s, 0.0)
+    rh = np.where(np.isfinite(c1).all(1) & np.isfinite(c2).all(1), rh, np.nan)
+    return rh, void
 
 
 # ---------------------------------------------------------------------------------------------
@@ -691,8 +758,13 @@ def build_network(positions: np.ndarray, radii: np.ndarray, *, box: np.ndarray |
     surf = (om * r**2).sum(1)
     rq = radii[fv]
     crad, ccen, closed = constriction_radii(q, rq)
-    area = 0.5 * np.linalg.norm(np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]), axis=1)
-    fluid = area - 0.5 * (triangle_angles(q) * rq**2).sum(1)
+    area, fluid = fluid_areas(q, rq)
+    two = (fp >= 0).all(1)
+    c1 = np.full((fp.shape[0], 3), np.nan)
+    c2 = np.full((fp.shape[0], 3), np.nan)
+    c1[two] = pc[fp[two, 0]]
+    c2[two] = pc[fp[two, 1]] + (pshift[two] * Lc if periodic else 0.0)  # the image adjacent to the first pore
+    rh, facet_void = facet_hydraulic_radii(q, rq, c1, c2)
     if box is None:
         lo = (positions - radii[:, None]).min(0)
         hi = (positions + radii[:, None]).max(0)
@@ -723,6 +795,7 @@ def build_network(positions: np.ndarray, radii: np.ndarray, *, box: np.ndarray |
             "constriction_position": (("constriction", "component"), ccen),
             "constriction_area": (("constriction",), area),
             "constriction_fluid_area": (("constriction",), np.abs(fluid)),
+            "constriction_hydraulic_radius": (("constriction",), rh),
             "hidden_particles": (("hidden",), tri["hidden"]),
             "particle_position": (("particle", "component"), positions),
             "particle_radius": (("particle",), radii),
@@ -731,6 +804,7 @@ def build_network(positions: np.ndarray, radii: np.ndarray, *, box: np.ndarray |
         attrs={"core_fraction": 1.0 if periodic else core, "box": box.ravel().tolist(), "r_mean": float(radii.mean()),
                "n_particles": int(radii.size), "n_hidden": int(tri["hidden"].size),
                "n_negative_void": int((void < 0).sum()), "n_negative_fluid_area": int((fluid < 0).sum()),
+               "n_negative_facet_void": int((facet_void[two] < 0).sum()),
                "n_degenerate": int(tri["degenerate"].sum()), "boundary": "periodic" if periodic else "walls",
                "definitions": "pore radius: max-min sphere centred inside the tetrahedron; constriction: circle tangent "
                               "to the 3 great circles in the facet plane; void volume and fluid area neglect overlaps"},
