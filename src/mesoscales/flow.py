@@ -10,8 +10,11 @@ Between walls, the tetrahedra whose power centre lies beyond a wall are left out
 the triangulation of the centres alone has no cell bounded by the wall, and their conduits (power
 centres up to 1e5 r_mean away, hydraulic radii of tens of r_mean) carried 95 % of the flux of a
 10,000-sphere sample along its side walls, a permeability 16-24x YADE's FlowEngine's on the same
-packing. Without them the permeability is within 2.5 % of YADE's, and the core pores' pressures
-within 0.33 Pa rms of a 10 Pa drop (README, "The flow against YADE").
+packing. The DEM-PFV conductance takes YADE's hydraulic radius, that of each facet's share of its
+two cells (``network.facet_hydraulic_radii``), so every link between two cells without a wall
+vertex in YADE has YADE's conductance (to 1e-6), and the permeability is within 4 % of YADE's at
+N = 10,000; the rest is the walls, which YADE's cells have as vertices (README, "The flow against
+YADE").
 """
 from __future__ import annotations
 
