@@ -105,7 +105,7 @@ def real(results, sample=None):
     from mesoscales.flow import flow_dataset
     from mesoscales.network import build_network
     from mesoscales.paths import paths_dataset
-    from mesoscales.snapshots import select
+    from mesoscales.snapshots import select, subset
 
     snaps = open_snapshots(results)
     sample = sample or str(snaps["sample"].values[0])
@@ -117,7 +117,9 @@ def real(results, sample=None):
     out["n_pores"] = int(net.sizes["pore"])
     out.update(baselines(pos, r, net))
     t = time.perf_counter()
-    ch = chains_dataset(snaps.sel(sample=[sample]).isel(strain=[0]))
+    # (snaps.sel(...) kept every snapshot's contacts: until 2026-12-24 this timed the chains of
+    # the first sample's contacts on this sample's spheres)
+    ch = chains_dataset(subset(snaps, samples=[sample], strains=[float(snaps["strain"].values[0])]))
     out["chains_s"] = time.perf_counter() - t
     c = ch["chained"].values.reshape(-1)[: r.size].astype(bool)
     out["autocorr_s"], _ = timed(lambda: analyse_phases(pos, r, box, {"chained": c, "non_chained": ~c}), repeat=2)

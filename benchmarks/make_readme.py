@@ -867,6 +867,14 @@ if (res / "analysis.json").exists():
                   f"| chains (one snapshot) | {d['chains_s']:.2f} | 0.5 |",
                   f"| autocorrelation, 2 phases x 3 axes | {d['autocorr_s']:.2f} | 3 |",
                   f"| flow ({d['flow_solver']}) + paths | {d['flow_s']:.2f} + {d['paths_s']:.2f} | 2 (SuperLU: {d['flow_superlu_s']:.2f} s) |", ""]
+    lines += [f"Measured 2026-12-24 on a 2-core machine about {a['network']['qhull_baseline_s'] / 0.159:.1f}x slower than "
+              "the one of 2026-12-15 where the targets were set (the bare qhull call: "
+              f"{a['network']['qhull_baseline_s']:.2f} against 0.16 s); there the synthetic cloud's network, chains, "
+              "autocorrelation and flow + paths took 1.15, 0.018, 1.9 and 1.71 + 1.09 s, within their targets but for "
+              "the flow. The network now also gives each facet's hydraulic radius (YADE's, for the flow: 0.15 s of a "
+              "1.9 s build of the DEM snapshot here). Until 2026-12-24 the DEM snapshot's chains were timed on the "
+              "first sample's contacts (`.sel` along `sample` keeps the whole ragged contact table; "
+              "`snapshots.subset` now takes snapshots with their own contacts).", ""]
 if (res / "autocorr_voxel.json").exists():
     v = json.loads((res / "autocorr_voxel.json").read_text())
     lines += [f"## Autocorrelation sampling convergence (`autocorr_voxel.py`, N = {v['n_particles']}, {v['sample']})", "",
@@ -972,7 +980,8 @@ if (res / "speed_accuracy_size.json").exists():
               "summaries: kernel density peaks (network.density_mode) since 2026-12-24, peaks of histograms with "
               "0.05 r_mean bins before; the travel distances are those of the flow since 2026-12-24 (its pores "
               "beyond the walls left out; before, they short-circuited it along the walls: max D-bar 14.5 / 31.3 / "
-              "35.6 r_mean at N = 10,000 in the studies of then). Chained fraction at 0 % [%]: " + _span("chained_fraction_start", 100)
+              "35.6 r_mean at N = 10,000 in the studies of then), with YADE's facet hydraulic radii (flow method 3; "
+              "with the whole cells', max D-bar was 24.6 / 15.5 / 26.4 at N = 10,000). Chained fraction at 0 % [%]: " + _span("chained_fraction_start", 100)
               + "; L'_z / r_mean (chained, 0 %): " + _span("L_prime_chained_start", idx=2) + "; max D-bar / r_mean: "
               + _span("max_mean_travel_start") + ". The largest mean travel distance keeps growing with N, so it is "
               "not converged in the sample size: compare it only between samples of one size.", "",

@@ -4,7 +4,8 @@ import pytest
 import xarray as xr
 
 from mesoscales.io import provenance, write_dataset
-from mesoscales.snapshots import Contacts, concat_samples, concat_strains, contact_table, select, snapshot_dataset
+from mesoscales.snapshots import (Contacts, concat_samples, concat_strains, contact_table, select, snapshot_dataset,
+                                  subset)
 
 
 def _snap(rng, n, nc, strain):
@@ -61,3 +62,37 @@ def test_from_arrays_without_contact_points():
         from_arrays(pos, rad, box, [0, 1], [1, -2], np.ones((2, 3)))
     with pytest.raises(ValueError, match="contact 0 joins two spheres with one centre"):
         from_arrays(pos[[0, 0]], rad, box, [0], [1], np.ones((1, 3)))
+
+
+def test_subset_keeps_each_snapshots_own_contacts():
+    """xarray's .sel along sample or strain keeps the whole ragged contact table, whose offsets
+    then point into other snapshots' rows (a .sel(sample=["medium"]) of a study read the loose
+    sample's contacts: the duplicate-pair check caught it in a benchmark, 2026-12-24). The
+    offsets now refuse such a dataset with a message naming the way, and subset() takes
+    snapshots with their own contacts: each equals the snapshot of the whole dataset."""
+    rng = np.random.default_rng(3)
+    per_sample, truth = [], {}
+    for s, counts in (("loose", (5, 0, 7)), ("medium", (2, 6, 3)), ("dense", (3, 4, 1))):
+        parts = []
+        for strain, nc in zip((0.0, 0.01, 0.02), counts):
+            ds, c = _snap(rng, 10, nc, strain)
+            parts.append(ds)
+            truth[(s, strain)] = c
+        per_sample.append(concat_strains(parts))
+    ds = concat_samples(per_sample, ["loose", "medium", "dense"])
+    with pytest.raises(ValueError, match=r"contact_count sums to 11 contacts, but the table has 31: .*subset"):
+        select(ds.sel(sample=["medium"]), sample="medium", strain=0.01)
+    sub = subset(ds, samples=["dense", "medium"], strains=[0.02, 0.0])
+    assert list(sub["sample"].values) == ["dense", "medium"] and sub["strain"].values.tolist() == [0.02, 0.0]
+    assert sub.sizes["contact"] == 1 + 3 + 3 + 2
+    for s in ("dense", "medium"):
+        for e in (0.02, 0.0):
+            got, c = contact_table(sub, sample=s, strain=e), truth[(s, e)]
+            assert np.array_equal(got.i, c.i) and np.array_equal(got.j, c.j) and np.allclose(got.point, c.point)
+            assert np.array_equal(select(sub, sample=s, strain=e)["position"].values,
+                                  select(ds, sample=s, strain=e)["position"].values)
+    assert subset(ds).identical(ds.isel(contact=slice(None)))
+    with pytest.raises(KeyError, match="samples \\['tight'\\] not in"):
+        subset(ds, samples=["tight"])
+    with pytest.raises(KeyError, match="strains \\[0.5\\] not among the saved strains"):
+        subset(ds, strains=[0.5])

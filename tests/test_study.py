@@ -523,8 +523,11 @@ def test_products_of_changed_inputs_are_recomputed(analysed, tmp_path, monkeypat
     import mesoscales.network
 
     # version 1 adds nothing to the digest: the products made before methods had versions stay current
-    assert mesoscales.network.METHOD_VERSION == 1
-    assert _product_digest("network", "x", 2.0) == _digest("network", "x", 2.0)
+    with monkeypatch.context() as m:
+        m.setattr(mesoscales.network, "METHOD_VERSION", 1)
+        assert _product_digest("network", "x", 2.0) == _digest("network", "x", 2.0)
+    assert mesoscales.network.METHOD_VERSION >= 2  # 2 since the facets' hydraulic radii
+    assert _product_digest("network", "x", 2.0) != _digest("network", "x", 2.0)
     v = mesoscales.flow.METHOD_VERSION  # 2 since the pores beyond the walls are left out
     assert v >= 2 and _product_digest("flow", "x", 2.0) != _digest("flow", "x", 2.0)
     assert xr.open_dataset(out / "network" / f"flow_{key}.nc").attrs["method_version"] == v

@@ -636,7 +636,9 @@ def fluid_areas(q: np.ndarray, rq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Fluid area of facets q (m, 3, 3) of spheres rq (m, 3): the triangle area minus the three
     circular sectors 1/2 theta_i r_i^2, plus, where a sphere's circle crosses the opposite edge
     (its centre projecting between the edge's ends), the circular segment beyond that edge, which
-    the sector counted but the triangle does not hold (YADE's ``checkSphereFacetOverlap``).
+    the sector counted but the triangle does not hold (YADE's ``checkSphereFacetOverlap``, which
+    adds the first such segment only; two in one facet, both added here, take two large spheres
+    each crossing the edge between the other two).
 
     Returns the triangle areas (m,) and the signed fluid areas (m,) [m2] (negative where
     overlapping spheres' sectors cover more than the triangle)."""
@@ -668,7 +670,8 @@ def facet_hydraulic_radii(q: np.ndarray, rq: np.ndarray, c1: np.ndarray, c2: np.
 
     Returns R_h (m,) [m] and the void volumes V (m,) [m3]: V < 0 where the spheres fill more than
     the share (the power centres close to the facet), which YADE keeps (its conductance squares
-    R_h). NaN where a power centre is (flat tetrahedra); 0 where S is 0.
+    R_h). NaN where a power centre is NaN (a hull facet's missing side, a flat tetrahedron); 0
+    where S is 0.
     """
     area_vec = 0.5 * np.cross(q[:, 0] - q[:, 2], q[:, 1] - q[:, 2])
     vol = np.abs(np.einsum("ij,ij->i", area_vec, c1 - c2)) / 3

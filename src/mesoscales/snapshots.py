@@ -120,11 +120,53 @@ def concat_samples(parts: list[xr.Dataset], names: list[str]) -> xr.Dataset:
 
 
 def contact_offsets(ds: xr.Dataset) -> xr.DataArray:
-    """Start row of each snapshot's contacts, same dims as ``contact_count``."""
+    """Start row of each snapshot's contacts, same dims as ``contact_count``.
+
+    Raises ``ValueError`` where the counts do not add up to the contact table: xarray's
+    ``.sel``/``.isel`` along ``sample`` or ``strain`` keeps every snapshot's contacts (the
+    ``contact`` dimension has neither), so the offsets of what is left would point into other
+    snapshots' rows (use :func:`subset`)."""
     counts = ds["contact_count"]
     flat = counts.values.ravel()
+    if int(flat.sum()) != ds.sizes["contact"]:
+        raise ValueError(f"contact_count sums to {int(flat.sum())} contacts, but the table has {ds.sizes['contact']}: "
+                         f"a .sel/.isel along sample or strain keeps every snapshot's contacts; take snapshots with "
+                         f"mesoscales.snapshots.subset(ds, samples=..., strains=...) or select(ds, sample=..., strain=...)")
     starts = np.concatenate([[0], np.cumsum(flat)[:-1]]).reshape(counts.shape)
     return xr.DataArray(starts, dims=counts.dims, coords=counts.coords)
+
+
+def subset(ds: xr.Dataset, *, samples: list[str] | None = None, strains: list[float] | None = None) -> xr.Dataset:
+    """The snapshots of some samples and strains, with their own contacts only (what
+    ``ds.sel(sample=..., strain=...)`` cannot do for the ragged contact table).
+
+    ``samples`` are names, ``strains`` saved strains (each matched within 1e-6), in the order
+    given; ``None`` keeps all. The result keeps the ``sample``/``strain`` dimensions.
+    """
+    offsets = contact_offsets(ds)
+    idx: dict[str, list[int]] = {}
+    if samples is not None:
+        names = [str(v) for v in ds["sample"].values]
+        missing = [v for v in samples if v not in names]
+        if missing:
+            raise KeyError(f"samples {missing} not in {names}")
+        idx["sample"] = [names.index(v) for v in samples]
+    if strains is not None:
+        saved = ds["strain"].values
+        k = [int(np.argmin(np.abs(saved - e))) for e in strains]
+        off = [e for e, j in zip(strains, k) if abs(saved[j] - e) > 1e-6]
+        if off:
+            raise KeyError(f"strains {off} not among the saved strains {saved.tolist()}")
+        idx["strain"] = k
+    counts = ds["contact_count"]
+    take = [np.asarray(idx.get(d, range(counts.sizes[d]))) for d in counts.dims]
+    grid = np.ix_(*take)
+    starts, sizes = offsets.values[grid].ravel(), counts.values[grid].ravel()
+    rows = (np.concatenate([np.arange(a, a + n) for a, n in zip(starts, sizes)])
+            if starts.size else np.zeros(0, np.int64))
+    part = ds.drop_vars(list(CONTACT_VARS)).isel(idx)
+    cont = ds[list(CONTACT_VARS)].isel(contact=rows)
+    return xr.merge([part, cont], combine_attrs="override")
 
 
 def select(ds: xr.Dataset, *, sample: str | None = None, strain: float | None = None) -> xr.Dataset:
