@@ -16,17 +16,22 @@ def _snap(rng, n, nc, strain):
                             strain=strain, axial_strain=strain, time=strain, box_void_ratio=0.7, core_void_ratio=0.6), c
 
 
-def test_ragged_roundtrip(tmp_path):
-    rng = np.random.default_rng(0)
+def _snapshots(rng, counts_by_sample):
+    """Snapshots of samples at strains 0, 0.01, 0.02 with the given contact counts, concatenated
+    as a study's; and each snapshot's contacts."""
     per_sample, truth = [], {}
-    for s, counts in (("loose", (5, 0, 7)), ("dense", (3, 4, 1))):
+    for s, counts in counts_by_sample:
         parts = []
         for strain, nc in zip((0.0, 0.01, 0.02), counts):
             ds, c = _snap(rng, 10, nc, strain)
             parts.append(ds)
             truth[(s, strain)] = c
         per_sample.append(concat_strains(parts))
-    ds = concat_samples(per_sample, ["loose", "dense"])
+    return concat_samples(per_sample, [s for s, _ in counts_by_sample]), truth
+
+
+def test_ragged_roundtrip(tmp_path):
+    ds, truth = _snapshots(np.random.default_rng(0), (("loose", (5, 0, 7)), ("dense", (3, 4, 1))))
     ds.attrs.update(provenance({"test": 1}), product="snapshots")
     path = write_dataset(ds, tmp_path / "snap.nc")
     back = xr.load_dataset(path)
@@ -70,16 +75,8 @@ def test_subset_keeps_each_snapshots_own_contacts():
     sample's contacts: the duplicate-pair check caught it in a benchmark, 2026-12-24). The
     offsets now refuse such a dataset with a message naming the way, and subset() takes
     snapshots with their own contacts: each equals the snapshot of the whole dataset."""
-    rng = np.random.default_rng(3)
-    per_sample, truth = [], {}
-    for s, counts in (("loose", (5, 0, 7)), ("medium", (2, 6, 3)), ("dense", (3, 4, 1))):
-        parts = []
-        for strain, nc in zip((0.0, 0.01, 0.02), counts):
-            ds, c = _snap(rng, 10, nc, strain)
-            parts.append(ds)
-            truth[(s, strain)] = c
-        per_sample.append(concat_strains(parts))
-    ds = concat_samples(per_sample, ["loose", "medium", "dense"])
+    ds, truth = _snapshots(np.random.default_rng(3),
+                           (("loose", (5, 0, 7)), ("medium", (2, 6, 3)), ("dense", (3, 4, 1))))
     with pytest.raises(ValueError, match=r"contact_count sums to 11 contacts, but the table has 31: .*subset"):
         select(ds.sel(sample=["medium"]), sample="medium", strain=0.01)
     sub = subset(ds, samples=["dense", "medium"], strains=[0.02, 0.0])
