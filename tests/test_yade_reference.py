@@ -72,7 +72,7 @@ def test_permeability_against_yades_flow_engine(name, tol, monkeypatch):
     wall as a vertex, ours stop at the spheres' hull, and the inlet and outlet are its wall
     cells, ours the tetrahedra with a sphere within 0.1 r_mean of the wall. That matters less the
     larger the sample: measured -4.5 to +0.7 % at N = 2,000 (tolerance 5 %), +38 to +55 % at
-    N = 200 (60 %), +0.4 to +1.4 % at 10,000 (README). Left in, the tetrahedra beyond the walls
+    N = 200 (60 %), -3.8 to +1.9 % at 10,000 (the three `paper` samples, README). Left in, the tetrahedra beyond the walls
     (flow.beyond_walls) short-circuit the flow along the side walls: 3e5 to 1.5e8 times YADE's
     with the facets' hydraulic radii (their double pyramids reach power centres up to 1e5 r_mean
     away), 1.7 to 190 times with the whole cells'."""
