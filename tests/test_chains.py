@@ -149,3 +149,43 @@ def test_equal_spheres_match_lammps_stress_atom(lammps_available):
     ours = -np.stack([sig[:, 0, 0], sig[:, 1, 1], sig[:, 2, 2], sig[:, 0, 1], sig[:, 0, 2], sig[:, 1, 2]], 1)
     scale = np.abs(ref).max()
     assert np.abs(ours - ref).max() < 1e-9 * scale
+
+
+def test_links_of_each_snapshot_and_a_cut_product_refused():
+    """links_of reads one snapshot's links from the chains product's ragged table: for two
+    samples at two strains (loaded columns of 3, 4, 5 and 6 of 8 spheres) they are the links
+    find_chains gives each snapshot alone. A product cut with .sel along sample, which keeps
+    every snapshot's links, is refused instead of read at another snapshot's rows; a strain that
+    was not saved is an error, not the nearest one."""
+    from mesoscales.chains import chains_dataset, links_of
+    from mesoscales.snapshots import Contacts, concat_samples, concat_strains, snapshot_dataset
+
+    n, d = 8, np.array([0.0, 0, 1])
+
+    def snap(length, strain):
+        pos = np.array([k * 2 * d for k in range(length)] + [[50.0 + 10 * k, 0, 0] for k in range(n - length)])
+        i = np.array(list(range(length - 1)) + [0, length - 1])
+        j = np.array(list(range(1, length)) + [-5, -6])
+        force = np.array([-F * d] * (length - 1) + [F * d, -F * d])
+        point = np.array([pos[k] + d for k in range(length - 1)] + [pos[0] - d, pos[length - 1] + d])
+        branch = np.where((j >= 0)[:, None], pos[np.maximum(j, 0)] - pos[i], 2 * (point - pos[i]))
+        c = Contacts(i, j, force, np.zeros_like(force), branch, point)
+        ds = snapshot_dataset(position=pos, velocity=np.zeros((n, 3)), radius=np.ones(n), particle_id=np.arange(1, n + 1),
+                              wall_position=np.array([-1.0, 200, -1, 1, -1, 2 * length - 1]), wall_force=np.ones(6),
+                              contacts=c, strain=strain, axial_strain=strain, time=strain, box_void_ratio=0.7,
+                              core_void_ratio=0.6)
+        return ds, find_chains(n, i, j, force, point, pos, np.ones(n))
+
+    made = {(s, e): snap(length, e) for (s, e), length in
+            {("a", 0.0): 3, ("a", 0.01): 4, ("b", 0.0): 5, ("b", 0.01): 6}.items()}
+    snaps = concat_samples([concat_strains([made[(s, e)][0] for e in (0.0, 0.01)]) for s in "ab"], ["a", "b"])
+    ch = chains_dataset(snaps)
+    for (s, e), (_, alone) in made.items():
+        li, lj = links_of(ch, s, e)
+        assert li.size > 0 and np.array_equal(li, alone["link_i"]) and np.array_equal(lj, alone["link_j"])
+    with pytest.raises(ValueError, match="link_count sums to .* links, but the table has .*: a .sel/.isel"):
+        links_of(ch.sel(sample=["b"]), "b", 0.01)
+    with pytest.raises(KeyError, match=r"strain 0\.005 not among the saved strains"):
+        links_of(ch, "a", 0.005)
+    with pytest.raises(KeyError, match="sample 'c' not in"):
+        links_of(ch, "c", 0.0)

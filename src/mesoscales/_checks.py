@@ -122,3 +122,17 @@ def contacts(n: int, i, j, *, walls: bool = True, **vectors) -> tuple[np.ndarray
             raise ValueError(f"{name}: contact {_first(bad)} is not finite")
         out[name] = a
     return i, j, out
+
+
+def ragged_starts(counts: np.ndarray, n_rows: int, *, count: str, table: str, advice: str) -> np.ndarray:
+    """Start row of each cell of a CF contiguous ragged table, rows in C order of ``counts``.
+
+    Raises ``ValueError`` where the counts do not add up to the table's ``n_rows``: xarray's
+    ``.sel``/``.isel`` along the counts' dimensions leave the table (which has none of them)
+    whole, and the offsets of what is left would point into other cells' rows.
+    """
+    flat = np.asarray(counts).ravel()
+    if int(flat.sum()) != n_rows:
+        raise ValueError(f"{count} sums to {int(flat.sum())} {table}, but the table has {n_rows}: a .sel/.isel "
+                         f"along sample or strain keeps every snapshot's {table}; {advice}")
+    return np.concatenate([[0], np.cumsum(flat)[:-1]]).reshape(np.shape(counts)).astype(np.int64)

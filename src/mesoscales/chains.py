@@ -354,11 +354,21 @@ def chains_dataset(snaps: xr.Dataset, *, angle_deg: float = 45.0, min_length: in
 
 
 def links_of(ds: xr.Dataset, sample: str, strain: float) -> tuple[np.ndarray, np.ndarray]:
-    """Chain links of one snapshot of a chains Dataset."""
+    """Chain links (link_i, link_j) of one snapshot of a chains Dataset.
+
+    ``strain`` must be a saved strain (within 1e-6). A Dataset cut with ``.sel``/``.isel`` along
+    sample or strain (which keeps every snapshot's links) is refused: give the whole product.
+    """
     counts = ds["link_count"]
-    flat = counts.values.ravel()
-    starts = np.concatenate([[0], np.cumsum(flat)[:-1]]).reshape(counts.shape)
-    a = [str(s) for s in ds["sample"].values].index(sample)
-    b = int(np.argmin(np.abs(ds["strain"].values - strain)))
+    starts = _checks.ragged_starts(counts.values, ds.sizes["link"], count="link_count", table="links",
+                                   advice="give links_of the whole chains product")
+    names = [str(s) for s in ds["sample"].values]
+    if sample not in names:
+        raise KeyError(f"sample {sample!r} not in {names}")
+    saved = ds["strain"].values
+    b = int(np.argmin(np.abs(saved - strain)))
+    if abs(saved[b] - strain) > 1e-6:
+        raise KeyError(f"strain {strain!r} not among the saved strains {saved.tolist()}")
+    a = names.index(sample)
     s0, c = int(starts[a, b]), int(counts.values[a, b])
     return ds["link_i"].values[s0:s0 + c], ds["link_j"].values[s0:s0 + c]

@@ -127,12 +127,9 @@ def contact_offsets(ds: xr.Dataset) -> xr.DataArray:
     ``contact`` dimension has neither), so the offsets of what is left would point into other
     snapshots' rows (use :func:`subset`)."""
     counts = ds["contact_count"]
-    flat = counts.values.ravel()
-    if int(flat.sum()) != ds.sizes["contact"]:
-        raise ValueError(f"contact_count sums to {int(flat.sum())} contacts, but the table has {ds.sizes['contact']}: "
-                         f"a .sel/.isel along sample or strain keeps every snapshot's contacts; take snapshots with "
-                         f"mesoscales.snapshots.subset(ds, samples=..., strains=...) or select(ds, sample=..., strain=...)")
-    starts = np.concatenate([[0], np.cumsum(flat)[:-1]]).reshape(counts.shape)
+    starts = _checks.ragged_starts(counts.values, ds.sizes["contact"], count="contact_count", table="contacts",
+                                   advice="take snapshots with mesoscales.snapshots.subset(ds, samples=..., "
+                                          "strains=...) or select(ds, sample=..., strain=...)")
     return xr.DataArray(starts, dims=counts.dims, coords=counts.coords)
 
 
