@@ -545,6 +545,46 @@ def test_triaxial_resumes_from_its_checkpoint(ci_study, tmp_path, caplog, frame)
         assert np.abs(qa / qb - 1).max() > 1e-4
 
 
+def test_preparation_resumes_from_its_checkpoint(ci_study, tmp_path, caplog):
+    """A preparation killed after its first prepared state (loose) resumes from the checkpoint
+    it wrote there (a LAMMPS restart file with the contact history, the state, the stages'
+    records) and gives every state of the uninterrupted preparation (the session's ci study,
+    which checkpoints too) to the last digit: each run carries on from its own restart file.
+    run_preparation resumes it, says so in preparation.nc (resumed_after) and clears the
+    checkpoint."""
+    import logging
+
+    import xarray as xr
+    from conftest import Killed
+
+    from mesoscales.dem.protocol import prepare
+    from mesoscales.dem.study import run_preparation
+    from mesoscales.io import read_packing_text
+
+    ref_dir, cfg = ci_study
+    rdir = tmp_path / "restart" / "preparation"
+    rdir.mkdir(parents=True)
+
+    def kill(line):
+        if line.startswith("prepared loose"):
+            raise Killed
+
+    with pytest.raises(Killed):
+        prepare(cfg, restart_dir=str(rdir), progress=kill)
+    assert (rdir / "checkpoint.json").exists() and (rdir / "state_loose.txt").exists()
+    with caplog.at_level(logging.INFO, logger="mesoscales.dem"):
+        run_preparation(cfg, tmp_path)
+    assert any("preparation: resuming" in r.getMessage() for r in caplog.records)
+    with xr.open_dataset(tmp_path / "preparation.nc") as prep, xr.open_dataset(ref_dir / "preparation.nc") as ref:
+        assert prep.attrs["resumed_after"] == "loose" and "resumed_after" not in ref.attrs
+        assert np.array_equal(prep["void_ratio"].values, ref["void_ratio"].values)
+        assert np.array_equal(prep["stage_void_ratio"].values, ref["stage_void_ratio"].values)
+    for name in cfg.preparation.names:
+        a, b = read_packing_text(tmp_path / f"prepared_{name}.txt"), read_packing_text(ref_dir / f"prepared_{name}.txt")
+        assert np.array_equal(a.positions, b.positions) and np.array_equal(a.radii, b.radii), name
+    assert not (rdir / "checkpoint.json").exists() and not list(rdir.glob("state_*.txt"))
+
+
 def test_a_foreign_or_incomplete_checkpoint_is_not_resumed_and_says_so(tmp_path, caplog):
     """A checkpoint of another identity (packing, config or DEM model: e.g. one written before the
     config gained a field) or one whose restart file is gone is not resumed, and the log says why

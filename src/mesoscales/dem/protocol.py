@@ -6,6 +6,7 @@ logged along every stage: inertial number, kinetic/elastic energy ratio and unba
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -19,7 +20,7 @@ import numpy as np
 
 from ..config import Config
 from ..generate import cloud, core_void_ratio, radii_uniform, uniformity_coefficient
-from ..io import Packing, write_netcdf
+from ..io import Packing, read_packing_text, write_netcdf
 from ..snapshots import Contacts, snapshot_dataset
 from .contact import normal_stiffness
 from .engine import DEFAULT_SKIN_FACTOR, DEM_MODEL, DEMError, Engine, PeriodicEngine, WallState
@@ -84,6 +85,18 @@ def _stage(cfg: Config, stage: str):
 def _mass_scaling(cfg: Config, stage: str) -> float:
     """The density scaling factor of ``stage``."""
     return _stage(cfg, stage).mass_scaling
+
+
+def preparation_inputs(cfg: Config) -> Config:
+    """The part of ``cfg`` that the preparation reads: the sample, material and preparation
+    sections, the boundary, and of the triaxial section only the servo chunk (which the growth
+    servo shares); the other triaxial knobs at their defaults and no per-sample ones (the preparation has its own time
+    step factor, ``preparation.timestep_factor``). A preparation made with a config whose inputs
+    are these is reused: changing the strain rate, the triaxial time step or the confining stress
+    reruns the triaxial tests only."""
+    from ..config import TriaxialConfig
+
+    return dataclasses.replace(cfg, triaxial=TriaxialConfig(chunk_steps=cfg.triaxial.chunk_steps), triaxial_by_sample=())
 
 
 def make_engine(packing: Packing, cfg: Config, *, edges: np.ndarray | None = None, friction: float | None = None,
@@ -318,6 +331,10 @@ class PreparationResult:
     states: list[PreparedState]
     stages: list[dict] = field(default_factory=list)
     uniformity_coefficient: float = float("nan")
+    #: the prepared states a killed run had reached, from whose checkpoint this one resumed
+    resumed_after: tuple[str, ...] = ()
+    #: the wall time [s] of the killed run up to that checkpoint
+    wall_before: float = 0.0
 
 
 def _relax_growth(eng: Engine, cfg: Config, stages: list[dict], label: str, *, stop_below: float = -1.0) -> tuple[Measure, bool]:
@@ -391,8 +408,19 @@ def initial_cloud(cfg: Config) -> Packing:
     return cloud(radii * s0, seed=s.seed + 1, solid_fraction=s.initial_solid_fraction)
 
 
-def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None) -> PreparationResult:
+def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None,
+            restart_dir: str | None = None) -> PreparationResult:
     """Make the prepared states (one per target void ratio) at the growth pressure.
+
+    With ``restart_dir``, each prepared state but the last is a checkpoint: a LAMMPS restart file
+    (positions, velocities, spins, contact history), the states so far and the stages' records.
+    A preparation of the same inputs (:func:`preparation_inputs`) and DEM model that was killed
+    resumes from its last checkpoint, and says so (``resumed_after``). Every run continues from
+    its own restart file at each checkpoint, so a killed and resumed preparation gives the states
+    of an uninterrupted one to the last digit (as the triaxial test does); without
+    ``restart_dir`` the run never stops, and its states after the first differ from those at
+    round-off level, which a packing amplifies (and so did the preparations before 2026-12-24,
+    which had no checkpoints).
 
     Raises
     ------
@@ -401,22 +429,41 @@ def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None) -> Pr
         frictionless packing stays above the densest one (small samples: loose wall layers).
     """
     pc = cfg.preparation
+    t_start = _time.perf_counter()
     packing = initial_cloud(cfg)
     cu = uniformity_coefficient(packing.radii)
     mu0 = math.tan(math.radians(cfg.material.friction_deg))
-    eng = make_engine(packing, cfg, friction=mu0)
+    ident = _preparation_identity(cfg)
+    ck = _load_checkpoint(restart_dir, ident, what="preparation", files_key="state_files")
     stages: list[dict] = []
     states: list[PreparedState] = []
+    wall_before = 0.0
+    if ck is None:
+        eng = make_engine(packing, cfg, friction=mu0)
+    else:
+        log.info("preparation: resuming from %s (after %s)", ck["restart"], ", ".join(st["name"] for st in ck["states"]))
+        eng = _engine_from_checkpoint(ck, cfg, stage="preparation")
+        stages = ck["stages"]
+        wall_before = ck["wall_time"]
+        for st, f in zip(ck["states"], ck["state_files"]):
+            states.append(PreparedState(st["name"], st["target"], read_packing_text(os.path.join(restart_dir, f)),
+                                        st["friction"], st["void_ratio"], st["core_void_ratio"], np.array(st["edges"])))
+        if progress:
+            progress(f"preparation resumed after {', '.join(st.name for st in states)} (its checkpoint in {restart_dir})")
     try:
-        m, _ = _relax_growth(eng, cfg, stages, "growth")
-        if m.void_ratio < pc.void_ratios[0] - pc.void_ratio_tol and pc.unreachable == "error":
-            raise DEMError(
-                f"the radius expansion at friction {cfg.material.friction_deg:g} deg already reached e = {m.void_ratio:.4f}, "
-                f"below the loosest target preparation.void_ratios[0] = {pc.void_ratios[0]:g}; lower that target "
-                f"(or set preparation.unreachable = \"nearest\")")
-        mu = mu0
+        if ck is None:
+            m, _ = _relax_growth(eng, cfg, stages, "growth")
+            if m.void_ratio < pc.void_ratios[0] - pc.void_ratio_tol and pc.unreachable == "error":
+                raise DEMError(
+                    f"the radius expansion at friction {cfg.material.friction_deg:g} deg already reached e = {m.void_ratio:.4f}, "
+                    f"below the loosest target preparation.void_ratios[0] = {pc.void_ratios[0]:g}; lower that target "
+                    f"(or set preparation.unreachable = \"nearest\")")
+            mu = mu0
+        else:
+            m = dataclasses.replace(measure(eng, cfg, full=False), void_ratio=ck["void_ratio"])
+            mu = ck["friction"]
         tol = pc.void_ratio_tol
-        for name, target in zip(pc.names, pc.void_ratios):
+        for name, target in list(zip(pc.names, pc.void_ratios))[len(states):]:
             factor = pc.friction_factor
             tries = 0
             descent: list[tuple[float, float]] = []  # (ln mu, e) of this target's converged stages
@@ -460,14 +507,60 @@ def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None) -> Pr
             st = PreparedState(name, target, pk, mu, m.void_ratio, sample_core_void_ratio(pk, cfg, m.void_ratio),
                                eng.edges * eng.scale)
             states.append(st)
+            eng.set_friction(mu)
+            if restart_dir is not None and len(states) < len(pc.names):
+                ck_now = _preparation_checkpoint(eng, restart_dir, ident, states, stages, m.void_ratio,
+                                                 wall_before + _time.perf_counter() - t_start)
+                # carry on from the restart file, exactly as a resumed run would (writing it
+                # re-orders the atoms, and its velocities are the full step's): an interrupted
+                # and resumed preparation is then that of an uninterrupted one to the last digit
+                eng.close()
+                eng = _engine_from_checkpoint(ck_now, cfg, stage="preparation")
             if progress:
                 miss = "" if abs(st.void_ratio - target) <= tol else f" - target {target:g} out of reach, nearest state kept"
                 progress(f"prepared {name}: e = {st.void_ratio:.4f} (core {st.core_void_ratio:.4f}) at mu = {mu:.4g}{miss}")
             log.info("prepared %s: e=%.4f core e=%.4f mu=%.4g", name, st.void_ratio, st.core_void_ratio, mu)
-            eng.set_friction(mu)
     finally:
         eng.close()
-    return PreparationResult(states, stages, cu)
+    resumed = tuple(st["name"] for st in ck["states"]) if ck is not None else ()
+    return PreparationResult(states, stages, cu, resumed_after=resumed, wall_before=wall_before)
+
+
+PREPARATION_KILL_SWITCH = "MESOSCALES_KILL_PREPARATION_AFTER"
+
+
+def _preparation_identity(cfg: Config) -> str:
+    """Hash of what a preparation depends on: its inputs (:func:`preparation_inputs`) and the DEM model."""
+    h = hashlib.sha256(preparation_inputs(cfg).to_json().encode())
+    h.update(f"dem_model {DEM_MODEL}".encode())
+    return h.hexdigest()
+
+
+def _preparation_checkpoint(eng: Engine, restart_dir: str, ident: str, states: list[PreparedState],
+                            stages: list[dict], void_ratio: float, wall_time: float) -> dict:
+    """Write the checkpoint of a preparation that has reached ``states``: the engine's restart
+    file (collective under MPI), the states' packings (exact, %.17g) and the JSON (rank 0).
+    Returns the checkpoint (every rank)."""
+    from ..io import write_packing_text
+
+    restart = os.path.join(restart_dir, f"prepared_{states[-1].name}.restart")
+    eng.write_restart(restart)
+    files = [f"state_{st.name}.txt" for st in states]
+    ck = {"identity": ident, "restart": restart, "state_files": files, "stages": stages, "wall_time": wall_time,
+          "void_ratio": void_ratio,
+          "states": [{"name": st.name, "target": st.target, "friction": st.friction, "void_ratio": st.void_ratio,
+                      "core_void_ratio": st.core_void_ratio, "edges": np.asarray(st.edges).tolist()} for st in states],
+          **_engine_state(eng)}
+    if eng.rank == 0:
+        for st, f in zip(states, files):
+            write_packing_text(os.path.join(restart_dir, f), st.packing, header=f"checkpoint: prepared state '{st.name}'")
+        _write_json_atomic(os.path.join(restart_dir, CHECKPOINT), ck)
+    if os.environ.get(PREPARATION_KILL_SWITCH) == states[-1].name:
+        from . import _lammps
+
+        _lammps.barrier()  # rank 0 has written
+        os._exit(3)
+    return ck
 
 
 # ---------------------------------------------------------------------------------------------
@@ -527,8 +620,10 @@ def _write_json_atomic(path: str, data: dict) -> None:
     os.replace(tmp, path)
 
 
-def _load_checkpoint(restart_dir: str | None, ident: str) -> dict | None:
-    """The checkpoint of an interrupted test with the same identity, if its files are all there."""
+def _load_checkpoint(restart_dir: str | None, ident: str, *, what: str = "triaxial",
+                     files_key: str = "snapshot_files") -> dict | None:
+    """The checkpoint of an interrupted test (or preparation: ``what``) with the same identity,
+    if its files (the restart and those listed under ``files_key``) are all there."""
     if restart_dir is None:
         return None
     p = os.path.join(restart_dir, CHECKPOINT)
@@ -537,25 +632,33 @@ def _load_checkpoint(restart_dir: str | None, ident: str) -> dict | None:
             ck = json.load(fh)
     except (OSError, ValueError):
         return None
+    thing = "test" if what == "triaxial" else what
     if ck.get("identity") != ident:
-        log.warning("triaxial: the checkpoint %s is of another packing, config or DEM model than this "
-                    "test (its identity differs): not resumed, the test starts afresh", p)
+        log.warning("%s: the checkpoint %s is of another packing, config or DEM model than this "
+                    "%s (its identity differs): not resumed, the %s starts afresh", what, p, thing, thing)
         return None
-    files = [ck["restart"]] + [os.path.join(restart_dir, f) for f in ck["snapshot_files"]]
+    files = [ck["restart"]] + [os.path.join(restart_dir, f) for f in ck.get(files_key, [])]
     missing = [f for f in files if not os.path.exists(f)]
     if missing:
-        log.warning("triaxial: the checkpoint %s lacks %s: not resumed, the test starts afresh", p, missing[0])
+        log.warning("%s: the checkpoint %s lacks %s: not resumed, the %s starts afresh", what, p, missing[0], thing)
         return None
     return ck
 
 
-def _engine_from_checkpoint(ck: dict, cfg: Config) -> Engine:
+def _engine_state(eng: Engine) -> dict:
+    """What :meth:`Engine.from_restart` needs besides the restart file, for a checkpoint."""
+    return {"edges": eng.edges.tolist(), "walls_lo": eng.walls.lo.tolist(), "walls_hi": eng.walls.hi.tolist(),
+            "wall_init": eng._wall_init.tolist(), "friction": eng.friction, "scale": eng.scale, "dt": eng.dt,
+            "skin": eng.skin, "time": eng.time, "steps": eng.steps}
+
+
+def _engine_from_checkpoint(ck: dict, cfg: Config, *, stage: str = "triaxial") -> Engine:
     cls = PeriodicEngine if cfg.boundary == "periodic" else Engine
     eng = cls.from_restart(ck["restart"], cfg.material, cfg.sample.density, edges=np.array(ck["edges"]),
                            walls=WallState(np.array(ck["walls_lo"]), np.array(ck["walls_hi"])),
                            friction=ck["friction"], scale=ck["scale"], dt=ck["dt"], skin=ck["skin"],
                            wall_init=np.array(ck["wall_init"]), time=ck["time"], steps=ck["steps"])
-    return _triaxial_damping(eng, cfg)
+    return _triaxial_damping(eng, cfg) if stage == "triaxial" else eng
 
 
 KILL_SWITCH = "MESOSCALES_KILL_AFTER_CHECKPOINT"
@@ -573,9 +676,9 @@ def _kill_switch(checkpoint: int) -> None:
 
 
 def clear_checkpoint(restart_dir: str) -> None:
-    """Forget an interrupted test (its restart files stay)."""
+    """Forget an interrupted test or preparation (its restart files stay)."""
     for f in [CHECKPOINT] + (os.listdir(restart_dir) if os.path.isdir(restart_dir) else []):
-        if f == CHECKPOINT or (f.startswith("snapshot_") and f.endswith(".nc")):
+        if f == CHECKPOINT or (f.startswith("snapshot_") and f.endswith(".nc")) or (f.startswith("state_") and f.endswith(".txt")):
             try:  # every MPI rank clears, so that none can still find the checkpoint afterwards
                 os.unlink(os.path.join(restart_dir, f))
             except FileNotFoundError:
@@ -688,11 +791,8 @@ def triaxial(packing: Packing, cfg: Config, *, friction: float | None = None, ed
                         ck = {
                             "identity": ident, "restart": restart, "snapshot_files": snap_files, "records": recs,
                             "next_snap": next_snap, "next_log": next_log, "L0": L0.tolist(), "t0": t0,
-                            "consolidated_void_ratio": e_cons, "v_int": servo.v_int.tolist(), "edges": eng.edges.tolist(),
-                            "walls_lo": eng.walls.lo.tolist(), "walls_hi": eng.walls.hi.tolist(),
-                            "wall_init": eng._wall_init.tolist(), "friction": eng.friction, "rate": rate,
-                            "scale": eng.scale, "dt": eng.dt, "skin": eng.skin, "time": eng.time, "steps": eng.steps,
-                            "wall_time": wall_before + _time.perf_counter() - t_start}
+                            "consolidated_void_ratio": e_cons, "v_int": servo.v_int.tolist(), "rate": rate,
+                            "wall_time": wall_before + _time.perf_counter() - t_start, **_engine_state(eng)}
                         if eng.rank == 0:
                             _write_json_atomic(os.path.join(restart_dir, CHECKPOINT), ck)
                         _kill_switch(next_snap)

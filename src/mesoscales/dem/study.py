@@ -25,7 +25,7 @@ from ..config import Config
 from ..io import Packing, provenance, read_packing_text, write_dataset, write_packing_text
 from ..snapshots import concat_strains
 from . import _lammps
-from .protocol import clear_checkpoint, prepare, triaxial
+from .protocol import clear_checkpoint, prepare, preparation_inputs, triaxial
 from .engine import DEM_MODEL, DEM_MODEL_AFFECTS, DEM_MODEL_CHANGES, DEMError
 
 log = logging.getLogger("mesoscales.dem")
@@ -33,20 +33,6 @@ log = logging.getLogger("mesoscales.dem")
 
 def _attrs(cfg: Config, **extra) -> dict[str, str]:
     return provenance(cfg, lammps_version=_lammps.version(), dem_model=str(DEM_MODEL), **extra)
-
-
-def preparation_inputs(cfg: Config) -> Config:
-    """The part of ``cfg`` that the preparation reads: the sample, material and preparation
-    sections, the boundary, and of the triaxial section only the servo chunk (which the growth
-    servo shares); the other triaxial knobs at their defaults and no per-sample ones (the preparation has its own time
-    step factor, ``preparation.timestep_factor``). A preparation made with a config whose inputs
-    are these is reused: changing the strain rate, the triaxial time step or the confining stress
-    reruns the triaxial tests only."""
-    import dataclasses
-
-    from ..config import TriaxialConfig
-
-    return dataclasses.replace(cfg, triaxial=TriaxialConfig(chunk_steps=cfg.triaxial.chunk_steps), triaxial_by_sample=())
 
 
 def _config_matches(path: Path, cfg: Config, *, inputs: Callable[[Config], Config] = lambda c: c) -> bool:
@@ -133,12 +119,18 @@ def _prepared(cfg: Config, out: Path, *, progress: Callable[[str], None] | None 
         return {n: (p, read_packing_text(p)) for n, p in paths.items()}
     import time
 
+    rdir = out / "restart" / "preparation"
+    rdir.mkdir(parents=True, exist_ok=True)
+    if force:
+        clear_checkpoint(str(rdir))
     t0 = time.perf_counter()
-    res = prepare(cfg, progress=progress)
-    wall = time.perf_counter() - t0
+    # a preparation of the same inputs killed after a prepared state resumes from its checkpoint
+    res = prepare(cfg, progress=progress if _lammps.is_root() else None, restart_dir=str(rdir))
+    wall = res.wall_before + time.perf_counter() - t0
     packings = {st.name: (paths[st.name], st.packing) for st in res.states}
     if _lammps.is_root():
         _write_preparation(cfg, res, paths, prep_nc, wall)
+        clear_checkpoint(str(rdir))
     _lammps.barrier()  # no rank leaves before rank 0 has written (see run_triaxial)
     return packings
 
@@ -168,6 +160,8 @@ def _write_preparation(cfg: Config, res, paths: dict[str, Path], prep_nc: Path, 
         coords={"sample": names},
         attrs=_attrs(cfg, dem_wall_time_s=wall, dem_steps=int(sum(st["steps"] for st in stages))),
     )
+    if res.resumed_after:  # the later states continue from a restart file (protocol.prepare)
+        ds.attrs["resumed_after"] = ", ".join(res.resumed_after)
     ds.attrs["product"] = "preparation"
     write_dataset(ds, prep_nc)
 
