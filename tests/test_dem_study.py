@@ -30,8 +30,12 @@ def test_products_validate_and_carry_provenance(ci_study):
             schema.validate(ds)
             assert json.loads(ds.attrs["config"]) == json.loads(cfg.to_json())
             assert ds.attrs["lammps_version"].startswith("2024")
-    assert len(list((out / "restart").glob("*/*.restart"))) == 3 * (round(cfg.triaxial.strain / cfg.triaxial.snapshot_every) + 1)
-    assert not list((out / "restart").glob("*/checkpoint.json"))  # finished tests forget their checkpoints
+    for name in cfg.preparation.names:  # a restart file at every snapshot of each test
+        assert len(list((out / "restart" / name).glob("*.restart"))) == round(cfg.triaxial.strain / cfg.triaxial.snapshot_every) + 1
+    # and at each prepared state but the last
+    assert sorted(f.name for f in (out / "restart" / "_preparation").glob("*.restart")) == ["prepared_loose.restart",
+                                                                                          "prepared_medium.restart"]
+    assert not list((out / "restart").glob("*/checkpoint.json"))  # finished runs forget their checkpoints
 
 
 def test_target_void_ratios_reached(ci_study):
@@ -562,7 +566,7 @@ def test_preparation_resumes_from_its_checkpoint(ci_study, tmp_path, caplog):
     from mesoscales.io import read_packing_text
 
     ref_dir, cfg = ci_study
-    rdir = tmp_path / "restart" / "preparation"
+    rdir = tmp_path / "restart" / "_preparation"
     rdir.mkdir(parents=True)
 
     def kill(line):

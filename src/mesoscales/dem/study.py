@@ -119,7 +119,7 @@ def _prepared(cfg: Config, out: Path, *, progress: Callable[[str], None] | None 
         return {n: (p, read_packing_text(p)) for n, p in paths.items()}
     import time
 
-    rdir = out / "restart" / "preparation"
+    rdir = out / "restart" / "_preparation"  # (a sample name starts with a letter or digit)
     rdir.mkdir(parents=True, exist_ok=True)
     if force:
         clear_checkpoint(str(rdir))
