@@ -654,7 +654,7 @@ def _permeability_lines(s: dict[str, dict], out: Path) -> list[str]:
     lines = [f"## Permeability (the flow along {axis}, {dp:g} Pa across)", "",
              f"| sample | k at 0 % [m2] | k at {100 * end:.0f} % [m2] |", "|---|---|---|"]
     lines += [f"| {name} | {v['permeability_start']:.3g} | {v['permeability_end']:.3g} |" for name, v in s.items()]
-    return lines + ["", "Apparent Darcy permeability k = Q mu L / (A dp) of the whole box (walled: within 2-6 % of "
+    return lines + ["", "Apparent Darcy permeability k = Q mu L / (A dp) of the whole box (walled: within 5 % of "
                     "YADE's FlowEngine on the same packings from 2,000 spheres on, README 'The flow against YADE').", ""]
 
 

@@ -526,9 +526,6 @@ def prepare(cfg: Config, *, progress: Callable[[str], None] | None = None,
     return PreparationResult(states, stages, cu, resumed_after=resumed, wall_before=wall_before)
 
 
-PREPARATION_KILL_SWITCH = "MESOSCALES_KILL_PREPARATION_AFTER"
-
-
 def _preparation_identity(cfg: Config) -> str:
     """Hash of what a preparation depends on: its inputs (:func:`preparation_inputs`) and the DEM model."""
     h = hashlib.sha256(preparation_inputs(cfg).to_json().encode())
@@ -555,11 +552,7 @@ def _preparation_checkpoint(eng: Engine, restart_dir: str, ident: str, states: l
         for st, f in zip(states, files):
             write_packing_text(os.path.join(restart_dir, f), st.packing, header=f"checkpoint: prepared state '{st.name}'")
         _write_json_atomic(os.path.join(restart_dir, CHECKPOINT), ck)
-    if os.environ.get(PREPARATION_KILL_SWITCH) == states[-1].name:
-        from . import _lammps
-
-        _lammps.barrier()  # rank 0 has written
-        os._exit(3)
+    _kill_switch(f"preparation:{states[-1].name}")
     return ck
 
 
@@ -664,10 +657,11 @@ def _engine_from_checkpoint(ck: dict, cfg: Config, *, stage: str = "triaxial") -
 KILL_SWITCH = "MESOSCALES_KILL_AFTER_CHECKPOINT"
 
 
-def _kill_switch(checkpoint: int) -> None:
+def _kill_switch(checkpoint: int | str) -> None:
     """For the resume tests: with ``$MESOSCALES_KILL_AFTER_CHECKPOINT = k`` every rank exits
-    abruptly (status 3, no clean-up) right after the k-th checkpoint is written, as a killed run
-    would; the ranks first wait for each other, so that rank 0 has finished writing."""
+    abruptly (status 3, no clean-up) right after the k-th checkpoint of a triaxial test is written
+    (``preparation:<name>``: the preparation's at state <name>), as a killed run would; the ranks
+    first wait for each other, so that rank 0 has finished writing."""
     if os.environ.get(KILL_SWITCH) == str(checkpoint):
         from . import _lammps
 
