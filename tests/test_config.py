@@ -35,6 +35,9 @@ def test_presets_load(preset):
         ({"material": {"rolling_friction": -0.1}}, ["material.rolling_friction", "[0, 1]"]),
         ({"material": {"rolling_stiffness_ratio": 0.0}}, ["material.rolling_stiffness_ratio", "(0, 10]"]),
         ({"triaxial": {"damping_frame": "relative"}}, ["triaxial.damping_frame", "'absolute'", "'affine'"]),
+        ({"material": {"wall_group_radius": "mean"}}, ["material.wall_group_radius", "'weighted'", "'centre'"]),
+        # LAMMPS holds 32 groups, two per wall group and two more: 16 wall groups failed in LAMMPS
+        ({"material": {"wall_types": 16}}, ["material.wall_types = 16", "[1, 15]"]),
     ],
 )
 def test_bad_config_one_line(data, words):

@@ -138,3 +138,41 @@ def test_constriction_radii_are_yades():
     assert len(yk) == 1582 and all(k in ours for k in yk)
     got = np.array([ours[k] for k in yk])
     assert np.abs(got / ref[:, 3] - 1).max() < 1e-10
+
+
+@pytest.mark.parametrize("wall_group_radius, ok", [("weighted", True), ("centre", False)])
+def test_triaxial_start_is_yades(wall_group_radius, ok, lammps_available):
+    """The drained triaxial test of our DEM against YADE's on the same 2,000 spheres
+    (tests/data/yade_2000, from rest without contact history), up to 0.4 % axial strain, where
+    the response is still nearly elastic and both runs follow one deterministic path (the
+    slips that make two codes' curves part come later). YADE ran docs/yade/triaxial_reference.py:
+    our contact law without its dashpot (FrictPhys; hence restitution = 1 here), walls of
+    stiffness 2 E r, NewtonIntegrator damping 0.2, our time step and our wall servo, its
+    consolidation stopped after the 10 chunks ours takes (yade_triaxial.json). q over 0.1-0.4 %
+    (16 points) must be YADE's within 2 % on average and 3.5 % at every point: our pair law bins
+    the radii into 16 types (k_n within 7.5 %, rms 2-3 % over the contacts, of either sign),
+    YADE's Cundall damping takes the mid-step velocity and ours the current one, and YADE takes
+    one step before its first chunk to find the contacts. Measured: mean -0.7 %, worst -2.0 %.
+    With DEM model 2's walls (wall_group_radius = "centre": the wall groups' stiffness from
+    their ranges' geometric centres, 24 % softer in sum than the exact law at this packing's
+    wall) ours lagged: mean -3.0 %, worst -5.7 %, which the test must refuse."""
+    from mesoscales.config import load
+    from mesoscales.dem.protocol import triaxial
+
+    ref = json.loads((DATA.parent / "yade_2000" / "yade_triaxial.json").read_text())
+    s = ref["settings"]
+    pk = read_packing_text(DATA.parent / "yade_2000" / "packing.txt")
+    cfg = load("quick", overrides={"material.restitution": 1.0, "material.wall_group_radius": wall_group_radius,
+                                   "triaxial.strain": 0.004, "triaxial.log_every": 0.0002,
+                                   "triaxial.snapshot_every": 0.004})
+    assert (cfg.triaxial.strain_rate, cfg.triaxial.chunk_steps, cfg.triaxial.servo_gain) == (s["rate"], s["chunk"], s["gain"])
+    res = triaxial(pk, cfg)
+    r = res.records
+    dt = ref["dt"]
+    shear = int(round(r["time"][-1] / dt))
+    assert res.steps - shear == s["consolidation_chunks"] * s["chunk"], "our consolidation took another length"
+    yr = ref["records"]
+    qy = np.asarray(yr["stress_zz"]) - 0.5 * (np.asarray(yr["stress_xx"]) + np.asarray(yr["stress_yy"]))
+    grid = np.arange(0.001, 0.0040001, 0.0002)
+    err = np.interp(grid, r["axial_strain"], r["deviatoric_stress"]) / np.interp(grid, yr["axial_strain"], qy) - 1
+    assert (abs(err.mean()) < 0.02 and np.abs(err).max() < 0.035) == ok, err

@@ -121,7 +121,16 @@ class MaterialConfig:
     ``linear_history`` x_gamma_t: 1 couples them, 0 damps the normal direction only); Cundall
     local damping coefficient (0 disables); ``n_types`` log-spaced radius bins that carry the
     per-pair stiffness (see :mod:`mesoscales.dem.contact`); the wall stiffness 2 E r uses
-    ``wall_types`` coarser groups of those bins (each wall group costs one wall fix per axis).
+    ``wall_types`` coarser groups of those bins (each wall group costs one wall fix per axis),
+    each with one radius r_g: ``wall_group_radius`` "weighted" (DEM model 3) takes
+    sum n_t r_t^2 / sum n_t r_t over the group's bins (n_t spheres of bin radius r_t), the mean
+    radius of the group's spheres that touch a wall if a sphere's chance to touch one grows as its
+    radius, so that a wall's summed contact stiffness is near the exact law's (measured on the
+    prepared medium samples of 300, 2,000 and 10,000 spheres: 3-4 % below it); "centre" (DEM
+    model 2) the geometric centre of the group's radius range, which made the same walls 23-24 %
+    softer than the exact law (98-99 % of the wall contacts are spheres of the upper group, whose
+    mean lies well above its centre). The test against YADE's triaxial test
+    (tests/test_yade_reference.py) tells the two apart.
 
     ``rolling_friction`` > 0 adds a rolling resistance between spheres (LAMMPS' ``rolling sds``,
     Luding 2008's elastic-plastic spring on the rolling displacement): a force of stiffness
@@ -139,6 +148,7 @@ class MaterialConfig:
     cundall_damping: float = 0.2
     n_types: int = 16
     wall_types: int = 2
+    wall_group_radius: str = "weighted"
     rolling_friction: float = 0.0
     rolling_stiffness_ratio: float = 0.42
 
@@ -153,7 +163,10 @@ class MaterialConfig:
         _check("material.rolling_friction", self.rolling_friction, 0.0, 1.0)
         _check("material.rolling_stiffness_ratio", self.rolling_stiffness_ratio, 0.0, 10.0, lo_open=True)
         _check("material.n_types", self.n_types, 1, 64)
-        _check("material.wall_types", self.wall_types, 1, self.n_types)
+        # LAMMPS holds 32 groups: all, a scratch group and two per wall group (wg, ws)
+        _check("material.wall_types", self.wall_types, 1, min(self.n_types, 15))
+        if self.wall_group_radius not in ("weighted", "centre"):
+            raise ConfigError(f"material.wall_group_radius = {self.wall_group_radius!r} must be 'weighted' or 'centre'")
         if self.n_types % self.wall_types:
             raise ConfigError(f"material.wall_types = {self.wall_types} must divide material.n_types = {self.n_types}")
 

@@ -41,14 +41,17 @@ _BCAST_WIDTH = 8  # columns of the per-atom broadcast channel (a flag and 7 valu
 #: 1: mesoscales 0.1.0, Cundall damping before the wall fixes (it saw the pair forces only).
 #: 2: Cundall damping the last force fix (it sees the whole force, walls included); with it (0.2.0)
 #: ``volumetric_strain`` became the box's (V - V0)/V0 (it was the sum of the engineering strains).
-DEM_MODEL = 2
+#: 3: each wall group's stiffness from the mean radius of its spheres weighted by radius
+#: (``material.wall_group_radius = "weighted"``; "centre" gives model 2's walls).
+DEM_MODEL = 3
 DEM_MODEL_CHANGES = {
     1: "Cundall damping saw the pair forces only, which inflated the walled stresses (README, Damping)",
     2: "Cundall damping on each sphere's whole force, walls included",
+    3: "wall stiffness from each wall group's radius-weighted mean radius, not its range's centre",
 }
 #: The boundaries (``Config.boundary``) whose trajectories model k changed from model k - 1 (a
-#: periodic cell has no walls, so model 2 changed nothing there).
-DEM_MODEL_AFFECTS = {2: frozenset({"walls"})}
+#: periodic cell has no walls, so models 2 and 3 changed nothing there).
+DEM_MODEL_AFFECTS = {2: frozenset({"walls"}), 3: frozenset({"walls"})}
 
 
 class DEMError(RuntimeError):
@@ -268,7 +271,9 @@ class Engine:
         L.command(f"timestep {self.dt:.17g}")
         self._wall_fixes: list[tuple[str, int]] = []
         self._wall_store = False
-        self._wall_group = self._wall_groups_by_id()
+        types = self._types_by_id()
+        self._type_counts = np.bincount(types - 1, minlength=self.n_types)[: self.n_types]
+        self._wall_group = (types - 1) // (self.n_types // self.mat.wall_types)
         self._define_walls()
         self._place_walls()
         self._needs_setup = True
@@ -280,9 +285,11 @@ class Engine:
 
     def _timestep(self, radii: np.ndarray, factor: float) -> float:
         """factor x min_i sqrt(m_i / (2 E r_i)): the stiffest spring a sphere meets (a wall, or a much
-        larger sphere: 2 E r_i) on its mass; without density scaling the smallest sphere's (wall
-        groups may be up to sqrt(10^(1/wall_types)) stiffer; factor 0.3 leaves a margin of ~5 to
-        the critical step)."""
+        larger sphere: 2 E r_i) on its mass; without density scaling the smallest sphere's (a wall
+        group's spring on its smallest sphere may be up to 10^(1/wall_types) times stiffer, its
+        radius r_g lying within the group's range, so that sphere's step is up to sqrt(10^(1/2)) =
+        1.78x shorter with two groups; factor 0.3 leaves a margin of ~3.7 to the critical step
+        2 sqrt(m / k) even then)."""
         return float(factor * np.sqrt((self.masses(radii) / (2 * self.mat.young_modulus * radii)).min()))
 
     def _set_per_atom_radius(self, radii_by_id: np.ndarray) -> None:
@@ -300,11 +307,23 @@ class Engine:
         return material_pair_coeffs(rep, self.mat, self.friction)
 
     def wall_stiffness(self) -> np.ndarray:
-        """Wall stiffness 2 E r_g of each wall group (geometric centre of its radius range), shape (wall_types,) [N/m]."""
+        """Wall stiffness 2 E r_g of each wall group, shape (wall_types,) [N/m].
+
+        ``material.wall_group_radius`` "weighted": r_g = sum n_t r_t^2 / sum n_t r_t over the
+        group's radius bins t (n_t spheres, bin radius r_t: the bins' geometric centres); "centre"
+        (or a group without spheres): the geometric centre of the group's radius range. Computed
+        from the atom types, which never change, so an engine from a restart file gets the same
+        stiffness to the last digit."""
         per = self.n_types // self.mat.wall_types
         e = self.edges[::per]
-        rep = np.sqrt(e[:-1] * e[1:]) * self.scale
-        return normal_stiffness(rep, np.inf, self.mat.young_modulus)
+        rep = np.sqrt(e[:-1] * e[1:])
+        if self.mat.wall_group_radius == "weighted":
+            r_t = representative_radii(self.edges)
+            n_t = self._type_counts.astype(float)
+            s1 = (n_t * r_t).reshape(-1, per).sum(1)
+            s2 = (n_t * r_t**2).reshape(-1, per).sum(1)
+            rep = np.where(s1 > 0, s2 / np.where(s1 > 0, s1, 1.0), rep)
+        return normal_stiffness(rep * self.scale, np.inf, self.mat.young_modulus)
 
     def _define_walls(self) -> None:
         """Six moving plane regions, each displaced by D_f = p0_f + u_f (time - t0) - p_init_f, with
@@ -643,15 +662,13 @@ class Engine:
             raise DEMError("MPI rank 0 owns no particle, so it cannot broadcast: run on fewer ranks")
         return tot[1:1 + v.size].copy()
 
-    def _wall_groups_by_id(self) -> np.ndarray:
-        """Wall group (0-based) of each sphere by id, shape (n,): atom types never change."""
-        per = self.n_types // self.mat.wall_types
+    def _types_by_id(self) -> np.ndarray:
+        """Atom type (1-based) of each sphere by id, shape (n,), on every rank: types never change."""
         if self.nprocs > 1:
-            types = np.ctypeslib.as_array(self.lmp.gather_atoms("type", 0, 1)).astype(np.int64)
-        else:
-            types = np.empty(self.n, np.int64)
-            types[self.ids() - 1] = self.lmp.numpy.extract_atom("type")[: self.nlocal()]
-        return (types - 1) // per
+            return np.ctypeslib.as_array(self.lmp.gather_atoms("type", 0, 1)).astype(np.int64)
+        types = np.empty(self.n, np.int64)
+        types[self.ids() - 1] = self.lmp.numpy.extract_atom("type")[: self.nlocal()]
+        return types
 
     def _wall_force_per_atom(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(ids, positions [m], wall force [N]) of the spheres, shapes (n,), (n, 3), (n, 3): the
