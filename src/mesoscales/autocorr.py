@@ -55,6 +55,8 @@ schema.register("autocorr", {
 # rasterisation
 
 def grid_shape(lo: np.ndarray, hi: np.ndarray, voxel: float) -> tuple[int, int, int]:
+    """Number of whole voxels of edge ``voxel`` [m] along each axis of the box [lo, hi] (shapes
+    (3,), [m]); a voxel larger than an edge is a ValueError."""
     n = np.floor((np.asarray(hi) - np.asarray(lo)) / voxel + 1e-9).astype(int)
     if (n < 1).any():
         raise ValueError(f"voxel = {voxel!r} larger than the box {np.asarray(hi) - np.asarray(lo)}")
@@ -352,6 +354,8 @@ def rev_box(phi: float, L_prime: np.ndarray, *, variance: float = 1e-4) -> np.nd
 # one snapshot
 
 def core_box(box: np.ndarray, fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """The core of ``box`` (shape (3, 2): lo, hi per axis [m]): the box of the same centre whose
+    edges are ``fraction`` (0, 1] of the box's; returns (lo, hi), shapes (3,)."""
     if not 0 < fraction <= 1:
         raise ValueError(f"core fraction = {fraction!r} must be in (0, 1]")
     c = box.mean(1)

@@ -103,6 +103,9 @@ def plot_chain_statistic(chains: xr.Dataset, var: str, *, macro: xr.Dataset | No
 
 
 def fig5(chains: xr.Dataset, macro: xr.Dataset | None, path=None):
+    """Fig. 5: chained fraction, chain count and mean chain length against |eps_zz|, one panel
+    each (``macro``, if given, draws q on a twin axis: :func:`plot_chain_statistic`); saved to
+    ``path`` if given (and the figure closed). Returns the figure."""
     fig, axs = plt.subplots(1, 3, figsize=(14, 4))
     for ax, v in zip(axs, ("chained_fraction", "chain_count", "mean_chain_length")):
         plot_chain_statistic(chains, v, macro=macro, ax=ax)
@@ -132,6 +135,7 @@ def plot_chained_radius_pdf(chains: xr.Dataset, sample: str, *, bins: int = 12, 
 
 
 def fig6(chains: xr.Dataset, path=None):
+    """Fig. 6: one :func:`plot_chained_radius_pdf` panel per sample."""
     s = list(chains["sample"].values)
     fig, axs = plt.subplots(1, len(s), figsize=(4.5 * len(s), 3.8), squeeze=False)
     for ax, name in zip(axs[0], s):
@@ -259,6 +263,8 @@ def plot_autocorrelation(ac: xr.Dataset, sample: str, axis: str, *, phase: str =
 
 
 def fig8(ac: xr.Dataset, sample: str = "dense", path=None):
+    """Fig. 8: the autocorrelation along x and z of ``sample`` at up to four strains, with the
+    exponential fits (:func:`plot_autocorrelation`)."""
     strains = ac["strain"].values
     pick = strains[np.linspace(0, len(strains) - 1, min(4, len(strains))).astype(int)]
     fig, axs = plt.subplots(1, 2, figsize=(10, 4))
@@ -341,6 +347,8 @@ def plot_constrictions_3d(net: xr.Dataset, *, threshold: float = 0.0, ax=None, m
 
 
 def fig11(net: xr.Dataset, path=None):
+    """Fig. 11: the constrictions of one network in 3-D, those above 0, 0.3 and 0.5 r_mean
+    (:func:`plot_constrictions_3d`), coloured by r_c / r_mean."""
     fig = plt.figure(figsize=(14, 4.5))
     sc = None
     for k, t in enumerate((0.0, 0.3, 0.5)):
@@ -467,6 +475,9 @@ def plot_travel(paths_by_strain: list, ax=None, *, grain_range=(0.18, 1.82), min
 
 
 def fig15(paths_by_sample: dict, path=None, *, min_paths: int = 30):
+    """Fig. 15: one :func:`plot_travel` panel per sample (``paths_by_sample[name]``: its list of
+    paths Datasets by strain); radii whose means rest on fewer than ``min_paths`` paths are not
+    drawn."""
     names = list(paths_by_sample)
     fig, axs = plt.subplots(1, len(names), figsize=(5.2 * len(names), 4), squeeze=False)
     for ax, n in zip(axs[0], names):

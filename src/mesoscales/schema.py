@@ -309,6 +309,7 @@ def render_document() -> str:
 
 
 def as_index(values: np.ndarray) -> np.ndarray:
+    """``values`` as the schema's index type (int64), e.g. an edge list's ``i``, ``j`` columns."""
     return np.asarray(values, dtype=np.int64)
 
 
