@@ -55,6 +55,26 @@ def test_sphere_on_wall(engine_factory):
     assert np.all(c.tangential_force[w] == 0)
 
 
+@pytest.mark.parametrize("rule", ["weighted", "centre"])
+def test_wall_group_stiffness(engine_factory, rule):
+    """One wall group over two radius bins, with three spheres of 1 mm (bin 1) and one of 3 mm
+    (bin 2), the small one overlapping the zlo wall by delta: its wall force is 2 E r_g delta,
+    r_g = sum n_t r_t^2 / sum n_t r_t over the bins' geometric-centre radii r_t (DEM model 3,
+    "weighted"), or the geometric centre of the group's whole range ("centre", model 2)."""
+    from mesoscales.dem.contact import bin_edges, representative_radii
+
+    r, R, delta = 1e-3, 3e-3, 4e-5
+    box = np.array([[-1e-2, 1e-2], [-1e-2, 1e-2], [0.0, 2e-2]])
+    pos = [[0, 0, r - delta], [-6e-3, -6e-3, 1e-2], [6e-3, -6e-3, 1e-2], [0, 5e-3, 1e-2]]
+    eng = engine_factory(pos, [r, r, r, R], box=box, n_types=2, wall_types=1, wall_group_radius=rule)
+    e = bin_edges(r, R, 2)
+    rt = representative_radii(e)
+    rg = (3 * rt[0] ** 2 + rt[1] ** 2) / (3 * rt[0] + rt[1]) if rule == "weighted" else np.sqrt(e[0] * e[2])
+    F, K = eng.wall_forces()
+    assert K[4] == pytest.approx(2 * E * rg, rel=1e-12)
+    assert F[4] == pytest.approx(2 * E * rg * delta, rel=1e-9)
+
+
 def test_coulomb_limit(engine_factory):
     """Sliding contact: |F_t| saturates at tan(35 deg) F_n."""
     r, delta = 1e-3, 1e-4
