@@ -193,6 +193,10 @@ def test_open_study_and_accessor(analysed):
         mesoscales.open_study(out / "macro_dense.nc")
     with pytest.raises(FileNotFoundError, match="results directory .*absent does not exist"):
         mesoscales.open_study(out / "absent")
+    (out / "empty").mkdir(exist_ok=True)  # a directory, but nothing of ours in it
+    with pytest.raises(FileNotFoundError, match="no mesoscales products in .*empty"):
+        mesoscales.open_study(out / "empty")
+    (out / "empty").rmdir()
     from mesoscales.dem.study import open_macro  # mesoscales fig3 FILE said "results directory FILE does not exist"
 
     with pytest.raises(FileNotFoundError, match="macro_dense.nc is a file, not a results directory"):
@@ -216,6 +220,12 @@ def test_realizations_stack_and_report(analysed, tmp_path):
     tree = mesoscales.open_study(tmp_path, snapshots=False)
     pa = tree["paths"].to_dataset()
     assert pa.sizes["realization"] == 2
+    # with the snapshots: one group per realization (their ragged contact tables do not stack)
+    full = mesoscales.open_study(tmp_path)
+    single = mesoscales.open_study(out)["snapshots"].to_dataset()
+    for k in range(2):
+        xr.testing.assert_equal(full[f"snapshots/realization_{k}"].to_dataset(), single)
+    assert "snapshots" not in tree.children
     mean, std = pa.meso.mean_std()
     assert float(np.nanmax(std["mean_travel_distance"].values)) == 0.0
     xr.testing.assert_allclose(mean["mean_travel_distance"], pa["mean_travel_distance"].isel(realization=0, drop=True))
