@@ -101,7 +101,7 @@ def main():
     colours = ["k", "C0", "C3", "C2", "C1"]
     for (name, curves), col in zip(sets.items(), colours):
         for k, (e, q, ev, _) in enumerate(curves):
-            lab = f"{name} ({len(curves)} runs)" if k == 0 else None
+            lab = f"{name} ({len(curves)} run{'s' if len(curves) > 1 else ''})" if k == 0 else None
             axs[0].plot(e * 100, q / 1e3, color=col, lw=0.8, alpha=0.8, label=lab)
             axs[1].plot(e * 100, q / 1e3, color=col, lw=0.8, alpha=0.8, label=lab)
             axs[2].plot(e * 100, ev * 100, color=col, lw=0.8, alpha=0.8, label=lab)
@@ -129,10 +129,12 @@ def main():
         for w, x in zip(s["ensemble"], s["excess_over_yade"]):
             if w is None:
                 cells.append("-")
-            elif name == "YADE":
-                cells.append(f"{w['mean'] / 1e3:.1f} +- {w['se'] / 1e3:.1f} kPa")
             else:
-                cells.append(f"{w['mean'] / 1e3:.1f} +- {w['se'] / 1e3:.1f} kPa ({x['excess'] * 100:+.1f} +- {x['se'] * 100:.1f} %)")
+                one = w["n"] < 2 or not np.isfinite(x["se"])  # one run: no spread to give
+                cell = f"{w['mean'] / 1e3:.1f}" + ("" if one else f" +- {w['se'] / 1e3:.1f}") + " kPa"
+                if name != "YADE":
+                    cell += f" ({x['excess'] * 100:+.1f}" + ("" if one else f" +- {x['se'] * 100:.1f}") + " %)"
+                cells.append(cell)
         print("| " + " | ".join(cells) + " |")
 
 
