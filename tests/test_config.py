@@ -38,6 +38,17 @@ def test_presets_load(preset):
         ({"material": {"wall_group_radius": "mean"}}, ["material.wall_group_radius", "'weighted'", "'centre'"]),
         # LAMMPS holds 32 groups, two per wall group and two more: 16 wall groups failed in LAMMPS
         ({"material": {"wall_types": 16}}, ["material.wall_types = 16", "[1, 15]"]),
+        ({"material": {"wall_types": 3}}, ["material.wall_types = 3 must divide material.n_types = 16"]),
+        ({"material": {"wall_group_radius": 3}}, ["material.wall_group_radius = 3 must be a string"]),
+        ({"preparation": {"void_ratios": [0.8, 0.7], "names": ["a"]}}, ["same, non-zero length"]),
+        ({"preparation": {"void_ratios": [0.8, 0.7], "names": ["a", "a"]}}, ["preparation.names must be unique"]),
+        ({"preparation": {"void_ratios": 0.8}}, ["preparation.void_ratios must be a list"]),
+        ({"preparation": {"unreachable": "skip"}}, ["preparation.unreachable = 'skip'", "'error' or 'nearest'"]),
+        ({"sample": {"n_particles": 100.5}}, ["sample.n_particles = 100.5 must be an integer"]),
+        ({"boundary": 3}, ["boundary = 3 must be a string", "'walls', 'periodic'"]),
+        ({"sample": 3}, ["[sample] must be a table"]),
+        ({"triaxial_by_sample": 3}, ["[triaxial_by_sample] must be a table of tables"]),
+        ({"triaxial_by_sample": {"dense": 3}}, ["triaxial_by_sample.dense must be a table of triaxial keys"]),
     ],
 )
 def test_bad_config_one_line(data, words):
