@@ -163,6 +163,9 @@ def test_open_study_and_accessor(analysed):
     fig, axs = plotting.plt.subplots(1, 5)
     for ax, g in zip(axs, ("macro", "chains", "autocorr", "network_stats", "paths")):
         assert tree[g].to_dataset().meso.product == g
+        bare = tree[g].to_dataset()
+        bare.attrs.pop("product", None)  # a product written by other code: named from its variables
+        assert bare.meso.product == g
         assert tree[g].to_dataset().meso.plot(ax=ax) is ax
         assert ax.lines  # something was drawn
         legend = ax.get_legend()  # and each line is named: the samples, or the four radius PDFs
@@ -183,6 +186,8 @@ def test_open_study_and_accessor(analysed):
             tree[g].to_dataset().meso.plot(ax=axs[0], **kw)
     assert tree["paths"].to_dataset().meso.plot(ax=axs[0], strain=0.2) is axs[0]
     plotting.plt.close(fig)
+    with pytest.raises(ValueError, match="not a mesoscales product"):
+        xr.Dataset({"x": ("n", [1.0])}).meso.product
     nets = mesoscales.open_network(out, "dense", 0.0)
     assert set(nets) == {"network", "flow", "paths"}
     with pytest.raises(FileNotFoundError, match="sample names"):
