@@ -263,12 +263,13 @@ def test_run_all_on_two_cores(tmp_path, lammps_available):
     core is the serial test, value for value (each job
     is the in-process run_triaxial of the prepared packing, in its own process); every product is
     written once and complete; a second run finds everything done. The loose sample, the study's
-    first, runs at an eighth of the others' rate (triaxial_by_sample): its shear, 8 of the 10
-    tests' worth of steps, is longer than their share of the 2 cores (5), so it is pinned to a CPU
+    first, runs at a sixteenth of the others' rate (triaxial_by_sample): its shear, 16 of the 18
+    tests' worth of steps, is longer than their share of the 2 cores (9), so it is pinned to a CPU
     of its own and the other two share the other (jobs.core_groups) until the first of them ends;
-    it runs on alone after they end (for about 6 of the others' shears less one consolidation: at
-    a quarter of their rate, 2 less one, too short on a slow machine for the early process to
-    finish a snapshot), and the snapshots of those two are analysed on the core it leaves
+    it runs on alone after they end (for about 14 of the others' shears less one consolidation; at
+    an eighth of their rate, 6 less one, the DEM model 3 ci samples' longer consolidations left
+    that margin at about nothing once: all three tests ended within one poll, and no early
+    process started), and the snapshots of those two are analysed on the core it leaves
     idle (EarlyAnalyses; the radius grid, which the first sample sets, from its prepared packing
     while it runs: the same radii to the bit as its snapshots'), and the analyses after the DEM
     keep what those made: the early files are older than the first product of the later stage
@@ -280,7 +281,7 @@ def test_run_all_on_two_cores(tmp_path, lammps_available):
     from mesoscales.io import read_packing_text
 
     out = tmp_path / "study"
-    sets = {"triaxial.strain": 0.02, "triaxial.snapshot_every": 0.01, "triaxial_by_sample.loose.strain_rate": 0.625}
+    sets = {"triaxial.strain": 0.02, "triaxial.snapshot_every": 0.01, "triaxial_by_sample.loose.strain_rate": 0.3125}
     cmd = [sys.executable, "workflows/run_all.py", "--preset", "ci", "--out", str(out), "--cores", "2"]
     for k, v in sets.items():
         cmd += ["--set", f"{k}={v}"]
@@ -305,14 +306,14 @@ def test_run_all_on_two_cores(tmp_path, lammps_available):
     made = {int(n) for n in re.findall(r"networks \d+/(\d+)", log)}
     assert made == {len(nets) - len(early)}, (made, early)  # nothing the early process made was remade
     with xr.open_dataset(out / "macro_loose.nc") as lo, xr.open_dataset(out / "macro_medium.nc") as m:
-        assert float(lo["axial_strain_rate"].max()) == pytest.approx(0.625) and float(m["axial_strain_rate"].max()) == 5.0
+        assert float(lo["axial_strain_rate"].max()) == pytest.approx(0.3125) and float(m["axial_strain_rate"].max()) == 5.0
     with xr.open_dataset(out / "snapshots_loose.nc") as sn:  # what the early radius grid relies on
         assert np.array_equal(sn["radius"].values[0, 0], read_packing_text(out / "prepared_loose.txt").radii)
     rep = (out / "report.md").read_text()  # the report says how each test ran
-    assert "| loose | constant | 0.625 | 1.0 |" in rep and "| medium | constant | 5 | 1.0 |" in rep
+    assert "| loose | constant | 0.3125 | 1.0 |" in rep and "| medium | constant | 5 | 1.0 |" in rep
     assert (out / "report.md").exists()
     assert not list(out.glob("**/.*.tmp*"))
-    serial = tmp_path / "serial"  # medium: a one-core job as loose is, at an eighth of loose's cost
+    serial = tmp_path / "serial"  # medium: a one-core job as loose is, at a sixteenth of loose's cost
     cfg = load("ci", overrides=sets)
     run_triaxial(read_packing_text(out / "prepared_medium.txt"), cfg, serial, "medium")
     with xr.open_dataset(out / "macro_medium.nc") as a, xr.open_dataset(serial / "macro_medium.nc") as b:
