@@ -34,9 +34,11 @@ wall time. ``docs/yade/triaxial_compare.py`` compares them with mesoscales' macr
 import argparse
 import json
 import math
+import os
 import sys
 import time
 
+import yade.config
 from yade import O, utils
 from yade.wrapper import (Bo1_Sphere_Aabb, Bo1_Wall_Aabb, ForceResetter, FrictMat, Ig2_Sphere_Sphere_ScGeom,
                           Ig2_Wall_Sphere_ScGeom, InsertionSortCollider, InteractionLoop, Ip2_FrictMat_FrictMat_FrictPhys,
@@ -197,7 +199,6 @@ def main(argv):
             O.bodies[walls[(2, side)]].state.vel = [0.0, 0.0, sgn * vz]
         O.run(M, True)
         record()
-    import yade.config
     out = {"settings": vars(a), "dt": O.dt, "n_spheres": len(rows), "consolidation_steps": cons_steps,
            "shear_steps": O.iter - cons_steps, "wall_time_s": time.perf_counter() - t_start,
            "consolidated_void_ratio": V0 / sum(4 / 3 * math.pi * r ** 3 for *_, r in rows) - 1,
@@ -205,7 +206,6 @@ def main(argv):
     tmp = a.out + ".tmp"
     with open(tmp, "w") as fh:
         json.dump(out, fh)
-    import os
     os.replace(tmp, a.out)
     print(f"wrote {a.out}: {len(rec['time'])} records, {O.iter} steps in {out['wall_time_s']:.0f} s")
 
