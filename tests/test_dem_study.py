@@ -874,3 +874,44 @@ def test_secant_friction_steps_reach_the_targets_in_fewer_steps(monkeypatch, lam
     assert sum(s["steps"] for s in sec.stages) < fixed_steps
     assert min(factors) < sc.preparation.friction_factor - 1e-9
     assert all(sc.preparation.friction_factor_min <= f <= sc.preparation.friction_factor for f in factors)
+
+
+def test_an_unreadable_dem_product_is_not_done_and_bad_jobs_refused(tmp_path):
+    """A DEM product that cannot be read back (cut short; a config attribute that is not JSON)
+    does not count as done, so `run_dem` would run that step again instead of crashing on it or
+    reusing it; and `run_dem` refuses a job count that is not an integer >= 1, naming it, before
+    any LAMMPS work (the directory stays empty)."""
+    from mesoscales.config import load
+    from mesoscales.dem.study import _config_matches, dem_done, run_dem
+
+    cfg = load("ci")
+    (tmp_path / "macro_loose.nc").write_bytes(b"CDF\x01 cut short")
+    xr.Dataset(attrs={"config": "{not json"}).to_netcdf(tmp_path / "macro_medium.nc")
+    for name in ("loose", "medium"):
+        xr.Dataset().to_netcdf(tmp_path / f"snapshots_{name}.nc")
+        assert not _config_matches(tmp_path / f"macro_{name}.nc", cfg)
+    assert dem_done(cfg, tmp_path) == (False, [])
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for jobs in (0, 1.5, -2):
+        with pytest.raises(ValueError, match=rf"jobs = {jobs!r} must be an integer >= 1"):
+            run_dem(cfg, empty, jobs=jobs)
+    assert not any(empty.iterdir())
+
+
+def test_triaxial_progress_line(monkeypatch):
+    """The triaxial's progress line (run_all's screen and log): strain reached of the target,
+    seconds since the test started, and the ETA as the elapsed time scaled by the strain left
+    over the strain done (none before any strain)."""
+    import time
+
+    from mesoscales.dem.study import _eta_printer
+
+    clock = iter([100.0, 130.0, 160.0])
+    monkeypatch.setattr(time, "perf_counter", lambda: next(clock))
+    lines: list[str] = []
+    report = _eta_printer("medium", 0.2, lines.append)
+    report(0.0)
+    report(0.05)  # 60 s for 5 %: 15 % left takes 180 s
+    assert lines == ["triaxial medium:   0.0 % of 20 %,     30 s elapsed, ETA      ?",
+                     "triaxial medium:   5.0 % of 20 %,     60 s elapsed, ETA    180 s"]

@@ -575,3 +575,27 @@ def test_digest_hashes_text_by_value():
     assert _digest(xr.DataArray(as_objects[0], dims="sample")) == _digest(np.array(names))
     with pytest.raises(TypeError, match="object array"):
         _digest(np.array([1, "a"], dtype=object))
+
+
+def test_an_unreadable_product_is_recomputed(analysed, tmp_path):
+    """A per-snapshot product that cannot be read back (cut short, e.g. copied off a full disk by
+    another tool: our writers rename only whole files) has no input digest, so the next analysis
+    recomputes it, and only it, instead of failing on it or taking it as done: the rewritten file
+    holds the values of the original, and the paths made from it are kept (their digest is that of
+    the flow's inputs, which are unchanged)."""
+    from mesoscales.study import _Plan, _stored_digest, analyse_study
+
+    src = analysed[0]
+    out = _copy_study(src, tmp_path / "study")
+    victim = sorted((out / "network").glob("flow_*.nc"))[1]
+    data = victim.read_bytes()
+    victim.write_bytes(data[: len(data) // 2])
+    assert _stored_digest(victim) is None  # netCDF-C cannot open it: no digest, not an exception
+    todo = _Plan(out, None).todo()
+    assert len(todo) == 1  # that snapshot only
+    before = {p.name: p.stat().st_mtime_ns for p in (out / "network").glob("*.nc")}
+    analyse_study(out, progress=None)
+    redone = {p.name for p in (out / "network").glob("*.nc") if p.stat().st_mtime_ns != before[p.name]}
+    assert redone == {victim.name}
+    assert not _data_equal(src / "network" / victim.name, victim)
+    assert _Plan(out, None).todo() == []
