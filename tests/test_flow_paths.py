@@ -357,3 +357,38 @@ def test_flat_tetrahedra_left_in_a_network_are_named(monkeypatch):
     assert net.attrs["n_degenerate"] > 0 and net.attrs["weight_perturbation"] == 0.0
     with pytest.raises(FlowError, match=r"non-finite conductances: the links of the network's \d+ flat"):
         flow_dataset(net, pos, rad)
+
+
+def test_network_flow_paths_commands_give_the_library_products(tmp_path, capsys):
+    """`mesoscales network`, `flow` and `paths`, chained on the files as the README shows, write
+    the products the library functions make from the same inputs (the pressures, the D-bar curve:
+    value for value) and print the permeability and D-bar of those products; `paths` given the
+    flow of another network is one error line naming both files (exit 2), with nothing written."""
+    import xarray as xr
+
+    from mesoscales.cli import main
+    from mesoscales.io import Packing, write_packing_text
+
+    box = np.array([[0, 6], [0, 6], [0, 6]], float)
+    for name, seed in (("a", 3), ("b", 4)):
+        rng = np.random.default_rng(seed)
+        write_packing_text(tmp_path / f"{name}.txt", Packing(rng.uniform(0, 6, (300, 3)), rng.uniform(0.2, 0.5, 300), box))
+        assert main(["network", str(tmp_path / f"{name}.txt"), "--out", str(tmp_path / f"net_{name}.nc")]) == 0
+    net, fl_p, pa_p = tmp_path / "net_a.nc", tmp_path / "flow.nc", tmp_path / "paths.nc"
+    assert main(["flow", str(net), "--out", str(fl_p), "--axis", "y", "--dp", "20"]) == 0
+    assert main(["paths", str(net), str(fl_p), "--out", str(pa_p), "--rule", "strict"]) == 0
+    printed = capsys.readouterr().out
+    n = xr.load_dataset(net)
+    ref_fl = flow_dataset(n, n["particle_position"].values, n["particle_radius"].values, axis="y", dp=20.0)
+    fl, pa = xr.load_dataset(fl_p), xr.load_dataset(pa_p)
+    assert fl.attrs["axis"] == "y" and float(fl.attrs["dp"]) == 20.0
+    np.testing.assert_array_equal(fl["pore_pressure"].values, ref_fl["pore_pressure"].values)
+    ref_pa = paths_dataset(n, ref_fl, rule="strict")
+    np.testing.assert_array_equal(pa["mean_travel_distance"].values, ref_pa["mean_travel_distance"].values)
+    assert f"permeability {float(ref_fl['permeability']):.4g} m2" in printed
+    assert f"D-bar/r_mean at r = 0: {ref_pa['mean_travel_distance_normalized'].values[0]:.2f}" in printed
+    other = tmp_path / "paths_other.nc"
+    assert main(["paths", str(tmp_path / "net_b.nc"), str(fl_p), "--out", str(other)]) == 2
+    err = capsys.readouterr().err
+    assert f"{fl_p}: " in err and f"but {tmp_path / 'net_b.nc'} has" in err and "not its flow" in err
+    assert not other.exists()
