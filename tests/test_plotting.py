@@ -63,3 +63,28 @@ def test_fig3_carries_the_footer(tmp_path, footer):
     fig = plotting.fig3(macro, path)
     assert [t.get_text() for t in fig.texts] == [footer]
     assert path.stat().st_size > 0
+
+
+def test_chain_statistic_draws_q_of_the_chains_samples_only():
+    """A study's macro file (three samples) with the chains of one sample: the twin axis carries
+    that sample's q alone, in its colour, in kPa against |eps_zz| in % (it used to draw all three,
+    so two q curves stood beside chain statistics that were not there)."""
+    import xarray as xr
+
+    e = np.linspace(0, 0.2, 21)
+    names = ["loose", "medium", "dense"]
+    macro = xr.Dataset({"axial_strain": (("sample", "step"), np.tile(e, (3, 1))),
+                        "deviatoric_stress": (("sample", "step"), np.vstack([1e5 * e, 2e5 * e, 3e5 * e]))},
+                       coords={"sample": names})
+    chains = xr.Dataset({"chained_fraction": (("sample", "strain"), [[0.1, 0.2, 0.15]])},
+                        coords={"sample": ["medium"], "strain": [0.0, 0.1, 0.2]})
+    fig, ax = plt.subplots()
+    plotting.plot_chain_statistic(chains, "chained_fraction", macro=macro, ax=ax)
+    twin = [a for a in fig.axes if a is not ax]
+    assert len(twin) == 1 and len(twin[0].lines) == 1
+    q = twin[0].lines[0]
+    np.testing.assert_allclose(q.get_xdata(), 100 * e)
+    np.testing.assert_allclose(q.get_ydata(), 200 * e)  # medium's 2e5 * e Pa in kPa
+    assert q.get_color() == ax.lines[0].get_color()
+    np.testing.assert_allclose(ax.lines[0].get_ydata(), [10, 20, 15])
+    plt.close(fig)

@@ -95,3 +95,46 @@ def test_bad_input_is_named_and_nothing_written(tmp_path, kw, words):
         write_polydata(tmp_path / "x.vtk", kw.pop("points"), **kw)
     assert words in str(e.value)
     assert not list(tmp_path.iterdir())
+
+
+def test_chains_cli_vtk_and_figures(ci_study, tmp_path, capsys):
+    """``mesoscales chains SNAPSHOTS.nc --vtk DIR --figures DIR --macro RESULTS`` on the `ci`
+    study's dense sample: one VTK file per saved strain, which VTK reads as that snapshot's
+    particles (positions as saved) with the product's links as lines and chain ids as a field;
+    every line joins two particles of one chain (a link is inside a chain by definition, so this
+    would catch lines and ids taken from different snapshots); and Figs. 4-7 written as PNGs."""
+    import matplotlib.image as mpimg
+    import xarray as xr
+
+    from mesoscales.chains import links_of
+    from mesoscales.cli import main
+
+    out, _ = ci_study
+    snaps = out / "snapshots_dense.nc"
+    vdir, fdir = tmp_path / "vtk", tmp_path / "fig"
+    assert main(["chains", str(snaps), "--out", str(tmp_path / "ch.nc"), "--vtk", str(vdir),
+                 "--figures", str(fdir), "--macro", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert f"wrote VTK files to {vdir}" in printed and f"wrote figures to {fdir}" in printed
+    ch = xr.load_dataset(tmp_path / "ch.nc")
+    sn = xr.load_dataset(snaps)
+    strains = ch["strain"].values
+    assert sorted(p.name for p in vdir.iterdir()) == sorted(f"chains_dense_{e:.3f}.vtk" for e in strains)
+    n_lines = 0
+    for k, e in enumerate(strains):
+        pd = _read(vdir / f"chains_dense_{e:.3f}.vtk")
+        np.testing.assert_allclose(vtk_to_numpy(pd.GetPoints().GetData()), sn["position"].values[0, k], rtol=1e-8)
+        li, lj = links_of(ch, "dense", float(e))
+        lines = _cells(pd.GetLines())
+        assert lines.reshape(-1, 2).tolist() == np.stack([li, lj], 1).tolist()
+        cid = vtk_to_numpy(pd.GetPointData().GetArray("chain_id"))
+        assert cid.tolist() == ch["chain_id"].values[0, k].tolist()
+        if len(li):
+            assert (cid[li] >= 0).all() and (cid[li] == cid[lj]).all()
+        n_lines += len(li)
+    assert n_lines > 0  # the dense sample has chains: the checks above were not vacuous
+    names = ["fig4_chains_dense.png", "fig5_chain_statistics.png", "fig6_chained_radius_pdf.png", "fig7_lifespan.png"]
+    assert sorted(p.name for p in fdir.iterdir()) == sorted(names)
+    for n in names:
+        img = mpimg.imread(fdir / n)
+        assert img.ndim == 3 and min(img.shape[:2]) > 100 and img.std() > 0  # a picture, not a blank canvas

@@ -83,7 +83,9 @@ def _r_mean(ds: xr.Dataset) -> float:
 
 
 def plot_chain_statistic(chains: xr.Dataset, var: str, *, macro: xr.Dataset | None = None, ax=None):
-    """One panel of Fig. 5: ``var`` vs |eps_zz| per sample, with q (dotted, right axis) if ``macro`` is given."""
+    """One panel of Fig. 5: ``var`` vs |eps_zz| per sample, with q (dotted, right axis) if ``macro``
+    is given: that of the samples ``chains`` holds, in their colours (a macro file of a whole study
+    with the chains of one sample draws that sample's q only)."""
     ax = ax or plt.gca()
     labels = {"chained_fraction": "chained particles [%]", "chain_count": "number of chains",
               "mean_chain_length": "mean chain length [particles]"}
@@ -95,7 +97,10 @@ def plot_chain_statistic(chains: xr.Dataset, var: str, *, macro: xr.Dataset | No
     ax.grid(alpha=0.3)
     if macro is not None:
         ax2 = ax.twinx()
-        for k, s in enumerate(macro["sample"].values):
+        have = {str(s) for s in macro["sample"].values}
+        for k, s in enumerate(chains["sample"].values):
+            if str(s) not in have:
+                continue
             d = macro.sel(sample=s)
             ax2.plot(d["axial_strain"] * 100, d["deviatoric_stress"] / 1e3, ":", color=_color(str(s), k), lw=1)
         ax2.set_ylabel("q [kPa] (dotted)")
