@@ -97,12 +97,14 @@ def test_bad_input_is_named_and_nothing_written(tmp_path, kw, words):
     assert not list(tmp_path.iterdir())
 
 
-def test_chains_cli_vtk_and_figures(ci_study, tmp_path, capsys):
+def test_chains_and_autocorr_cli_vtk_and_figures(ci_study, tmp_path, capsys):
     """``mesoscales chains SNAPSHOTS.nc --vtk DIR --figures DIR --macro RESULTS`` on the `ci`
     study's dense sample: one VTK file per saved strain, which VTK reads as that snapshot's
     particles (positions as saved) with the product's links as lines and chain ids as a field;
     every line joins two particles of one chain (a link is inside a chain by definition, so this
-    would catch lines and ids taken from different snapshots); and Figs. 4-7 written as PNGs."""
+    would catch lines and ids taken from different snapshots); and Figs. 4-7 written as PNGs.
+    Then ``mesoscales autocorr SNAPSHOTS.nc CHAINS.nc --figures DIR`` on that product gives the
+    library's autocorr_dataset value for value, and Figs. 8-9."""
     import matplotlib.image as mpimg
     import xarray as xr
 
@@ -138,3 +140,17 @@ def test_chains_cli_vtk_and_figures(ci_study, tmp_path, capsys):
     for n in names:
         img = mpimg.imread(fdir / n)
         assert img.ndim == 3 and min(img.shape[:2]) > 100 and img.std() > 0  # a picture, not a blank canvas
+
+    from mesoscales.autocorr import autocorr_dataset
+
+    adir = tmp_path / "afig"
+    assert main(["autocorr", str(snaps), str(tmp_path / "ch.nc"), "--out", str(tmp_path / "a.nc"), "--figures", str(adir)]) == 0
+    printed = capsys.readouterr().out
+    assert "dense chained: L'/r_mean (x, y, z) at the first strain = " in printed
+    got = xr.load_dataset(tmp_path / "a.nc")
+    ref = autocorr_dataset(sn, ch)
+    assert set(ref.data_vars) <= set(got.data_vars)
+    for v in ref.data_vars:
+        np.testing.assert_array_equal(got[v].values, ref[v].values, err_msg=v)
+    assert np.isfinite(got["autocorrelation_length_normalized"].values).any()
+    assert sorted(p.name for p in adir.iterdir()) == ["fig8_autocorrelation.png", "fig9_autocorrelation_lengths.png"]
