@@ -375,7 +375,7 @@ for path in sorted(res.glob("sample_reference_*.json")):  # another sample again
     wn = " / ".join(f"{100 * a:g}-{100 * b:g}" for a, b in d["windows"]) + " %"
     title = f": {d['title']}" if d.get("title") else ""
     lines += [f"## The {d['sample']} sample against its own slow references{title} (`sample_reference.py`)", "",
-              f"The slow pool above is of the medium sample. {d['note']}.", "",
+              f"The slow pool above is of the medium sample. {d['note'].rstrip('.')}.", "",
               f"| run | members | DEM wall time [s] | mean q {wn} [kPa] (members) | against the references' mean "
               "| chance beyond +-2 % |", "|---|---|---|---|---|---|"]
     for r in d["references"]:
