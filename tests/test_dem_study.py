@@ -438,6 +438,12 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
         assert run_all.main(["--preset", "ci", "--out", str(busy), "--dask", address]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and f"--dask {address}: " + words in err, err
+        # and the process is left as it was: the failed client is no dask default (it used to stay one
+        # until the garbage collector found it, and a later netCDF write in the process failed on its lock)
+        import dask
+        from xarray.backends.locks import get_dask_scheduler
+
+        assert dask.config.get("scheduler", None) is None and get_dask_scheduler() != "distributed", address
     assert [q.name for q in busy.iterdir()] == [".run_all.lock"]
 
 

@@ -375,6 +375,39 @@ def test_dask_client_computes_the_same_files(analysed, tmp_path):
                 assert np.array_equal(a[v].values, b[v].values, equal_nan=a[v].dtype.kind == "f"), (f.name, v)
 
 
+def test_run_all_dask_runs_the_analyses_on_the_cluster(analysed, tmp_path):
+    """``run_all.py --dask ADDRESS`` on a study whose DEM is done: a local cluster of 2 worker
+    processes (another process than run_all, as a user's scheduler is) computes every per-snapshot
+    product, each equal value for value to the serial run's, and the study ends with its report."""
+    import shutil
+
+    from distributed import Client, LocalCluster
+
+    out, _ = analysed
+    for f in out.iterdir():
+        if f.is_file() and f.name.startswith(("preparation", "prepared_", "snapshots_", "macro_", "dem_config")):
+            shutil.copy(f, tmp_path / f.name)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        def transitions():  # the task state changes each worker has made so far
+            return sum(client.run(lambda dask_worker: dask_worker.state.transition_counter).values())
+
+        before = transitions()
+        r = subprocess.run([sys.executable, str(Path(__file__).resolve().parents[1] / "workflows" / "run_all.py"),
+                            "--preset", "ci", "--out", str(tmp_path), "--dask", cluster.scheduler_address],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr[-2000:]
+        n_snap = 3 * 11
+        assert transitions() - before >= 2 * n_snap  # the workers ran them (each task takes several changes)
+    made = sorted((tmp_path / "network").glob("*.nc"))
+    assert len(made) == len(list((out / "network").glob("*.nc"))) == 3 * 3 * 11
+    for f in made:
+        with xr.open_dataset(f) as a, xr.open_dataset(out / "network" / f.name) as b:
+            for v in a.data_vars:
+                assert np.array_equal(a[v].values, b[v].values, equal_nan=a[v].dtype.kind == "f"), (f.name, v)
+    assert (tmp_path / "report.md").exists() and not (tmp_path / "dem_prepare.log").exists()  # no DEM was run
+
+
 def test_ranks_share_the_snapshot_analyses(analysed, tmp_path):
     """``analyse_share`` on ranks 0 and 1 of 2 (as every MPI rank runs it after the DEM) splits the
     missing snapshots between them, computes each once (together: all of them, value for value the

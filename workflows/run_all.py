@@ -234,8 +234,9 @@ def main(argv=None) -> int:
                 from distributed import Client
             except ImportError:
                 return refuse("--dask needs dask's distributed package: pip install -e '.[dask]'")
-            try:
-                client = Client(args.dask, timeout=DASK_TIMEOUT_S)
+            try:  # not the process's default client: one that failed to connect would stay it (until the
+                # garbage collector found it), and xarray would then lock every netCDF write on it
+                client = Client(args.dask, timeout=DASK_TIMEOUT_S, set_as_default=False)
             except (OSError, TimeoutError, ValueError) as exc:
                 return refuse(f"--dask {args.dask}: no dask scheduler answers there ({str(exc).splitlines()[0]})")
         return _run_ranks(args, out, dirs, cfgs, argv, rank, n_ranks, client)
