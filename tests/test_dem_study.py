@@ -432,6 +432,9 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
         run_all.os.access = real_access
     assert not list(ro.iterdir())
 
+    import dask
+    from xarray.backends.locks import get_dask_scheduler
+
     run_all.DASK_TIMEOUT_S = 1  # a --dask scheduler that does not answer: refused before the DEM starts
     for address, words in [("tcp://127.0.0.1:1", "no dask scheduler answers there (Timed out"),
                             ("not an address", "no dask scheduler answers there")]:
@@ -440,9 +443,6 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
         assert err.count("\n") == 1 and f"--dask {address}: " + words in err, err
         # and the process is left as it was: the failed client is no dask default (it used to stay one
         # until the garbage collector found it, and a later netCDF write in the process failed on its lock)
-        import dask
-        from xarray.backends.locks import get_dask_scheduler
-
         assert dask.config.get("scheduler", None) is None and get_dask_scheduler() != "distributed", address
     assert [q.name for q in busy.iterdir()] == [".run_all.lock"]
 

@@ -352,6 +352,15 @@ def test_sigterm_ends_the_run_and_every_process_it_started(analysed, tmp_path):
     assert "early analyses of medium, dense stopped" in (out / "run_all.log").read_text()
 
 
+def _same_values(made: list[Path], ref_dir: Path) -> None:
+    """Each file of ``made`` has the data of its namesake in ``ref_dir``, value for value (NaN
+    equal to NaN)."""
+    for f in made:
+        with xr.open_dataset(f) as a, xr.open_dataset(ref_dir / f.name) as b:
+            for v in a.data_vars:
+                assert np.array_equal(a[v].values, b[v].values, equal_nan=a[v].dtype.kind == "f"), (f.name, v)
+
+
 def test_dask_client_computes_the_same_files(analysed, tmp_path):
     """``analyse_study(client=...)`` on a local dask cluster of 2 worker processes: the
     per-snapshot networks, flows and paths equal the serial run's, value for value."""
@@ -369,24 +378,19 @@ def test_dask_client_computes_the_same_files(analysed, tmp_path):
         analyse_study(tmp_path, progress=None, client=client)
     made = sorted((tmp_path / "network").glob("*.nc"))
     assert len(made) == 3 * xr.open_dataset(tmp_path / "snapshots_loose.nc").sizes["strain"]
-    for f in made:
-        with xr.open_dataset(f) as a, xr.open_dataset(out / "network" / f.name) as b:
-            for v in a.data_vars:
-                assert np.array_equal(a[v].values, b[v].values, equal_nan=a[v].dtype.kind == "f"), (f.name, v)
+    _same_values(made, out / "network")
 
 
 def test_run_all_dask_runs_the_analyses_on_the_cluster(analysed, tmp_path):
     """``run_all.py --dask ADDRESS`` on a study whose DEM is done: a local cluster of 2 worker
     processes (another process than run_all, as a user's scheduler is) computes every per-snapshot
     product, each equal value for value to the serial run's, and the study ends with its report."""
-    import shutil
-
     from distributed import Client, LocalCluster
 
     out, _ = analysed
-    for f in out.iterdir():
-        if f.is_file() and f.name.startswith(("preparation", "prepared_", "snapshots_", "macro_", "dem_config")):
-            shutil.copy(f, tmp_path / f.name)
+    dem = ("preparation", "prepared_", "snapshots_", "macro_", "dem_config")
+    d = _copy_study(out, tmp_path / "study", names=tuple(f.name for f in out.iterdir()
+                                                          if f.is_file() and f.name.startswith(dem)))
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
             Client(cluster) as client:
         def transitions():  # the task state changes each worker has made so far
@@ -394,18 +398,15 @@ def test_run_all_dask_runs_the_analyses_on_the_cluster(analysed, tmp_path):
 
         before = transitions()
         r = subprocess.run([sys.executable, str(Path(__file__).resolve().parents[1] / "workflows" / "run_all.py"),
-                            "--preset", "ci", "--out", str(tmp_path), "--dask", cluster.scheduler_address],
+                            "--preset", "ci", "--out", str(d), "--dask", cluster.scheduler_address],
                            capture_output=True, text=True)
         assert r.returncode == 0, r.stderr[-2000:]
         n_snap = 3 * 11
         assert transitions() - before >= 2 * n_snap  # the workers ran them (each task takes several changes)
-    made = sorted((tmp_path / "network").glob("*.nc"))
+    made = sorted((d / "network").glob("*.nc"))
     assert len(made) == len(list((out / "network").glob("*.nc"))) == 3 * 3 * 11
-    for f in made:
-        with xr.open_dataset(f) as a, xr.open_dataset(out / "network" / f.name) as b:
-            for v in a.data_vars:
-                assert np.array_equal(a[v].values, b[v].values, equal_nan=a[v].dtype.kind == "f"), (f.name, v)
-    assert (tmp_path / "report.md").exists() and not (tmp_path / "dem_prepare.log").exists()  # no DEM was run
+    _same_values(made, out / "network")
+    assert (d / "report.md").exists() and not (d / "dem_prepare.log").exists()  # no DEM was run
 
 
 def test_ranks_share_the_snapshot_analyses(analysed, tmp_path):
@@ -426,10 +427,7 @@ def test_ranks_share_the_snapshot_analyses(analysed, tmp_path):
     assert analyse_share(tmp_path, rank=0, n_ranks=2) == 0  # nothing left: nothing recomputed
     made = sorted((tmp_path / "network").glob("*.nc"))
     assert len(made) == 3 * n_snap
-    for f in made:
-        with xr.open_dataset(f) as a, xr.open_dataset(out / "network" / f.name) as b:
-            for v in a.data_vars:
-                assert np.array_equal(a[v].values, b[v].values, equal_nan=a[v].dtype.kind == "f"), (f.name, v)
+    _same_values(made, out / "network")
     lines = []
     analyse_study(tmp_path, progress=lines.append)
     assert not [s for s in lines if s.startswith("network loose")]  # read, not computed
