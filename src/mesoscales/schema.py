@@ -50,7 +50,6 @@ class Var:
     dims: tuple[str, ...]
     units: str | None
     long_name: str
-    flag: bool = False  # flag/boolean/integer-index variables (units "1" or None)
 
 
 def _v(dims: str, units: str | None, long_name: str) -> Var:
@@ -181,9 +180,10 @@ def validate(ds: xr.Dataset, product: str | None = None) -> None:
     """Raise :class:`SchemaError` unless ``ds`` matches the schema of its product.
 
     Checks: the product is known; required global attributes are present; every variable the
-    schema knows has the expected dimensions and units; every other variable carries ``units``
-    (or is a string/flag without) and ``long_name``; no data variable is entirely NaN unless it is
-    declared as a flagged value.
+    schema knows has the expected dimensions (:func:`_match_dims`: the leading ``sample`` /
+    ``strain`` may be dropped, a leading ``realization`` added) and units; every other variable
+    carries a ``long_name``. Values are not checked: NaN is how the analyses write a value they
+    could not compute, beside the flag or count that says why (e.g. ``autocorr``'s fit flags).
     """
     product = product or ds.attrs.get("product")
     table = _table(product)
@@ -318,11 +318,7 @@ def _load_all() -> None:
     import importlib
 
     for mod in ("network", "chains", "autocorr", "flow", "paths"):
-        try:
-            importlib.import_module(f"mesoscales.{mod}")
-        except ModuleNotFoundError as exc:  # modules not written yet
-            if exc.name != f"mesoscales.{mod}":
-                raise
+        importlib.import_module(f"mesoscales.{mod}")
 
 
 if __name__ == "__main__":  # pragma: no cover
