@@ -1,0 +1,51 @@
+"""The ``mesoscales`` command's refusals of bad parameters and inputs: each is one error line that
+names the option or file and what is allowed (exit 2), before any work and with nothing written.
+The DEM and analysis paths themselves are tested with the library (test_dem_study, test_vtk)."""
+import numpy as np
+import pytest
+import xarray as xr
+
+from mesoscales.cli import _main
+
+PACKING = "0.1 0.1 0.1 0.05\n0.3 0.1 0.1 0.05\n0.1 0.3 0.1 0.05\n0.1 0.1 0.3 0.05\n"
+
+
+@pytest.fixture
+def files(tmp_path):
+    """A text packing without a box line, one with it, a netCDF file that is not a snapshot file and
+    a snapshot-like file of two samples."""
+    (tmp_path / "packing.txt").write_text(PACKING)
+    (tmp_path / "boxed.txt").write_text("# box 0 0.4 0 0.4 0 0.4\n" + PACKING)
+    xr.Dataset({"x": ("n", [1.0])}, attrs={"product": "network"}).to_netcdf(tmp_path / "other.nc")
+    xr.Dataset({"contact_count": (("sample", "strain"), np.zeros((2, 1), dtype=np.int64))},
+               coords={"sample": ["loose", "dense"], "strain": [0.0]}).to_netcdf(tmp_path / "two.nc")
+    return tmp_path
+
+
+CASES = [
+    # (argv with {d} for the directory, words of the error)
+    (["chains", "{d}/packing.txt", "--out", "{d}/c.nc", "--angle", "95"], "--angle 95.0 must be in (0, 90) degrees"),
+    (["chains", "{d}/packing.txt", "--out", "{d}/c.nc", "--angle", "0"], "--angle 0.0 must be in (0, 90) degrees"),
+    (["chains", "{d}/packing.txt", "--out", "{d}/c.nc", "--min-length", "1"], "--min-length 1 must be >= 2"),
+    (["chains", "{d}/missing.nc", "--out", "{d}/c.nc"], "missing.nc: no such file"),
+    (["chains", "{d}/other.nc", "--out", "{d}/c.nc"], "other.nc: not a snapshot file (no contact_count variable)"),
+    (["chains", "{d}/packing.txt", "--out", "{d}/c.nc"], "a text packing needs a CONTACTS file"),
+    (["autocorr", "{d}/packing.txt", "--out", "{d}/a.nc", "--voxel", "0"], "--voxel 0.0 must be > 0 [m]"),
+    (["autocorr", "{d}/packing.txt", "--out", "{d}/a.nc", "--line-spacing", "-1"], "--line-spacing -1.0 must be > 0 [m]"),
+    (["autocorr", "{d}/packing.txt", "--out", "{d}/a.nc", "--core", "1.5"], "--core 1.5 must be in (0, 1]"),
+    (["network", "{d}/packing.txt", "--out", "{d}/n.nc", "--core", "0"], "--core 0.0 must be in (0, 1]"),
+    (["network", "{d}/two.nc", "--out", "{d}/n.nc"], "holds the samples loose, dense: give --sample"),
+    (["network", "{d}/two.nc", "--out", "{d}/n.nc", "--sample", "medium"], "--sample 'medium': "),
+    (["network", "{d}/missing.nc", "--out", "{d}/n.nc"], "missing.nc: no such file"),
+    (["triaxial", "{d}/packing.txt", "--out", "{d}/t"], "needs a '# box xlo xhi ylo yhi zlo zhi' line"),
+    (["triaxial", "{d}/boxed.txt", "--out", "{d}/t", "--name", "a/b"], "--name = 'a/b' must be 1-64 letters"),
+]
+
+
+@pytest.mark.parametrize("argv, words", CASES, ids=[f"{a[0]}-{k}" for k, (a, _) in enumerate(CASES)])
+def test_bad_parameters_and_inputs_are_one_line_errors(files, capsys, argv, words):
+    before = sorted(p.name for p in files.iterdir())
+    assert _main([a.format(d=files) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"mesoscales {argv[0]}: error: ") and words in err, err
+    assert sorted(p.name for p in files.iterdir()) == before  # nothing written, not even the output directory
