@@ -1,8 +1,11 @@
 """The schema module is the single source of data_schema.md."""
+import subprocess
+import sys
 from pathlib import Path
 
-import xarray as xr
+import numpy as np
 import pytest
+import xarray as xr
 
 from mesoscales import schema
 
@@ -29,8 +32,6 @@ def test_validate_rejects_wrong_units_and_missing_attrs():
 
 def _macro(dims, shape):
     """A ``macro`` dataset with one schema variable (q) of the given dims and the required attributes."""
-    import numpy as np
-
     ds = xr.Dataset({"deviatoric_stress": (dims, np.ones(shape))})
     ds.attrs.update(product="macro", mesoscales_version="0", config="{}")
     return schema.annotate(ds, "macro")
@@ -64,9 +65,6 @@ def test_validate_extra_variables_need_a_long_name_and_products_must_be_known():
         schema.validate(ds)
     # the analysis products register when their module is imported: a fresh process that imports
     # only the schema knows them all the same
-    import subprocess
-    import sys
-
     code = ("from mesoscales import schema; import sys; "
             "print(sorted(p for p in ('chains', 'autocorr', 'network', 'flow', 'paths') if schema._table(p)), "
             "'mesoscales.chains' in sys.modules)")
@@ -75,8 +73,6 @@ def test_validate_extra_variables_need_a_long_name_and_products_must_be_known():
 
 
 def test_annotate_sets_the_schema_units_and_leaves_other_variables():
-    import numpy as np
-
     ds = xr.Dataset({"mean_stress": ("record", np.ones(3)), "extra": ("record", np.zeros(3), {"units": "kg"})})
     schema.annotate(ds, "macro")
     assert ds["mean_stress"].attrs == {"units": "Pa", "long_name": "mean stress p = tr(sigma)/3"}
