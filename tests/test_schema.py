@@ -66,10 +66,10 @@ def test_validate_extra_variables_need_a_long_name_and_products_must_be_known():
     # the analysis products register when their module is imported: a fresh process that imports
     # only the schema knows them all the same
     code = ("from mesoscales import schema; import sys; "
-            "print(sorted(p for p in ('chains', 'autocorr', 'network', 'flow', 'paths') if schema._table(p)), "
+            "print(*[p for p in ('chains', 'autocorr', 'network', 'flow', 'paths') if schema._table(p)], "
             "'mesoscales.chains' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.split() == ["['autocorr',", "'chains',", "'flow',", "'network',", "'paths']", "True"]
+    assert out.split() == ["chains", "autocorr", "network", "flow", "paths", "True"]
 
 
 def test_annotate_sets_the_schema_units_and_leaves_other_variables():
