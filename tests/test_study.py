@@ -5,6 +5,7 @@ import os
 import re
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -234,6 +235,38 @@ def test_realizations_stack_and_report(analysed, tmp_path):
     mean, std = pa.meso.mean_std()
     assert float(np.nanmax(std["mean_travel_distance"].values)) == 0.0
     xr.testing.assert_allclose(mean["mean_travel_distance"], pa["mean_travel_distance"].isel(realization=0, drop=True))
+    # a known spread: members x and 2x have mean 1.5x and standard deviation (ddof = 1) x / sqrt(2)
+    x = pa["mean_travel_distance"].isel(realization=0, drop=True)
+    spread = pa.copy(deep=True)
+    spread["mean_travel_distance"].loc[{"realization": 1}] = 2 * x
+    spread["arrest_radius"][:] = 1e-4  # finite everywhere (the CI study's loose sample moves at every radius: inf)
+    spread["arrest_radius"].loc[{"realization": 1, "sample": "dense"}] = np.inf  # one member inf: spread undefined
+    mean, std = spread.meso.mean_std()
+    xr.testing.assert_allclose(mean["mean_travel_distance"], 1.5 * x)
+    xr.testing.assert_allclose(std["mean_travel_distance"], np.abs(x) / np.sqrt(2))
+    assert np.isnan(std["arrest_radius"].sel(sample="dense")).all()
+    assert (std["arrest_radius"].sel(sample="loose") == 0).all()
+    # one member, or no realization dimension: the mean is the member, the spread NaN (not 0)
+    # (integer variables' spread is a float NaN: it was a cast of NaN to int, a garbage number)
+    for one in (pa.isel(realization=[0]), pa.isel(realization=0, drop=True)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            mean, std = one.meso.mean_std()
+        xr.testing.assert_allclose(mean["mean_travel_distance"], x)
+        assert set(std.data_vars) == set(mean.data_vars) and "mean_travel_distance" in std
+        assert all(std[v].dtype.kind == "f" and np.isnan(std[v]).all() for v in std.data_vars)
+    # the panels of stacked products: macro draws each sample's mean and its band
+    from mesoscales import plotting
+
+    fig, (ax0, ax1) = plotting.plt.subplots(1, 2)
+    macro = tree["macro"].to_dataset()
+    assert macro.sizes["realization"] == 2 and macro.meso.plot(ax=ax0) is ax0
+    assert [t.get_text() for t in ax0.get_legend().get_texts()] == ["loose", "medium", "dense"]
+    dense = macro.sel(sample="dense").isel(realization=0)
+    np.testing.assert_allclose(ax0.lines[2].get_ydata(), dense["deviatoric_stress"] / 1e3)  # identical copies: the mean
+    assert tree["network_stats"].to_dataset().meso.plot(ax=ax1, sample="dense") is ax1
+    assert ax1.get_title() == "dense at 0 % strain (mean of 2 realizations)"
+    plotting.plt.close(fig)
     with pytest.raises(FileNotFoundError, match=r"a study of 2 realizations: give realization= one of \[0, 1\]"):
         mesoscales.open_network(tmp_path, "dense", 0.0)
     rep = realization_report(tmp_path)

@@ -129,16 +129,18 @@ class MesoAccessor:
         raise ValueError("not a mesoscales product (no 'product' attribute)")
 
     def mean_std(self, dim: str = "realization") -> tuple[xr.Dataset, xr.Dataset]:
-        """Mean and standard deviation (ddof = 1) over ``dim``; std is NaN with one realization,
-        and where a member is infinite (``arrest_radius`` is inf where spheres still move at the
-        largest radius of the grid): a spread of infinities is undefined, not 0."""
+        """Mean and standard deviation (ddof = 1) over ``dim`` of the numeric variables; std is NaN
+        (float, also for integer flags) with one realization or none (no ``dim``), and where a
+        member is infinite (``arrest_radius`` is inf where spheres still move at the largest radius
+        of the grid): a spread of infinities is undefined, not 0."""
         ds = self._ds
-        if dim not in ds.dims:
-            return ds, xr.full_like(ds, np.nan)
+        if dim not in ds.dims:  # one member: itself, and no spread (float NaN, also for integer flags)
+            d = ds[[v for v in ds.data_vars if np.issubdtype(ds[v].dtype, np.number)]]
+            return d, xr.full_like(d, np.nan, dtype=float)
         keep = [v for v in ds.data_vars if np.issubdtype(ds[v].dtype, np.number) and dim in ds[v].dims]
         d = ds[keep]
         if ds.sizes[dim] == 1:
-            return d.mean(dim), xr.full_like(d.mean(dim), np.nan)
+            return d.mean(dim), xr.full_like(d.mean(dim), np.nan, dtype=float)
         with np.errstate(invalid="ignore"):  # inf - inf inside the std: NaN, as documented
             return d.mean(dim), d.std(dim, ddof=1)
 
