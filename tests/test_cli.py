@@ -12,13 +12,16 @@ PACKING = "0.1 0.1 0.1 0.05\n0.3 0.1 0.1 0.05\n0.1 0.3 0.1 0.05\n0.1 0.1 0.3 0.0
 
 @pytest.fixture
 def files(tmp_path):
-    """A text packing without a box line, one with it, a netCDF file that is not a snapshot file and
-    a snapshot-like file of two samples."""
+    """A text packing without a box line, one with it, a netCDF file that is not a snapshot file
+    (a network product), a snapshot-like file of two samples, a .nc file that is not netCDF and an
+    empty directory."""
     (tmp_path / "packing.txt").write_text(PACKING)
     (tmp_path / "boxed.txt").write_text("# box 0 0.4 0 0.4 0 0.4\n" + PACKING)
     xr.Dataset({"x": ("n", [1.0])}, attrs={"product": "network"}).to_netcdf(tmp_path / "other.nc")
     xr.Dataset({"contact_count": (("sample", "strain"), np.zeros((2, 1), dtype=np.int64))},
                coords={"sample": ["loose", "dense"], "strain": [0.0]}).to_netcdf(tmp_path / "two.nc")
+    (tmp_path / "notes.nc").write_text("not netCDF\n")
+    (tmp_path / "empty").mkdir()
     return tmp_path
 
 
@@ -39,6 +42,19 @@ CASES = [
     (["network", "{d}/missing.nc", "--out", "{d}/n.nc"], "missing.nc: no such file"),
     (["triaxial", "{d}/packing.txt", "--out", "{d}/t"], "needs a '# box xlo xhi ylo yhi zlo zhi' line"),
     (["triaxial", "{d}/boxed.txt", "--out", "{d}/t", "--name", "a/b"], "--name = 'a/b' must be 1-64 letters"),
+    # inputs of the wrong kind, each named
+    (["fig3", "{d}/empty"], "macro_<sample>.nc"),
+    (["flow", "{d}/notes.nc", "--out", "{d}/f.nc"], "not a readable netCDF"),
+    (["autocorr", "{d}/packing.txt", "{d}/other.nc", "--out", "{d}/a.nc"], "not a chains file"),
+    # outputs that could not be written at the end: refused before any work
+    (["network", "{d}/packing.txt", "--out", "{d}/empty"], "--out {d}/empty: is a directory: give a file name"),
+    (["network", "{d}/packing.txt", "--out", "{d}/packing.txt/n.nc"], "{d}/packing.txt is a file, not a directory"),
+    (["network", "{d}/packing.txt", "--out", "{d}/n.nc", "--figures", "{d}/packing.txt"],
+     "--figures {d}/packing.txt: exists and is not a directory"),
+    (["flow", "{d}/other.nc", "--out", "{d}/other.nc"], "is an input of this command: give another file name"),
+    (["dem", "--preset", "ci", "--out", "{d}/packing.txt/sub"], "--out {d}/packing.txt/sub: {d}/packing.txt is a file"),
+    # an analysis' refusal of its parameters (a ValueError from the library)
+    (["autocorr", "{d}/packing.txt", "--out", "{d}/a.nc", "--voxel", "1"], "voxel = 1.0 larger than the box"),
 ]
 
 
@@ -47,5 +63,6 @@ def test_bad_parameters_and_inputs_are_one_line_errors(files, capsys, argv, word
     before = sorted(p.name for p in files.iterdir())
     assert _main([a.format(d=files) for a in argv]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and err.startswith(f"mesoscales {argv[0]}: error: ") and words in err, err
+    assert err.count("\n") == 1 and err.startswith(f"mesoscales {argv[0]}: error: "), err
+    assert words.format(d=files) in err, err
     assert sorted(p.name for p in files.iterdir()) == before  # nothing written, not even the output directory

@@ -351,13 +351,12 @@ def test_cli_bad_input_one_line(tmp_path):
     assert r.returncode == 2 and "triaxial.strain" in r.stderr and r.stderr.count("\n") == 1
 
 
-def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
-    """The commands: a results directory without products, a file that is not netCDF, a
-    product of another kind and an output that cannot be written (a directory, under a file, an
-    input of the command) are each one error line naming the path (exit 2), not a traceback.
-    run_all refuses, with one line and before anything starts (nothing is created): an --out that
+def test_run_all_refusals_are_one_line_errors(tmp_path, capsys):
+    """run_all refuses, with one line and before anything starts (nothing is created): an --out that
     is a file, cannot be made or may not be written to; --skip-dem where there are no snapshots;
-    a directory that another run holds; a --dask scheduler that does not answer."""
+    a directory that another run holds; a --dask scheduler that does not answer. The commands'
+    refusal of an --out they may not write to is here too (its stand-in for os.access is
+    run_all's); their other refusals of inputs and outputs are test_cli's."""
     import importlib.util
     import os
     from pathlib import Path
@@ -368,27 +367,6 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
     empty.mkdir()
     text = tmp_path / "packing.txt"
     text.write_text("0.1 0.1 0.1 0.05\n0.3 0.1 0.1 0.05\n0.1 0.3 0.1 0.05\n0.1 0.1 0.3 0.05\n")
-    notnc = tmp_path / "notes.nc"
-    notnc.write_text("not netCDF\n")
-    other = tmp_path / "other.nc"  # a product, but not chains
-    xr.Dataset(attrs={"product": "network"}).to_netcdf(other)
-    cases = [(["fig3", str(empty)], "macro_<sample>.nc"),
-             (["flow", str(notnc), "--out", str(tmp_path / "f.nc")], "not a readable netCDF"),
-             (["autocorr", str(text), str(other), "--out", str(tmp_path / "a.nc")], "not a chains file"),
-             # outputs that could not be written at the end: refused before any work
-             (["network", str(text), "--out", str(empty)], f"--out {empty}: is a directory: give a file name"),
-             (["network", str(text), "--out", str(text / "n.nc")], f"{text} is a file, not a directory"),
-             (["network", str(text), "--out", str(tmp_path / "n.nc"), "--figures", str(text)],
-              f"--figures {text}: exists and is not a directory"),
-             (["flow", str(other), "--out", str(other)], "is an input of this command: give another file name"),
-             # an analysis' refusal of its parameters (a ValueError from the library)
-             (["autocorr", str(text), "--out", str(tmp_path / "a.nc"), "--voxel", "1"], "voxel = 1.0 larger than the box"),
-             (["dem", "--preset", "ci", "--out", str(text / "sub")], f"--out {text / 'sub'}: {text} is a file")]
-    for argv, words in cases:
-        assert _main(argv) == 2, argv
-        err = capsys.readouterr().err
-        assert err.count("\n") == 1 and words in err, (argv, err)
-    assert not (tmp_path / "f.nc").exists() and not (tmp_path / "a.nc").exists()
 
     spec = importlib.util.spec_from_file_location("run_all", Path(__file__).resolve().parents[1] / "workflows" / "run_all.py")
     run_all = importlib.util.module_from_spec(spec)
@@ -400,7 +378,7 @@ def test_missing_or_wrong_files_are_one_line_errors(tmp_path, capsys):
         assert run_all.main(["--preset", "ci", *argv]) == 2, argv
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and words in err, (argv, err)
-    assert sorted(q.name for q in tmp_path.iterdir()) == ["empty", "notes.nc", "other.nc", "packing.txt"]
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["empty", "packing.txt"]
     assert not list(empty.iterdir())
 
     from mesoscales.io import ResultsLock  # a directory another run holds: refused before anything starts
