@@ -44,6 +44,12 @@ def test_packing_comma_and_comments(tmp_path):
         ("# box 0 1 0 1 0 1\n0.5 0.5 0.5 0.1\n0.5 0.5 0.5 0.1\n0.5 0.5 0.5 0.1\n5 0.5 0.5 0.1\n", ["line 5", "outside the box"]),
         ("0 0 0\n", ["line 1", "4 columns"]),
         ("0 0 0 x\n", ["line 1", "not a number"]),
+        # the box line: six numbers, finite, lo < hi on every axis
+        ("# box 0 1 0 1 0\n0 0 0 1\n", ["line 1", "box line needs 6 numbers, got 5"]),
+        ("# box 0 1 0 one 0 1\n0 0 0 1\n", ["line 1", "box line needs 6 numbers"]),
+        ("# box 0 1 1 0 0 1\n0.5 0.5 0.5 0.1\n0.5 0.5 0.5 0.1\n0.5 0.5 0.5 0.1\n0.5 0.5 0.5 0.1\n",
+         ["box [0.0, 1.0, 1.0, 0.0, 0.0, 1.0]", "lo < hi on every axis"]),
+        ("# box 0 1 0 inf 0 1\n0.5 0.5 0.5 0.1\n0.5 0.5 0.5 0.1\n0.5 0.5 0.5 0.1\n0.5 0.5 0.5 0.1\n", ["must be finite"]),
     ],
 )
 def test_packing_errors(tmp_path, text, words):
@@ -62,6 +68,7 @@ def test_contacts_default_point_and_errors(tmp_path):
     assert c["j"][1] == -1
     for text, w in [("0 9 1 0 0\n", "index j"), ("7 1 1 0 0\n", "index i"), ("0 1 nan 0 0\n", "non-finite"),
                     ("0 -1 1 0 0\n", "contact point"), ("0 1 1\n", "5 or 8 columns"), ("0.5 1 1 0 0\n", "integers"),
+                    ("0 1 1 zero 0\n", "line 1: not a number in '0 1 1 zero 0'"),
                     ("# both rows of a contact\n0 1 1 0 0\n2 3 1 0 0\n1 0 -1 0 0\n", "lines 2 and 4 both join particles 0 and 1")]:
         with pytest.raises(InputError, match=w):
             read_contacts_text(_write(tmp_path, text, "c.txt"), pk)
@@ -82,6 +89,12 @@ def test_write_dataset_atomic_and_validated(tmp_path):
     bad["void_ratio"] = (("stage",), [0.8])
     with pytest.raises(schema.SchemaError):
         write_dataset(bad, tmp_path / "q.nc")
+    assert not (tmp_path / "q.nc").exists()
+    nameless = ds.copy()
+    del nameless.attrs["product"]  # no product to validate against: refused, not written unchecked
+    with pytest.raises(schema.SchemaError, match="dataset has no 'product' attribute"):
+        write_dataset(nameless, tmp_path / "r.nc")
+    assert write_dataset(nameless, tmp_path / "r.nc", product="preparation").exists()  # or named by the caller
     assert not (tmp_path / "q.nc").exists()
     assert not list(tmp_path.glob(".*tmp"))
 
