@@ -392,3 +392,65 @@ def test_network_flow_paths_commands_give_the_library_products(tmp_path, capsys)
     err = capsys.readouterr().err
     assert f"{fl_p}: " in err and f"but {tmp_path / 'net_b.nc'} has" in err and "not its flow" in err
     assert not other.exists()
+
+
+def test_solve_network_edge_cases(monkeypatch):
+    """The chain 0-1-2 with its ends fixed has one free pore, at the conductance-weighted mean of
+    its neighbours (exact); a system with no free pore returns the fixed values; an unknown method
+    is named; CG that does not converge is redone by SuperLU and says so."""
+    import mesoscales.flow as F
+
+    g = np.array([1.0, 3.0])
+    for method in ("cholmod", "superlu", "cg"):  # (CHOLMOD's one-unknown shortcut among them)
+        p, used = solve_network(3, np.array([0, 1]), np.array([1, 2]), g, np.array([0, 2]), np.array([8.0, 0.0]), method=method)
+        assert p[1] == pytest.approx((1 * 8.0 + 3 * 0.0) / 4, rel=1e-12), method
+    p, used = solve_network(2, np.array([0]), np.array([1]), np.array([1.0]), np.array([0, 1]), np.array([5.0, 1.0]))
+    assert p.tolist() == [5.0, 1.0] and used == "none (no free pore)"
+    with pytest.raises(FlowError, match="method = 'lu' must be 'cholmod', 'superlu' or 'cg'"):
+        solve_network(3, np.array([0, 1]), np.array([1, 2]), g, np.array([0, 2]), np.array([8.0, 0.0]), method="lu")
+    monkeypatch.setattr(F.spla, "cg", lambda A, b, x0=None, **kw: (x0, 1))  # 'did not converge'
+    g = np.array([1.0, 2.0, 0.5, 4.0])
+    p, used = F.solve_network(5, np.arange(4), np.arange(1, 5), g, np.array([0, 4]), np.array([10.0, 0.0]), method="cg")
+    assert used == "superlu (after cg)"
+    assert np.diff(p) == pytest.approx(-(10.0 / (1 / g).sum()) / g, rel=1e-10)
+
+
+def test_flow_without_inlet_outlet_or_a_connecting_cluster_is_named(real_network):
+    """A network whose walls touch no sphere (its box attribute widened by 10 r_mean: a network
+    of another box) has no inlet or outlet pores; one clogged across a plane (every link that
+    crosses x = mid given no fluid area) has no cluster joining them. Each is a FlowError naming
+    it, not a permeability of 0 or NaN."""
+    pos, r, net = real_network
+    box = np.asarray(net.attrs["box"]).reshape(3, 2)
+    wide = net.assign_attrs(box=(box + np.array([-10, 10]) * float(net.attrs["r_mean"])).ravel())
+    with pytest.raises(FlowError, match=r"no inlet or outlet pores found along x \(0 inlet, 0 outlet\)"):
+        flow_dataset(wide, pos, r)
+    cp = net["constriction_pores"].values
+    x = net["pore_position"].values[:, 0]
+    mid = box[0].mean()
+    inner = (cp >= 0).all(1)
+    cut = np.zeros(cp.shape[0], bool)
+    cut[inner] = (x[cp[inner, 0]] < mid) != (x[cp[inner, 1]] < mid)
+    clogged = net.copy()
+    clogged["constriction_fluid_area"] = net["constriction_fluid_area"].where(~cut, 0.0)
+    with pytest.raises(FlowError, match="no cluster of the network connects the inlet to the outlet along x"):
+        flow_dataset(clogged, pos, r)
+    assert float(flow_dataset(clogged, pos, r, axis="y")["permeability"]) > 0  # along the cut plane it still flows
+
+
+def test_periodic_flow_without_conduction_or_percolation_is_named():
+    """The periodic simple cubic lattice: with no fluid area anywhere there is no conducting link;
+    with none on the links through the periodic faces normal to x, nothing crosses the cell along
+    x (flux 0), while it still does along y. Each is a FlowError naming it."""
+    from conftest import touching_lattice
+
+    pos, rad, box = touching_lattice("sc", 3, 1e-3)
+    net = build_network(pos, rad, box=box, periodic=True)
+    area = net["constriction_fluid_area"]
+    with pytest.raises(FlowError, match="no conducting link in the periodic network"):
+        flow_dataset(net.assign(constriction_fluid_area=area * 0.0), pos, rad)
+    through_x = net["constriction_shift"].values[:, 0] != 0
+    cut = net.assign(constriction_fluid_area=area.where(~through_x, 0.0))
+    with pytest.raises(FlowError, match=r"no cluster of the periodic network percolates along x \(flux 0 m3/s\)"):
+        flow_dataset(cut, pos, rad, axis="x")
+    assert float(flow_dataset(cut, pos, rad, axis="y")["permeability"]) > 0
