@@ -98,6 +98,29 @@ def test_fit_exponential_recovers_length_and_flags_bad_fits():
     assert not bad["ok"] or bad["residual"] > 0.05
 
 
+def test_fit_exponential_without_data_or_convergence_is_flagged(monkeypatch):
+    """Nothing to fit (no finite C~, or one lag: it was an IndexError) and a least-squares fit that
+    does not converge (curve_fit's RuntimeError, stood in for) give NaN lengths with ok False, the
+    flag that the products carry as fit_ok; mismatched arrays are named."""
+    import mesoscales.autocorr as A
+
+    h = np.arange(0, 30) * 0.5
+    for ct in (np.full(30, np.nan), np.r_[1.0, np.full(29, np.nan)]):
+        f = fit_exponential(h, ct)
+        assert not f["ok"] and np.isnan([f["L"], f["L_prime"], f["residual"], f["window"]]).all()
+    assert fit_exponential(h[:2], np.exp(-h[:2] / 2.3))["L"] == pytest.approx(2.3, rel=1e-6)  # two lags: a fit
+
+    def no_convergence(*a, **kw):
+        raise RuntimeError("Optimal parameters not found: The maximum number of function evaluations is exceeded.")
+
+    monkeypatch.setattr(A, "curve_fit", no_convergence)
+    f = fit_exponential(h, np.exp(-h / 2.3))
+    assert not f["ok"] and np.isnan(f["L"]) and f["window"] == pytest.approx(h[np.argmax(np.exp(-h / 2.3) < 0.1)])
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match=r"h and ct have shapes \(30,\) and \(29,\)"):
+        fit_exponential(h, np.exp(-h[:29]))
+
+
 def test_rev_box_paper_example():
     """Paper check (design.md section 3): phi = 0.3, D^2 = 1e-4, L' = (3, 3, 4) r_mean gives V ~ 2100 A3,
     a box of about (38, 38, 50) r_mean."""
@@ -114,6 +137,35 @@ def test_integral_range_direct_vs_model():
     assert integral_range_direct(np.exp(-r / L), vx) == pytest.approx(8 * np.pi * L**3, rel=0.02)
 
 
+def test_direct_integral_range_of_a_boolean_model():
+    """The 3-D C~ of a Boolean model of spheres (radius R, volume fraction ~0.33, a window of 20 R)
+    integrated up to the first zero of its shell means (analyse_phases' full3d_voxel) gives the
+    model's exact integral range A3 = int 4 pi r^2 C~(r) dr = 3.64 R^3 (C~ from its covariance,
+    zero beyond 2 R): measured +0.6 / +3.1 / +7.6 % on three seeds at a voxel of 0.4 R (0.25 R gave
+    the same within 0.4 %: the error is the window's sampling, not the grid); each held to 15 %,
+    their mean to 8 %. Summed over the whole lag space, as before, it was -1168 / 89 / 1428 R^3.
+    The exponential model's A3 = 8 pi L^3 of the fitted L is 3.3-3.5x the exact one here: a
+    compact covariance has no exponential tail (the paper's eq. 6 uses the model)."""
+    from scipy.integrate import quad
+
+    R, L = 1.0, 20.0
+    ratio = []
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        n = int(0.4 / (4 / 3 * np.pi) * (L + 4) ** 3)
+        pos = rng.uniform(-2, L + 2, (n, 3))
+        ds = analyse_phases(pos, np.full(n, R), np.array([[0, L]] * 3), {"all": np.ones(n, bool)}, voxel=0.2,
+                            core=1.0, max_lag=6.0, full3d_voxel=0.4)
+        lam = n / (L + 4) ** 3
+        q = math.exp(-lam * 4 / 3 * np.pi * R**3)
+        a3 = quad(lambda r: 4 * np.pi * r * r * q * q * np.expm1(lam * lens_volume(r, R)) / (q * (1 - q)), 0, 2 * R)[0]
+        assert a3 == pytest.approx(3.64, abs=0.01)
+        ratio.append(float(ds["integral_range_direct"].sel(phase="all")) / a3)
+        assert 3.0 < float(ds["integral_range"].sel(phase="all")) / a3 < 4.0
+    assert all(abs(x - 1) < 0.15 for x in ratio) and abs(np.mean(ratio) - 1) < 0.08, ratio
+    # (an exponential C~ never crosses zero: the whole grid is integrated, 8 pi L^3: test_integral_range_direct_vs_model)
+
+
 def test_full_two_point_matches_axis_estimator():
     rng = np.random.default_rng(3)
     g = rng.uniform(size=(20, 18, 16)) < 0.3
@@ -122,6 +174,29 @@ def test_full_two_point_matches_axis_estimator():
     cz = np.array([19, 17, 15])
     assert c3[cz[0]:cz[0] + 11, cz[1], cz[2]] == pytest.approx(ca[0])
     assert c3[cz[0], cz[1], cz[2]:cz[2] + 11] == pytest.approx(ca[2])
+
+
+def test_masked_two_point_matches_brute_force():
+    """With a mask M, C(h) = sum I M I(x+h) M(x+h) / sum M M(x+h): the FFT estimators (along the
+    axes and on the 3-D lag grid) against the sums over shifted slices, to round-off; a mask of
+    ones is no mask."""
+    rng = np.random.default_rng(5)
+    g = rng.uniform(size=(14, 12, 10)) < 0.35
+    m = rng.uniform(size=g.shape) < 0.8
+    ca = axis_two_point(g, 6, mask=m)
+    c3 = full_two_point(g, mask=m)
+    a = g & m
+    for ax in range(3):
+        for h in range(7):
+            lo = [slice(None)] * 3
+            hi = [slice(None)] * 3
+            lo[ax], hi[ax] = slice(0, g.shape[ax] - h), slice(h, None)
+            ref = (a[tuple(lo)] & a[tuple(hi)]).sum() / (m[tuple(lo)] & m[tuple(hi)]).sum()
+            assert ca[ax, h] == pytest.approx(ref, rel=1e-5), (ax, h)  # (float32 FFT)
+            at = [n - 1 for n in g.shape]
+            at[ax] += h
+            assert c3[tuple(at)] == pytest.approx(ref, rel=1e-9), (ax, h)
+    assert axis_two_point(g, 6, mask=np.ones_like(g)) == pytest.approx(axis_two_point(g, 6), rel=1e-5)
 
 
 def test_analyse_phases_boolean_packing():
@@ -222,6 +297,15 @@ def test_bad_autocorr_parameters():
         rev_box(0.3, np.ones(3), variance=-1)
     with pytest.raises(ValueError, match="floor = 2 must be in \\(0, 1\\)"):
         fit_exponential(np.arange(10.0), np.exp(-np.arange(10.0)), floor=2)
+    with pytest.raises(ValueError, match="max_residual = 0 must be > 0"):
+        fit_exponential(np.arange(10.0), np.exp(-np.arange(10.0)), max_residual=0)
+    with pytest.raises(ValueError, match="axis = 3 must be 0, 1 or 2"):
+        rasterize_lines(pos, r, np.zeros(3), 0.1, (10, 10, 10), axis=3)
+    for kw, words in [({"voxel": 0.0}, "voxel = 0.0 must be > 0"), ({"max_lag": -1.0}, "max_lag = -1.0 must be > 0"),
+                      ({"core": 0.0}, "core fraction = 0.0 must be in \\(0, 1\\]"),
+                      ({"core": 1.5}, "core fraction = 1.5 must be in \\(0, 1\\]")]:
+        with pytest.raises(ValueError, match=words):
+            analyse_phases(pos, r, box, {"all": np.ones(len(r), bool)}, **kw)
 
 
 def test_periodic_boolean_model_in_a_periodic_cell():

@@ -41,7 +41,7 @@ schema.register("autocorr", {
     "autocorrelation_length": Var(("sample", "strain", "phase", "axis"), "m", "L'_i = 2 pi^(1/3) L_i"),
     "autocorrelation_length_normalized": Var(("sample", "strain", "phase", "axis"), "1", "L'_i / r_mean"),
     "integral_range": Var(("sample", "strain", "phase"), "m3", "integral range A3 = 8 pi Lx Ly Lz of the fitted model"),
-    "integral_range_direct": Var(("sample", "strain", "phase"), "m3", "integral range by direct integration of the 3-D C~(h) (NaN if not computed)"),
+    "integral_range_direct": Var(("sample", "strain", "phase"), "m3", "integral range by direct integration of the 3-D C~(h) up to the first zero of its shell means (NaN if not computed)"),
     "rev_size": Var(("sample", "strain", "phase", "axis"), "m", "REV box edge for the target variance (eq. 6)"),
     "fit_window": Var(("sample", "strain", "phase", "axis"), "m", "upper end of the fit window [0, h_fit]"),
     "fit_residual": Var(("sample", "strain", "phase", "axis"), "1", "rms residual of the exponential fit in its window"),
@@ -295,7 +295,8 @@ def fit_exponential(h: np.ndarray, ct: np.ndarray, *, floor: float = 0.1, max_re
     -------
     dict with ``L``, ``L_prime`` = 2 pi^(1/3) L, ``window`` (h_fit), ``residual`` (rms in the
     window), ``ok`` (converged and residual < ``max_residual``), ``first_negative`` (first lag
-    with C~ < 0, or h[-1] + dh if none) and ``goes_negative``.
+    with C~ < 0, or h[-1] + dh if none) and ``goes_negative``. With fewer than two finite values
+    of C~ there is nothing to fit: every length is NaN and ``ok`` False.
     """
     if not 0 < floor < 1:
         raise ValueError(f"floor = {floor!r} must be in (0, 1): the C~ level that ends the fit window")
@@ -303,9 +304,15 @@ def fit_exponential(h: np.ndarray, ct: np.ndarray, *, floor: float = 0.1, max_re
         raise ValueError(f"max_residual = {max_residual!r} must be > 0")
     h = np.asarray(h, float)
     ct = np.asarray(ct, float)
+    if h.shape != ct.shape or h.ndim != 1:
+        raise ValueError(f"h and ct have shapes {h.shape} and {ct.shape}: must be one and the same (n_lag,)")
     good = np.isfinite(ct)
     h, ct = h[good], ct[good]
-    dh = h[1] - h[0] if h.size > 1 else 1.0
+    if h.size < 2:  # (an IndexError here before)
+        nan = float("nan")
+        return {"window": nan, "first_negative": nan, "goes_negative": False, "L": nan, "L_prime": nan,
+                "residual": nan, "ok": False}
+    dh = h[1] - h[0]
     below = np.flatnonzero(ct < floor)
     end = int(below[0]) if below.size else h.size - 1
     end = max(end, min(2, h.size - 1))
@@ -315,7 +322,7 @@ def fit_exponential(h: np.ndarray, ct: np.ndarray, *, floor: float = 0.1, max_re
     out = {"window": float(hw[-1]), "first_negative": first_neg, "goes_negative": bool(neg.size)}
     try:
         # start from the lag where C~ crosses 1/e
-        guess = float(np.interp(-1.0, -np.log(np.clip(cw, 1e-12, None)), hw)) if cw.size > 1 else dh
+        guess = float(np.interp(-1.0, -np.log(np.clip(cw, 1e-12, None)), hw))  # (cw has >= 2 lags)
         (L,), _ = curve_fit(lambda x, L: np.exp(-x / L), hw, cw, p0=[max(guess, 0.1 * dh)], bounds=(1e-12 * dh, np.inf))
         res = float(np.sqrt(np.mean((np.exp(-hw / L) - cw) ** 2)))
         ok = bool(np.isfinite(L) and res < max_residual)
@@ -331,8 +338,28 @@ def integral_range_model(L: np.ndarray) -> float:
 
 
 def integral_range_direct(ct3: np.ndarray, voxel: float) -> float:
-    """A3 = integral of C~(h) over the lag space (lags where it is defined)."""
-    return float(np.nansum(ct3) * voxel**3)
+    """A3 = integral of C~(h) over the lags |h| up to the first zero of its spherical mean.
+
+    ``ct3`` is C~ on the whole 3-D lag grid with zero lag at the centre (as from
+    :func:`full_two_point`), NaN where undefined. Beyond the first zero the estimator is noise
+    over a volume that grows as |h|^3: summed over the whole lag space, a Boolean model of A3 =
+    3.6 R^3 gave anything from -1200 to +1400 R^3; cut at the first zero of the shell means it
+    gives 3.7-3.9 R^3 (voxel 0.4 R, test_autocorr). Without a zero crossing the whole grid is
+    integrated (a C~ that stays positive, as an exponential on a grid of several L).
+    """
+    ct3 = np.asarray(ct3, float)
+    centre = [(k - 1) / 2 for k in ct3.shape]
+    g = np.ogrid[tuple(slice(0, k) for k in ct3.shape)]
+    r = np.sqrt(sum((gk - c) ** 2 for gk, c in zip(g, centre)))  # |h| in voxels
+    shell = np.rint(r).astype(np.int64).ravel()
+    ok = np.isfinite(ct3).ravel()
+    total = np.bincount(shell[ok], ct3.ravel()[ok], minlength=shell.max() + 1)
+    count = np.bincount(shell[ok], minlength=shell.max() + 1)
+    with np.errstate(invalid="ignore"):
+        mean = total / count
+    below = np.flatnonzero((count > 0) & (mean < 0))
+    cut = below[0] if below.size else shell.max() + 1
+    return float(total[:cut].sum() * voxel**3)
 
 
 def _check_variance(variance: float) -> None:
