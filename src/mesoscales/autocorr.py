@@ -416,7 +416,11 @@ def analyse_phases(positions: np.ndarray, radii: np.ndarray, box: np.ndarray, ph
         Largest lag [m]; default 15 r_mean.
     full3d_voxel : float, optional
         If given, also compute the 3-D C~(h) on a grid of this voxel and integrate it for the
-        direct integral range.
+        direct integral range (:func:`integral_range_direct`; memory ~ 8 x the padded core grid).
+        A check of the model's A3, not a replacement: on the dense sample of ``docs/paper``'s
+        packing (core 0.8) it was voxel-converged (0.36 and 0.18 r_mean within 3 %) but swung with
+        where the shell means first cross zero, 14.7 / 98 / 580 r_mean^3 for the chained phase at
+        0 / 2 / 4 % strain against the model's 36 / 47 / 49.
     """
     positions, radii = _checks.packing(positions, radii)
     box = _checks.box(box)  # an observation window: spheres beyond it may cut into it (a Boolean model's window)
