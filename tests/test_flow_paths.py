@@ -130,6 +130,16 @@ def test_paths_on_a_real_network(real_network):
     for kw in ({"r_max": -1.0}, {"dr": 0.0}, {"dr": 1.0}):  # dr = 0 divided by zero; r_max < 0 gave no radii
         with pytest.raises(PathError, match="the radius grid needs 0 < dr <= r_max"):
             paths_dataset(net, fl, **kw)
+    for kw, words in [({"horizon": 0.0}, "horizon = 0.0 must be finite and > 0"),
+                      ({"horizon": np.inf}, "horizon = inf must be finite and > 0"),
+                      ({"radii": np.array([0.0, -0.1])}, "particle radii must be finite and >= 0"),
+                      ({"radii": np.array([np.nan])}, "particle radii must be finite and >= 0")]:
+        with pytest.raises(PathError, match=words):
+            paths_dataset(net, fl, **kw)
+    # a flow whose core pores have no pressure (every one outside the conducting clusters): no start
+    dry = fl.assign(pore_pressure=fl["pore_pressure"].where(~net["pore_in_core"].astype(bool)))
+    with pytest.raises(PathError, match="no core pore with a pressure: nothing to start from"):
+        paths_dataset(net, dry)
 
 
 @pytest.mark.parametrize("model", ["pfv", "poiseuille"])
@@ -454,3 +464,5 @@ def test_periodic_flow_without_conduction_or_percolation_is_named():
     with pytest.raises(FlowError, match=r"no cluster of the periodic network percolates along x \(flux 0 m3/s\)"):
         flow_dataset(cut, pos, rad, axis="x")
     assert float(flow_dataset(cut, pos, rad, axis="y")["permeability"]) > 0
+    with pytest.raises(PathError, match="cap_cells = 0 must be > 0"):  # the periodic paths' cap
+        paths_dataset(net, flow_dataset(net, pos, rad), cap_cells=0)

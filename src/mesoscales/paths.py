@@ -355,6 +355,8 @@ def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None
             raise PathError(f"flow: {flow.sizes.get(dim)} {dim}s, but the network has {net.sizes.get(dim)}: "
                             "not this network's flow")
     rm = float(net.attrs["r_mean"])
+    if not (np.isfinite(horizon) and horizon > 0):  # (checked after the walk before: refused at its end)
+        raise PathError(f"horizon = {horizon!r} must be finite and > 0 (in r_mean)")
     if radii is None:
         if not (np.isfinite(r_max) and r_max > 0 and np.isfinite(dr) and 0 < dr <= r_max):
             raise PathError(f"r_max = {r_max!r}, dr = {dr!r}: the radius grid needs 0 < dr <= r_max (in r_mean)")
@@ -389,8 +391,6 @@ def paths_dataset(net: xr.Dataset, flow: xr.Dataset, *, radii: np.ndarray | None
         dbar = np.where(cnt > 0, (w["distance"] * stay).sum(1) / np.maximum(cnt, 1), np.nan)
         tbar = np.where(cnt > 0, (tort * stay).sum(1) / np.maximum(cnt, 1), np.nan)
     perc = w["percolating"].mean(1)
-    if not horizon > 0:
-        raise PathError(f"horizon = {horizon!r} must be > 0 (in r_mean)")
     rmean, surv = restricted_mean(w["distance"], w["percolating"], horizon * rm)
     moving = (w["steps"] > 0).mean(1)
     none = np.flatnonzero(moving == 0)
