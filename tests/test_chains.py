@@ -189,3 +189,20 @@ def test_links_of_each_snapshot_and_a_cut_product_refused():
         links_of(ch, "a", 0.005)
     with pytest.raises(KeyError, match="sample 'c' not in"):
         links_of(ch, "c", 0.0)
+
+
+def test_chain_parameters_out_of_range_are_refused():
+    """The library's own refusals (the CLI's are test_cli's): an angle outside (0, 90) degrees
+    (0 admits no link, 90 every one) and chains shorter than two particles."""
+    from mesoscales.chains import chains_from_links
+
+    pos = np.array([[0, 0, 0], [0, 0, 2.0], [0, 0, 4.0]])
+    i, j = np.array([0, 1]), np.array([1, 2])
+    f = np.array([[0, 0, -1.0], [0, 0, -1.0]])
+    pt = (pos[i] + pos[j]) / 2
+    for angle in (0.0, 90.0, -5.0):
+        with pytest.raises(ValueError, match=f"angle_deg = {angle!r} must be in \\(0, 90\\)"):
+            find_chains(3, i, j, f, pt, pos, np.ones(3), angle_deg=angle)
+    with pytest.raises(ValueError, match="min_length = 1 must be >= 2"):
+        chains_from_links(3, i, j, min_length=1)
+    assert chains_from_links(3, i, j, min_length=3).tolist() == [0, 0, 0]  # the three-sphere column is one chain

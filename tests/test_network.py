@@ -338,3 +338,29 @@ def test_facet_hydraulic_radius_against_monte_carlo():
         S += 4 * np.pi * r[k] ** 2 * held.mean()
     assert void[0] == pytest.approx(V, rel=0.03)
     assert rh[0] == pytest.approx(2 * V / S, rel=0.03)
+
+
+def test_triangulation_refusals_are_named():
+    """Fewer than four spheres, spheres all in one plane (qhull finds no 3-D hull), a core fraction
+    out of (0, 1], a periodic network without its cell and a periodic cell so small that one
+    tetrahedron holds two images of one sphere: each a clear error, not a qhull traceback or an
+    IndexError."""
+    from mesoscales.network import NetworkError
+
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(0, 10, (30, 3))
+    r = np.full(30, 0.5)
+    with pytest.raises(NetworkError, match="3 spheres: a triangulation needs at least 4"):
+        regular_triangulation(pos[:3], r[:3])
+    flat = pos.copy()
+    flat[:, 2] = 5.0
+    with pytest.raises(NetworkError, match="qhull failed on the lifted points: "):
+        regular_triangulation(flat, r)
+    for core in (0.0, 1.5):
+        with pytest.raises(ValueError, match=f"core = {core!r} must be in \\(0, 1\\]"):
+            build_network(pos, r, core=core)
+    with pytest.raises(NetworkError, match="a periodic network needs its cell: give box"):
+        build_network(pos, r, periodic=True)
+    few = np.random.default_rng(1).uniform(0, 1, (4, 3))  # four spheres a cell: their images meet in one simplex
+    with pytest.raises(NetworkError, match="periodic cell too small: a simplex holds two images of one sphere"):
+        build_network(few, np.full(4, 0.05), box=np.array([[0, 1.0]] * 3), periodic=True)
