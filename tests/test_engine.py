@@ -502,3 +502,22 @@ def test_affine_damping_formula(lammps_available):
     finally:
         eng.close()
         ref.close()
+
+
+def test_a_sphere_beyond_the_walls_is_lost_particles(engine_factory):
+    """A sphere whose centre is beyond a wall by more than its radius (put there by hand, as a
+    sphere shot through a soft wall would be) makes the next measure a DEMError naming the lost
+    particles, not a stress from an emptied box; inside again, the same measure is fine."""
+    from mesoscales import config
+    from mesoscales.dem.engine import DEMError
+    from mesoscales.dem.protocol import measure
+
+    cfg = config.load("ci")
+    r = 1e-3
+    eng = engine_factory([[-2e-3, 0, 0], [2e-3, 0, 0], [0, 2e-3, 0], [0, 0, 2e-3]], [r] * 4)
+    assert measure(eng, cfg, full=True).void_ratio > 0
+    eng.lmp.command(f"set atom 4 z {float(BOX[2, 1]) + 1.5 * r:.9g}")
+    with pytest.raises(DEMError, match="lost particles: 1 sphere centres escaped through the walls"):
+        measure(eng, cfg)
+    eng.lmp.command("set atom 4 z 0.002")
+    assert np.isfinite(measure(eng, cfg).void_ratio)
