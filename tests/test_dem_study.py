@@ -899,3 +899,24 @@ def test_triaxial_progress_line(monkeypatch):
     report(0.05)  # 60 s for 5 %: 15 % left takes 180 s
     assert lines == ["triaxial medium:   0.0 % of 20 %,     30 s elapsed, ETA      ?",
                      "triaxial medium:   5.0 % of 20 %,     60 s elapsed, ETA    180 s"]
+
+
+def test_stages_that_do_not_converge_are_named(ci_study):
+    """A preparation stage or an isotropic consolidation that does not reach its target within
+    preparation.max_stage_steps is a DEMError naming the stage, the limit and where it stood
+    (the servo may be unstable, or the limit too low), not an endless run or a silent result."""
+    from mesoscales.config import load
+    from mesoscales.dem.engine import DEMError
+    from mesoscales.dem.protocol import prepare, triaxial
+    from mesoscales.io import read_packing_text
+
+    out, _ = ci_study
+    short = load("ci", overrides={"preparation.max_stage_steps": 1000})
+    with pytest.raises(DEMError, match=r"preparation stage 'growth' did not reach equilibrium at 20000 Pa within "
+                                       r"preparation.max_stage_steps = 1000 \(p = .* Pa, e = "):
+        prepare(short)
+    pk = read_packing_text(out / "prepared_dense.txt")
+    with pytest.raises(DEMError, match=r"isotropic consolidation to 100000 Pa did not converge within "
+                                       r"preparation.max_stage_steps = 1000 \(stresses \[.*\] Pa\); the servo may be "
+                                       r"unstable: lower triaxial.servo_gain"):
+        triaxial(pk, load("ci", overrides={"preparation.max_stage_steps": 1000, "triaxial.confining": 1e5}))
