@@ -23,6 +23,7 @@ def test_presets_load(preset):
         ({"nonsense": {}}, ["unknown section [nonsense]"]),
         ({"sample": {"n_particles": "many"}}, ["sample.n_particles", "integer"]),
         ({"preparation": {"void_ratios": [0.7, 0.8], "names": ["a", "b"]}}, ["strictly decreasing"]),
+        ({"preparation": {"void_ratios": [0.8, 0.8], "names": ["a", "b"]}}, ["strictly decreasing"]),  # two equal
         # a sample's name names its files (snapshots_<name>.nc, restart/<name>/): no path, no blank
         ({"preparation": {"void_ratios": [0.8, 0.7], "names": ["a", "../b"]}}, ["preparation.names[1] = '../b'", "letters"]),
         ({"preparation": {"void_ratios": [0.8, 0.7], "names": ["a b", "c"]}}, ["preparation.names[0] = 'a b'"]),
@@ -68,6 +69,28 @@ def test_overrides_and_unknown_preset(tmp_path):
     with pytest.raises(ConfigError, match="section.key=value"):
         parse_override("strain0.1")
     assert (inputs_dir() / "ci.toml").exists()
+
+
+def test_config_files_and_overrides_that_are_wrong(tmp_path, monkeypatch):
+    """A config path that does not exist, a file that is not TOML, an override without a key (not
+    a top-level one); a whole number written as a float is the integer it means; the presets'
+    directory can be moved with MESOSCALES_INPUTS (and a preset name is looked up there)."""
+    with pytest.raises(ConfigError, match="config file '.*absent.toml' does not exist"):
+        load(tmp_path / "absent.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[sample\nn_particles = 3\n")
+    with pytest.raises(ConfigError, match="bad.toml: invalid TOML: "):
+        load(bad)
+    with pytest.raises(ConfigError, match="override 'sample' must be section.key=value \\(or one of name, boundary=value\\)"):
+        load("ci", overrides={"sample": 3})
+    cfg = load("ci", overrides={"sample.n_particles": 400.0})
+    assert cfg.sample.n_particles == 400 and isinstance(cfg.sample.n_particles, int)
+    ci = load("ci")
+    (tmp_path / "mine.toml").write_text((inputs_dir() / "ci.toml").read_text())
+    monkeypatch.setenv("MESOSCALES_INPUTS", str(tmp_path))
+    assert inputs_dir() == tmp_path and load("mine").sample == ci.sample
+    with pytest.raises(ConfigError, match="unknown preset 'ci'; available: bad, mine"):
+        load("ci")
 
 
 def test_extends_takes_the_base_and_replaces_keys(tmp_path):
