@@ -663,3 +663,23 @@ def test_an_unreadable_product_is_recomputed(analysed, tmp_path):
     assert redone == {victim.name}
     assert not _data_equal(src / "network" / victim.name, victim)
     assert _Plan(out, None).todo() == []
+
+
+def test_analyse_study_and_realization_report_refusals(tmp_path):
+    """jobs must be a whole number >= 1 (refused before anything is read); a realization report
+    needs realization_<k> directories; the first sample's radius (which sets the radius grid of
+    the paths) needs preparation.nc, and then its snapshots or its prepared packing."""
+    from mesoscales.study import _first_mean_radius, analyse_study, realization_report
+
+    for jobs in (0, 1.5):
+        with pytest.raises(ValueError, match=f"jobs = {jobs!r} must be an integer >= 1"):
+            analyse_study(tmp_path, jobs=jobs)
+    with pytest.raises(FileNotFoundError, match="no realization_<k> directories in "):
+        realization_report(tmp_path)
+    with pytest.raises(ValueError, match="no preparation.nc, which names the study's first sample"):
+        _first_mean_radius(tmp_path)
+    xr.Dataset({"void_ratio": ("sample", [0.7, 0.6])}, coords={"sample": ["loose", "dense"]}).to_netcdf(tmp_path / "preparation.nc")
+    with pytest.raises(ValueError, match="neither snapshots_loose.nc nor prepared_loose.txt of the study's first sample"):
+        _first_mean_radius(tmp_path)
+    (tmp_path / "prepared_loose.txt").write_text("0.1 0.1 0.1 0.05\n0.3 0.1 0.1 0.07\n0.1 0.3 0.1 0.05\n0.1 0.1 0.3 0.07\n")
+    assert _first_mean_radius(tmp_path) == pytest.approx(0.06)
