@@ -66,3 +66,28 @@ def test_bad_parameters_and_inputs_are_one_line_errors(files, capsys, argv, word
     assert err.count("\n") == 1 and err.startswith(f"mesoscales {argv[0]}: error: "), err
     assert words.format(d=files) in err, err
     assert sorted(p.name for p in files.iterdir()) == before  # nothing written, not even the output directory
+
+
+def test_a_dem_that_fails_is_exit_3_naming_the_stage(tmp_path, capsys):
+    """The DEM's own failure (here a preparation stage that cannot converge within its step
+    limit) is one line 'DEM failed: ...' and exit 3, apart from bad input (2)."""
+    assert _main(["dem", "--preset", "ci", "--set", "preparation.max_stage_steps=1000", "--out", str(tmp_path / "d")]) == 3
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("mesoscales dem: DEM failed: preparation stage 'growth' did not "
+                                                   "reach equilibrium"), err
+
+
+def test_network_figures_and_missing_products(tmp_path, capsys):
+    """`network --figures` writes Figs. 11 and 12 of the packing's network (PNG files of some
+    size); `paths` names a product file that is not there (exit 2)."""
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(0.05, 0.95, (300, 3))
+    lines = "".join(f"{x:.6f} {y:.6f} {z:.6f} {r:.6f}\n" for (x, y, z), r in zip(pos, rng.uniform(0.02, 0.05, 300)))
+    (tmp_path / "p.txt").write_text("# box 0 1 0 1 0 1\n" + lines)
+    assert _main(["network", str(tmp_path / "p.txt"), "--out", str(tmp_path / "n.nc"), "--figures", str(tmp_path / "f")]) == 0
+    for name in ("fig11_constrictions.png", "fig12_radius_pdfs.png"):
+        png = tmp_path / "f" / name
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000, name
+    capsys.readouterr()
+    assert _main(["paths", str(tmp_path / "n.nc"), str(tmp_path / "absent.nc"), "--out", str(tmp_path / "pa.nc")]) == 2
+    assert "absent.nc: no such file" in capsys.readouterr().err
