@@ -88,3 +88,36 @@ def test_chain_statistic_draws_q_of_the_chains_samples_only():
     assert q.get_color() == ax.lines[0].get_color()
     np.testing.assert_allclose(ax.lines[0].get_ydata(), [10, 20, 15])
     plt.close(fig)
+
+
+def test_fig14_colours_each_step_by_the_constriction_it_crosses(tmp_path):
+    """Fig. 14's segment colours: the radius of the constriction between the two pores of each
+    step, either way round, 0 where none joins them; checked against a dictionary of every
+    constriction (the loop it replaced) on a real network, then the figure itself."""
+    from mesoscales.flow import flow_dataset
+    from mesoscales.network import build_network
+    from mesoscales.paths import paths_dataset
+
+    rng = np.random.default_rng(2)
+    pos = rng.uniform(0, 10, (400, 3))
+    rad = rng.uniform(0.3, 0.8, 400)
+    box = np.stack([(pos - rad[:, None]).min(0), (pos + rad[:, None]).max(0)], 1)
+    net = build_network(pos, rad, box=box)
+    cp, cr = net["constriction_pores"].values, net["constriction_radius"].values
+    ref = {}
+    for k, (a, b) in enumerate(cp):
+        if b >= 0:
+            ref[(a, b)] = ref[(b, a)] = cr[k]
+    pairs = np.array(list(ref)[::7] + [(0, 0), (1, 399)])
+    got = plotting._crossed_radius(net, pairs)
+    assert got.tolist() == [ref.get((a, b), 0.0) for a, b in pairs]
+    assert got[-2] == 0.0  # a pore and itself: no constriction
+    fl = flow_dataset(net, pos, rad, boundary_tol=0.5)
+    pa = paths_dataset(net, fl)
+    fig = plotting.fig14(net, pa, fl["pore_pressure"].values, box, path=None)
+    lc = fig.axes[0].collections[0]
+    rm = float(net.attrs["r_mean"])
+    c = lc.get_array()  # every step crosses a constriction of the network: a radius of it, in r_mean
+    assert c.size > 0 and np.isin(np.round(c * rm, 12), np.round(cr, 12)).all()
+    plotting._save(fig, tmp_path / "fig14.png")
+    assert (tmp_path / "fig14.png").stat().st_size > 10_000
