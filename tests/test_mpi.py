@@ -449,3 +449,24 @@ def test_a_round_of_jobs_shares_the_cores():
     # the core the two shorter leave idle while the longer runs on alone: 200 core-seconds
     assert _share([(600.0, 1), (800.0, 1), (600.0, 1)], 2) == pytest.approx((1100.0, 200.0), rel=1e-12)
     assert _share([(600.0, 1)] * 3, 2) == (900.0, 0.0)
+
+
+def test_the_job_entry_point_refuses_bad_arguments(tmp_path, monkeypatch, capsys):
+    """`python -m mesoscales.dem.jobs`, which run_dem_jobs starts: a wrong command or argument
+    count prints the usage, a sample the config lacks is named (exit 2, nothing run); a job of
+    several ranks without any mpiexec is a DEMError that says where it was looked for."""
+    from mesoscales.config import load
+    from mesoscales.dem import jobs
+    from mesoscales.dem.engine import DEMError
+
+    for argv in ([], ["prepare", "c.json"], ["triaxial", "c.json", str(tmp_path)], ["shear", "c.json", str(tmp_path)]):
+        assert jobs._main(argv) == 2, argv
+        assert "usage: python -m mesoscales.dem.jobs prepare CONFIG.json OUT" in capsys.readouterr().err
+    (tmp_path / "c.json").write_text(json.dumps(load("ci").to_dict()))
+    assert jobs._main(["triaxial", str(tmp_path / "c.json"), str(tmp_path), "medium_dense"]) == 2
+    assert "sample 'medium_dense' is not one of ['loose', 'medium', 'dense']" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.json"]
+    monkeypatch.setattr(jobs.shutil, "which", lambda *a, **k: None)
+    assert jobs._command(1, "prepare")[1:3] == ["-m", "mesoscales.dem.jobs"]  # one rank: no mpiexec needed
+    with pytest.raises(DEMError, match="2 MPI ranks need mpiexec next to .* \\(pip install mpich\\) or on PATH"):
+        jobs._command(2, "prepare")
