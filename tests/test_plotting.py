@@ -91,12 +91,13 @@ def test_chain_statistic_draws_q_of_the_chains_samples_only():
 
 
 def test_fig14_colours_each_step_by_the_constriction_it_crosses(tmp_path):
-    """Fig. 14's segment colours: the radius of the constriction between the two pores of each
-    step, either way round, 0 where none joins them; checked against a dictionary of every
-    constriction (the loop it replaced) on a real network, then the figure itself."""
+    """Fig. 14's segment colours: the radius of the constriction each step crosses, as
+    next_links(return_radius=True) gives it, checked against a dictionary of every constriction by
+    its two pores, either way round (the loop fig14 had), with 0 where a path stops; then the
+    figure itself."""
     from mesoscales.flow import flow_dataset
     from mesoscales.network import build_network
-    from mesoscales.paths import paths_dataset
+    from mesoscales.paths import next_links, paths_dataset
 
     rng = np.random.default_rng(2)
     pos = rng.uniform(0, 10, (400, 3))
@@ -108,12 +109,14 @@ def test_fig14_colours_each_step_by_the_constriction_it_crosses(tmp_path):
     for k, (a, b) in enumerate(cp):
         if b >= 0:
             ref[(a, b)] = ref[(b, a)] = cr[k]
-    pairs = np.array(list(ref)[::7] + [(0, 0), (1, 399)])
-    got = plotting._crossed_radius(net, pairs)
-    assert got.tolist() == [ref.get((a, b), 0.0) for a, b in pairs]
-    assert got[-2] == 0.0  # a pore and itself: no constriction
     fl = flow_dataset(net, pos, rad, boundary_tol=0.5)
     pa = paths_dataset(net, fl)
+    succ, step, crossed = next_links(net, fl, pa["radius"].values[[0, 30]], return_radius=True)
+    moves = succ >= 0
+    assert moves[0].sum() > 100 and (~moves).any()  # steps to check, and pores where a path stops
+    assert crossed[~moves].tolist() == [0.0] * int((~moves).sum())
+    assert crossed[moves].tolist() == [ref[(a, b)] for a, b in zip(np.nonzero(moves)[1], succ[moves])]
+    assert np.array_equal(next_links(net, fl, pa["radius"].values[[0, 30]])[0], succ)  # the same links without it
     fig = plotting.fig14(net, pa, fl["pore_pressure"].values, box, path=None)
     lc = fig.axes[0].collections[0]
     rm = float(net.attrs["r_mean"])

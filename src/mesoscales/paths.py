@@ -211,10 +211,12 @@ def walk(succ: np.ndarray, x: np.ndarray, start: np.ndarray, in_core: np.ndarray
 
 
 def next_links(net: xr.Dataset, flow: xr.Dataset, radii: np.ndarray, *, rule: str = "default",
-               with_step: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+               with_step: bool = True, return_radius: bool = False) -> tuple[np.ndarray, ...]:
     """Next pore and step displacement of every pore for every radius: shapes (n_radius, n) (-1:
     stops) and (n_radius, n, 3) [m] (0 where it stops; None without ``with_step``: a walled
-    network's steps follow from the pore positions, and the array is large).
+    network's steps follow from the pore positions, and the array is large). With
+    ``return_radius`` a third array, shape (n_radius, n): the radius [m] of the constriction each
+    step crosses (0 where it stops).
 
     In a periodic network the step goes to the image of the next pore adjacent to the current
     one (it crosses the periodic faces), and the pressure drop includes the jump dp of the flow
@@ -240,7 +242,10 @@ def next_links(net: xr.Dataset, flow: xr.Dataset, radii: np.ndarray, *, rule: st
     e = choose_links(n, src, dst, np.r_[R, R], drop, np.linalg.norm(dv, axis=1), radii, rule=rule)
     moves = e >= 0
     succ = np.where(moves, dst[np.maximum(e, 0)], -1)
-    return succ, (dv[np.maximum(e, 0)] * moves[..., None] if with_step else None)
+    step = dv[np.maximum(e, 0)] * moves[..., None] if with_step else None
+    if return_radius:
+        return succ, step, np.where(moves, np.r_[R, R][np.maximum(e, 0)], 0.0)
+    return succ, step
 
 
 def restricted_mean(distance: np.ndarray, censored: np.ndarray, horizon: float) -> tuple[np.ndarray, np.ndarray]:

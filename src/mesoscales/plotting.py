@@ -405,19 +405,19 @@ def fig14(net: xr.Dataset, paths: xr.Dataset, pressure: np.ndarray, box: np.ndar
         if net.attrs.get("boundary") == "periodic":
             raise ValueError("fig14 of a periodic network needs flow= (the pressure jump across the periodic face)")
         flow = xr.Dataset({"pore_pressure": ("pore", np.asarray(pressure, float))}, attrs={"dp": 0.0, "axis": "x"})
-    succ, step = next_links(net, flow, paths["radius"].values[:1], rule=paths.attrs.get("rule", "default"))
-    succ, step = succ[0], step[0]
-    segs, pairs = [], []
+    succ, step, crossed = next_links(net, flow, paths["radius"].values[:1], rule=paths.attrs.get("rule", "default"),
+                                     return_radius=True)
+    succ, step, crossed = succ[0], step[0], crossed[0]
+    segs, cols = [], []
     for s in pick:  # unwrapped: a path through a periodic face carries on outside the cell
         cur = start[s]
         at = x[cur].copy()
         for _ in range(int(min(steps[s], 2000))):
             nx = succ[cur]
             segs.append([at.copy(), at + step[cur]])
-            pairs.append((cur, nx))
+            cols.append(crossed[cur] / rm)
             at = at + step[cur]
             cur = nx
-    cols = _crossed_radius(net, np.array(pairs, np.int64).reshape(-1, 2)) / rm
     if segs:
         lc = Line3DCollection(np.array(segs), array=np.array(cols), cmap="plasma", linewidths=1.5)
         ax.add_collection3d(lc)
@@ -433,24 +433,6 @@ def fig14(net: xr.Dataset, paths: xr.Dataset, pressure: np.ndarray, box: np.ndar
     per = " (periodic cell, paths unwrapped)" if net.attrs.get("boundary") == "periodic" else ""
     ax.set_title(f"{len(pick)} paths, r = {float(paths['radius_normalized'][0]):g} r_mean (flow along +x){per}", fontsize=9)
     return _save(fig, path)
-
-
-def _crossed_radius(net: xr.Dataset, pairs: np.ndarray) -> np.ndarray:
-    """Radius [m] of the constriction between each pore pair (from, to) of ``pairs`` (shape
-    (n, 2)), either way round; 0 where no constriction joins them. Shape (n,)."""
-    cp = net["constriction_pores"].values
-    inner = (cp >= 0).all(1)
-    n = np.int64(net.sizes["pore"])
-    a, b = cp[inner, 0].astype(np.int64), cp[inner, 1].astype(np.int64)
-    keys = np.r_[a * n + b, b * n + a]
-    vals = np.tile(net["constriction_radius"].values[inner], 2)
-    order = np.argsort(keys, kind="stable")
-    keys, vals = keys[order], vals[order]
-    q = pairs[:, 0] * n + pairs[:, 1]
-    if keys.size == 0:
-        return np.zeros(q.size)
-    at = np.minimum(np.searchsorted(keys, q), keys.size - 1)
-    return np.where(keys[at] == q, vals[at], 0.0)
 
 
 def _draw_box(ax, b):
