@@ -134,11 +134,10 @@ class MesoAccessor:
         member is infinite (``arrest_radius`` is inf where spheres still move at the largest radius
         of the grid): a spread of infinities is undefined, not 0."""
         ds = self._ds
+        numeric = [v for v in ds.data_vars if np.issubdtype(ds[v].dtype, np.number)]
         if dim not in ds.dims:  # one member: itself, and no spread (float NaN, also for integer flags)
-            d = ds[[v for v in ds.data_vars if np.issubdtype(ds[v].dtype, np.number)]]
-            return d, xr.full_like(d, np.nan, dtype=float)
-        keep = [v for v in ds.data_vars if np.issubdtype(ds[v].dtype, np.number) and dim in ds[v].dims]
-        d = ds[keep]
+            return ds[numeric], xr.full_like(ds[numeric], np.nan, dtype=float)
+        d = ds[[v for v in numeric if dim in ds[v].dims]]
         if ds.sizes[dim] == 1:
             return d.mean(dim), xr.full_like(d.mean(dim), np.nan, dtype=float)
         with np.errstate(invalid="ignore"):  # inf - inf inside the std: NaN, as documented
