@@ -353,12 +353,13 @@ def integral_range_direct(ct3: np.ndarray, voxel: float) -> float:
     r = np.sqrt(sum((gk - c) ** 2 for gk, c in zip(g, centre)))  # |h| in voxels
     shell = np.rint(r).astype(np.int64).ravel()
     ok = np.isfinite(ct3).ravel()
-    total = np.bincount(shell[ok], ct3.ravel()[ok], minlength=shell.max() + 1)
-    count = np.bincount(shell[ok], minlength=shell.max() + 1)
+    n_shell = int(shell.max()) + 1
+    total = np.bincount(shell[ok], ct3.ravel()[ok], minlength=n_shell)
+    count = np.bincount(shell[ok], minlength=n_shell)
     with np.errstate(invalid="ignore"):
         mean = total / count
     below = np.flatnonzero((count > 0) & (mean < 0))
-    cut = below[0] if below.size else shell.max() + 1
+    cut = below[0] if below.size else n_shell
     return float(total[:cut].sum() * voxel**3)
 
 
