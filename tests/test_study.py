@@ -246,6 +246,14 @@ def test_realizations_stack_and_report(analysed, tmp_path):
     xr.testing.assert_allclose(std["mean_travel_distance"], np.abs(x) / np.sqrt(2))
     assert np.isnan(std["arrest_radius"].sel(sample="dense")).all()
     assert (std["arrest_radius"].sel(sample="loose") == 0).all()
+    # a variable without the realization dimension (one value for every member) is kept in every
+    # case, as its own mean with a NaN spread (it was dropped with several members, kept with none)
+    shared = xr.DataArray(np.arange(spread.sizes["sample"]), dims="sample")
+    for d in (spread, spread.isel(realization=[0]), spread.isel(realization=0, drop=True)):
+        mean, std = d.assign(shared=shared).meso.mean_std()
+        np.testing.assert_array_equal(mean["shared"], shared)
+        assert std["shared"].dtype.kind == "f" and np.isnan(std["shared"]).all()
+        assert list(mean.data_vars) == list(std.data_vars)
     # one member, or no realization dimension: the mean is the member, the spread NaN (not 0)
     # (integer variables' spread is a float NaN: it was a cast of NaN to int, a garbage number)
     for one in (pa.isel(realization=[0]), pa.isel(realization=0, drop=True)):

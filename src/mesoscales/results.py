@@ -132,16 +132,21 @@ class MesoAccessor:
         """Mean and standard deviation (ddof = 1) over ``dim`` of the numeric variables; std is NaN
         (float, also for integer flags) with one realization or none (no ``dim``), and where a
         member is infinite (``arrest_radius`` is inf where spheres still move at the largest radius
-        of the grid): a spread of infinities is undefined, not 0."""
+        of the grid): a spread of infinities is undefined, not 0. A numeric variable without
+        ``dim`` (one value shared by every member) is its own mean, with a NaN spread, in every case."""
         ds = self._ds
         numeric = [v for v in ds.data_vars if np.issubdtype(ds[v].dtype, np.number)]
-        if dim not in ds.dims:  # one member: itself, and no spread (float NaN, also for integer flags)
-            return ds[numeric], xr.full_like(ds[numeric], np.nan, dtype=float)
-        d = ds[[v for v in numeric if dim in ds[v].dims]]
-        if ds.sizes[dim] == 1:
-            return d.mean(dim), xr.full_like(d.mean(dim), np.nan, dtype=float)
-        with np.errstate(invalid="ignore"):  # inf - inf inside the std: NaN, as documented
-            return d.mean(dim), d.std(dim, ddof=1)
+        stacked = [v for v in numeric if dim in ds[v].dims]
+        shared = ds[[v for v in numeric if v not in stacked]]
+        d = ds[stacked]
+        if dim in ds.dims and ds.sizes[dim] > 1:
+            with np.errstate(invalid="ignore"):  # inf - inf inside the std: NaN, as documented
+                mean, std = d.mean(dim), d.std(dim, ddof=1)
+        else:  # one member or none: itself, and no spread (float NaN, also for integer flags)
+            mean = d.mean(dim) if dim in ds.dims else d
+            std = xr.full_like(mean, np.nan, dtype=float)
+        std = xr.merge([std, xr.full_like(shared, np.nan, dtype=float)])
+        return xr.merge([mean, shared])[numeric], std[numeric]
 
     def plot(self, ax=None, **kw):
         """The standard figure panel of the product; returns the Axes.
