@@ -223,3 +223,31 @@ def test_snapshot_strains_end_at_the_strain(strain, every, grid):
     logs = tc.log_strains()
     assert logs[0] == 0.0 and logs[-1] == pytest.approx(strain, abs=1e-12) and set(grid) <= set(logs) | {strain}
 
+
+
+def test_coerce_types_of_a_section_by_its_defaults():
+    """The loader checks each key against its default's type. No preset key is a bool today, so the
+    bool rule is checked on a section made for the test: TOML's true / false only (1 is not true), and
+    an int key refuses true (a bool is an int to Python) while a float key takes an integer."""
+    from dataclasses import dataclass
+
+    from mesoscales.config import _coerce
+
+    @dataclass(frozen=True)
+    class Section:
+        flag: bool = False
+        count: int = 1
+        x: float = 0.5
+        grid: tuple = (1, 2)
+
+    assert _coerce(Section, "s", "flag", True) is True
+    for bad in (1, "yes"):
+        with pytest.raises(ConfigError, match=r"s\.flag = .* must be true or false"):
+            _coerce(Section, "s", "flag", bad)
+    with pytest.raises(ConfigError, match=r"s\.count = True must be an integer"):
+        _coerce(Section, "s", "count", True)
+    assert _coerce(Section, "s", "count", 3.0) == 3 and isinstance(_coerce(Section, "s", "count", 3.0), int)
+    assert _coerce(Section, "s", "x", 2) == 2.0 and isinstance(_coerce(Section, "s", "x", 2), float)
+    assert _coerce(Section, "s", "grid", [[1, 2], 3]) == ((1, 2), 3)
+    with pytest.raises(ConfigError, match=r"unknown key s\.nope; allowed: count, flag, grid, x"):
+        _coerce(Section, "s", "nope", 1)

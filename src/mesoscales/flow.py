@@ -149,10 +149,7 @@ def solve_network(n: int, i: np.ndarray, j: np.ndarray, g: np.ndarray, fixed: np
         return p, "superlu"
     M = sp.diags(1.0 / A.diagonal())
     x0 = np.full(nf, float(np.mean(values)))
-    try:
-        x, info = spla.cg(A, b, x0=x0, rtol=rtol, atol=0.0, M=M, maxiter=20 * nf)
-    except TypeError:  # scipy < 1.12
-        x, info = spla.cg(A, b, x0=x0, tol=rtol, M=M, maxiter=20 * nf)
+    x, info = spla.cg(A, b, x0=x0, rtol=rtol, atol=0.0, M=M, maxiter=20 * nf)  # rtol: scipy >= 1.12
     used = "cg-jacobi"
     if info != 0 or np.linalg.norm(A @ x - b) > 1e3 * rtol * max(np.linalg.norm(b), 1e-300):
         x = spla.spsolve(A.tocsc(), b)
