@@ -341,7 +341,7 @@ def test_facet_hydraulic_radius_against_monte_carlo():
 
 
 def test_triangulation_refusals_are_named():
-    """Fewer than four spheres, spheres all in one plane (qhull finds no 3-D hull), a core fraction
+    """Fewer than four spheres (in a periodic cell too), spheres all in one plane (qhull finds no 3-D hull), a core fraction
     out of (0, 1], a periodic network without its cell and a periodic cell so small that one
     tetrahedron holds two images of one sphere: each a clear error, not a qhull traceback or an
     IndexError."""
@@ -361,6 +361,9 @@ def test_triangulation_refusals_are_named():
             build_network(pos, r, core=core)
     with pytest.raises(NetworkError, match="a periodic network needs its cell: give box"):
         build_network(pos, r, periodic=True)
+    one = np.array([[0.5, 0.5, 0.5]])  # its own count, not its images' (it said "2 spheres")
+    with pytest.raises(NetworkError, match="1 sphere in the periodic cell: a triangulation needs at least 4"):
+        build_network(one, np.full(1, 0.05), box=np.array([[0, 1.0]] * 3), periodic=True)
     few = np.random.default_rng(1).uniform(0, 1, (4, 3))  # four spheres a cell: their images meet in one simplex
     with pytest.raises(NetworkError, match="periodic cell too small: a simplex holds two images of one sphere"):
         build_network(few, np.full(4, 0.05), box=np.array([[0, 1.0]] * 3), periodic=True)

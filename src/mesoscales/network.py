@@ -223,6 +223,9 @@ def periodic_triangulation(positions: np.ndarray, radii: np.ndarray, box: np.nda
     box = np.asarray(box, float)
     lo, hi = box[:, 0], box[:, 1]
     Lc = hi - lo
+    if positions.shape[0] < 4:  # else the error would count the images (a simplex of 4 distinct spheres)
+        n = positions.shape[0]
+        raise NetworkError(f"{n} sphere{'' if n == 1 else 's'} in the periodic cell: a triangulation needs at least 4")
     pos = wrap(positions, box)
     rmax = float(radii.max())
     margin = 3 * rmax if margin is None else float(margin)
