@@ -257,6 +257,29 @@ def test_cli_triaxial_under_two_ranks_writes_its_products(ci_study, tmp_path):
     assert not list(out.glob("**/.*.tmp*"))
 
 
+def test_a_busy_results_directory_ends_every_rank(ci_study, tmp_path):
+    """``mpiexec -n 2 mesoscales triaxial`` into a directory that another run holds: rank 0 finds
+    the lock taken while rank 1 waits at the barrier for it, so rank 0 must end the whole job
+    (``abort_ranks``), or rank 1 waits forever. Checked: the job ends (well inside the timeout,
+    which a hang would reach: with rank 0 raising the error without ``abort_ranks`` the job hung
+    until it, 2026-12-25), with exit status 2, the error naming the holder, and nothing written."""
+    from mesoscales.io import ResultsLock
+
+    out = tmp_path / "busy"
+    out.mkdir()
+    lock = ResultsLock.acquire(out)
+    try:
+        r = subprocess.run([_mpiexec(), "-n", "2", sys.executable, "-m", "mesoscales.cli", "triaxial",
+                            str(ci_study[0] / "prepared_dense.txt"), "--preset", "ci", "--strain", "0.01",
+                            "--out", str(out), "--name", "d"],
+                           capture_output=True, text=True, timeout=120, cwd=ROOT)
+    finally:
+        lock.release()
+    assert r.returncode == 2, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "mesoscales triaxial: error: " in r.stderr and f"pid {os.getpid()} on " in r.stderr
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == []
+
+
 def test_run_all_on_two_cores(tmp_path, lammps_available):
     """``python workflows/run_all.py --cores 2`` (no mpiexec): the preparation on 2 MPI ranks, the
     three tests at once on one core each, then the analyses in 2 processes. A test run on one
