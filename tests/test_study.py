@@ -48,6 +48,9 @@ def test_report_and_summary(analysed):
     out, _ = analysed
     text = (out / "report.md").read_text()
     assert "| loose |" in text and "fig15_travel_distance.png" in text
+    shown = re.findall(r"!\[(\w+)\]", text)  # the figures in the paper's order, then the others
+    assert shown[:3] == ["fig3_stress_strain", "fig4_chains", "fig5_chain_statistics"]
+    assert shown[-4:] == ["fig14_paths", "fig15_travel_distance", "chain_definitions", "pressure_slice"]
     s = json.loads((out / "summary.json").read_text())
     for name in ("loose", "medium", "dense"):
         v = s[name]

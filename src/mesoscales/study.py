@@ -10,6 +10,7 @@ import contextlib
 import hashlib
 import json
 import logging
+import re
 import time
 import warnings
 from pathlib import Path
@@ -701,11 +702,17 @@ def _lengths(v: dict, at: str) -> str:
     return ", ".join(f"{x:.2f}" + ("" if good else "\\*") for x, good in zip(v[f"L_prime_chained_{at}"], ok))
 
 
+def _figure_order(f: Path) -> tuple:
+    """The paper's figures by number (fig3 ... fig15, not the text order fig11 ... fig9), then the others by name."""
+    m = re.match(r"fig(\d+)_", f.name)
+    return (0, int(m.group(1)), f.name) if m else (1, 0, f.name)
+
+
 def report(out: str | Path) -> Path:
     """``report.md``: the figures and a table of our numbers next to the paper's."""
     out = Path(out)
     s = summary(out)
-    figs = sorted((out / "figures").glob("*.png"))
+    figs = sorted((out / "figures").glob("*.png"), key=_figure_order)
     with xr.open_dataset(out / "chains.nc") as ch:
         boundary = ch.attrs.get("boundary", "walls")
     with xr.open_dataset(out / "paths.nc") as pa:
