@@ -224,7 +224,6 @@ def test_snapshot_strains_end_at_the_strain(strain, every, grid):
     assert logs[0] == 0.0 and logs[-1] == pytest.approx(strain, abs=1e-12) and set(grid) <= set(logs) | {strain}
 
 
-
 def test_coerce_types_of_a_section_by_its_defaults():
     """The loader checks each key against its default's type. No preset key is a bool today, so the
     bool rule is checked on a section made for the test: TOML's true / false only (1 is not true), and
