@@ -223,8 +223,8 @@ def periodic_triangulation(positions: np.ndarray, radii: np.ndarray, box: np.nda
     box = np.asarray(box, float)
     lo, hi = box[:, 0], box[:, 1]
     Lc = hi - lo
-    if positions.shape[0] < 4:  # else the error would count the images (a simplex of 4 distinct spheres)
-        n = positions.shape[0]
+    n = positions.shape[0]
+    if n < 4:  # else the error would count the images (a simplex of 4 distinct spheres)
         raise NetworkError(f"{n} sphere{'' if n == 1 else 's'} in the periodic cell: a triangulation needs at least 4")
     pos = wrap(positions, box)
     rmax = float(radii.max())

@@ -239,12 +239,14 @@ def next_links(net: xr.Dataset, flow: xr.Dataset, radii: np.ndarray, *, rule: st
         jump = float(flow.attrs["dp"]) * sh[:, "xyz".index(flow.attrs["axis"])]
     src, dst, dv = np.r_[i, j], np.r_[j, i], np.r_[dv, -dv]
     drop = np.r_[p[i] - p[j] + jump, p[j] - p[i] - jump]
-    e = choose_links(n, src, dst, np.r_[R, R], drop, np.linalg.norm(dv, axis=1), radii, rule=rule)
+    R2 = np.r_[R, R]
+    e = choose_links(n, src, dst, R2, drop, np.linalg.norm(dv, axis=1), radii, rule=rule)
     moves = e >= 0
-    succ = np.where(moves, dst[np.maximum(e, 0)], -1)
-    step = dv[np.maximum(e, 0)] * moves[..., None] if with_step else None
+    k = np.maximum(e, 0)  # the chosen link, or link 0 where it stops (masked by moves)
+    succ = np.where(moves, dst[k], -1)
+    step = dv[k] * moves[..., None] if with_step else None
     if return_radius:
-        return succ, step, np.where(moves, np.r_[R, R][np.maximum(e, 0)], 0.0)
+        return succ, step, np.where(moves, R2[k], 0.0)
     return succ, step
 
 
